@@ -1,0 +1,49 @@
+//! Command-line front end: one module per subcommand, shared data-source arguments in
+//! `source`.
+
+mod source;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "sparsevol",
+    version,
+    about = "Render large sparse volumes fast"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print what a data source holds.
+    Info(source::SourceArgs),
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Info(src) => src.load().map(|l| {
+            let v = &l.volume;
+            println!(
+                "{}: {:?} {} spacing {:?} range {:?}",
+                l.name,
+                v.dims(),
+                v.voxel_type(),
+                v.spacing(),
+                v.range()
+            );
+        }),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,74 @@
+//! Where a command's volume comes from: a built-in data set, a raw file, or (later) a
+//! file with a header.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use sparsevol::core::Volume;
+use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
+use sparsevol::core::volume::VoxelType;
+
+/// The data-source flags every command shares.
+#[derive(Args, Debug, Clone)]
+pub struct SourceArgs {
+    /// Built-in data set: neurons, vessels, molecule, brain, peak, blackholes.
+    #[arg(long, conflicts_with = "raw")]
+    pub dataset: Option<String>,
+    /// Shrink the built-in data set by this factor per axis (0 < F <= 1).
+    #[arg(long, default_value_t = 1.0)]
+    pub scale: f32,
+    /// Seed of the built-in generator.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Headerless file: samples x fastest, little endian (needs --dims and --type).
+    #[arg(long)]
+    pub raw: Option<PathBuf>,
+    /// Samples per axis of --raw: X,Y,Z.
+    #[arg(long, requires = "raw")]
+    pub dims: Option<String>,
+    /// Sample type of --raw: u8, u16 or f32.
+    #[arg(long = "type", requires = "raw")]
+    pub voxel_type: Option<String>,
+    /// Physical spacing of --raw: SX,SY,SZ.
+    #[arg(long, requires = "raw")]
+    pub spacing: Option<String>,
+}
+
+/// A loaded volume and the name it goes by in reports.
+pub struct Loaded {
+    pub name: String,
+    pub volume: Volume,
+}
+
+impl SourceArgs {
+    /// Loads or generates the volume.
+    pub fn load(&self) -> Result<Loaded> {
+        if let Some(path) = &self.raw {
+            let dims = self.dims.as_deref().context("--raw needs --dims X,Y,Z")?;
+            let ty = self
+                .voxel_type
+                .as_deref()
+                .context("--raw needs --type u8|u16|f32")?;
+            let desc = RawDesc {
+                dims: parse_triple(dims, "--dims")?,
+                voxel_type: VoxelType::parse(ty)?,
+                spacing: match &self.spacing {
+                    Some(s) => parse_triple(s, "--spacing")?,
+                    None => [1.0; 3],
+                },
+            };
+            let volume = read_raw(path, desc)?;
+            let name = path.file_name().map_or_else(
+                || path.display().to_string(),
+                |n| n.to_string_lossy().into(),
+            );
+            return Ok(Loaded { name, volume });
+        }
+        let Some(name) = &self.dataset else {
+            bail!("no data source: give --dataset NAME or --raw FILE --dims X,Y,Z --type T");
+        };
+        bail!("built-in data set `{name}` is not available yet")
+    }
+}

@@ -1,0 +1,3 @@
+//! Reading and writing volumes and colormaps.
+
+pub mod raw;

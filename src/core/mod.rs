@@ -1,0 +1,21 @@
+//! The Vulkan-free core: volumes, colormaps, the min/max pyramid, relevance, bricking,
+//! atlas packing, visibility order, slicing and the software ray caster.
+//!
+//! Nothing here imports `ash`; a test keeps it that way.
+
+pub mod brick;
+pub mod camera;
+pub mod error;
+pub mod io;
+pub mod pack;
+pub mod slice;
+pub mod transfer;
+pub mod volume;
+
+pub use brick::{Brick, BrickTree, CellBox, Node};
+pub use camera::{Camera, Orbit};
+pub use error::{Error, Result};
+pub use pack::{AtlasLayout, PackOptions, Placement};
+pub use slice::{DrawRange, SliceGeometry, SliceVertex};
+pub use transfer::{ControlPoint, Interpolation, TransferFunction};
+pub use volume::{Volume, VoxelData, VoxelType};

@@ -1,0 +1,347 @@
+//! `TransferFunction`: the colormap from scalar values to RGBA, its opacity correction,
+//! and the O(1) range-max of opacity that drives relevance.
+//!
+//! Opacities are defined for a reference sample distance `d0` (by default one voxel
+//! spacing, the smallest of the three; the same meaning as VTK's scalar opacity unit
+//! distance). For another distance `d`, `α' = 1 − (1 − α)^(d/d0)`.
+
+use super::error::{Error, Result};
+
+/// Default number of table entries for non-u8 data.
+pub const DEFAULT_ENTRIES: usize = 1024;
+/// Largest table we build.
+pub const MAX_ENTRIES: usize = 4096;
+
+/// How values between table entries are looked up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Interpolation {
+    /// Piecewise linear between entries (scalar data).
+    Linear,
+    /// The nearest entry (label volumes).
+    Nearest,
+}
+
+/// One control point: a value in data units and straight (not premultiplied) RGBA in 0..1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ControlPoint {
+    pub value: f32,
+    pub rgba: [f32; 4],
+}
+
+/// A colormap table over the data range `[domain.0, domain.1]`.
+#[derive(Clone, Debug)]
+pub struct TransferFunction {
+    domain: (f32, f32),
+    table: Vec<[f32; 4]>,
+    interpolation: Interpolation,
+    unit_distance: Option<f32>,
+    alpha_max: SparseMax,
+}
+
+/// Opacity correction for a sample distance `ratio = d / d0`.
+#[inline]
+pub fn correct_alpha(alpha: f32, ratio: f32) -> f32 {
+    1.0 - (1.0 - alpha.clamp(0.0, 1.0)).powf(ratio)
+}
+
+impl TransferFunction {
+    /// A table of `entries` RGBA values sampled from piecewise-linear control points
+    /// (sorted by value; clamped outside the first and last point), spanning the
+    /// points' value range.
+    pub fn from_points(points: &[ControlPoint], entries: usize) -> Result<Self> {
+        if points.is_empty() {
+            return Err(Error::invalid("colormap", "no control points"));
+        }
+        if !(2..=MAX_ENTRIES).contains(&entries) {
+            return Err(Error::invalid(
+                "colormap entries",
+                format!("{entries}; expected 2..={MAX_ENTRIES}"),
+            ));
+        }
+        let mut pts = points.to_vec();
+        for p in &pts {
+            if !p.value.is_finite() || p.rgba.iter().any(|c| !c.is_finite()) {
+                return Err(Error::invalid("colormap", "control point is not finite"));
+            }
+        }
+        pts.sort_by(|a, b| a.value.total_cmp(&b.value));
+        let lo = pts[0].value;
+        let mut hi = pts[pts.len() - 1].value;
+        if hi <= lo {
+            hi = lo + 1.0;
+        }
+        let table = (0..entries)
+            .map(|i| {
+                let v = lo + (hi - lo) * i as f32 / (entries - 1) as f32;
+                eval_points(&pts, v)
+            })
+            .collect();
+        Ok(Self::from_table((lo, hi), table, Interpolation::Linear))
+    }
+
+    /// A transfer function from a ready table over `domain`.
+    pub fn from_table(
+        domain: (f32, f32),
+        table: Vec<[f32; 4]>,
+        interpolation: Interpolation,
+    ) -> Self {
+        let table: Vec<[f32; 4]> = table
+            .into_iter()
+            .map(|c| c.map(|x| x.clamp(0.0, 1.0)))
+            .collect();
+        let alpha: Vec<f32> = table.iter().map(|c| c[3]).collect();
+        TransferFunction {
+            domain,
+            alpha_max: SparseMax::new(&alpha),
+            table,
+            interpolation,
+            unit_distance: None,
+        }
+    }
+
+    /// Parses control points from CSV text: `value,r,g,b,a` per line, `#` starts a
+    /// comment, blank lines ignored. `source` names the file in errors.
+    pub fn parse_csv(text: &str, source: &str) -> Result<Vec<ControlPoint>> {
+        let mut points = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+            let bad = |msg: String| Error::format(source, format!("line {}", n + 1), msg);
+            if fields.len() != 5 {
+                return Err(bad(format!(
+                    "expected 5 fields value,r,g,b,a, found {}",
+                    fields.len()
+                )));
+            }
+            let mut nums = [0f32; 5];
+            for (x, f) in nums.iter_mut().zip(&fields) {
+                *x = f
+                    .parse::<f32>()
+                    .ok()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| bad(format!("`{f}` is not a finite number")))?;
+            }
+            if nums[1..].iter().any(|c| !(0.0..=1.0).contains(c)) {
+                return Err(bad("r, g, b, a must lie in 0..1".into()));
+            }
+            points.push(ControlPoint {
+                value: nums[0],
+                rgba: [nums[1], nums[2], nums[3], nums[4]],
+            });
+        }
+        if points.is_empty() {
+            return Err(Error::format(
+                source,
+                "control points",
+                "the colormap has no points",
+            ));
+        }
+        Ok(points)
+    }
+
+    /// Sets the reference distance `d0` in world units (None: the smallest voxel spacing).
+    pub fn with_unit_distance(mut self, d0: Option<f32>) -> Self {
+        self.unit_distance = d0;
+        self
+    }
+
+    /// Switches to nearest-entry lookup (label volumes).
+    pub fn with_interpolation(mut self, interpolation: Interpolation) -> Self {
+        self.interpolation = interpolation;
+        self
+    }
+
+    /// The reference distance `d0` for a volume with this spacing.
+    pub fn unit_distance(&self, spacing: [f32; 3]) -> f32 {
+        self.unit_distance
+            .unwrap_or_else(|| spacing.iter().copied().fold(f32::INFINITY, f32::min))
+    }
+
+    /// The value range the table spans.
+    pub fn domain(&self) -> (f32, f32) {
+        self.domain
+    }
+
+    /// The table of straight RGBA entries (alpha per reference distance).
+    pub fn table(&self) -> &[[f32; 4]] {
+        &self.table
+    }
+
+    /// Lookup interpolation.
+    pub fn interpolation(&self) -> Interpolation {
+        self.interpolation
+    }
+
+    /// Fractional table position of a data value, clamped to the table.
+    #[inline]
+    pub fn position(&self, v: f32) -> f32 {
+        let (lo, hi) = self.domain;
+        let t = (v - lo) / (hi - lo);
+        (t * (self.table.len() - 1) as f32).clamp(0.0, (self.table.len() - 1) as f32)
+    }
+
+    /// Straight RGBA at data value `v` (alpha per reference distance).
+    #[inline]
+    pub fn lookup(&self, v: f32) -> [f32; 4] {
+        let x = self.position(v);
+        match self.interpolation {
+            Interpolation::Nearest => self.table[x.round() as usize],
+            Interpolation::Linear => {
+                let i = (x as usize).min(self.table.len() - 2);
+                let f = x - i as f32;
+                let (a, b) = (self.table[i], self.table[i + 1]);
+                [0, 1, 2, 3].map(|c| a[c] + f * (b[c] - a[c]))
+            }
+        }
+    }
+
+    /// Opacity at table position `x` (fractional).
+    #[inline]
+    fn alpha_at(&self, x: f32) -> f32 {
+        match self.interpolation {
+            Interpolation::Nearest => self.table[x.round() as usize][3],
+            Interpolation::Linear => {
+                let i = (x as usize).min(self.table.len() - 2);
+                let f = x - i as f32;
+                let (a, b) = (self.table[i][3], self.table[i + 1][3]);
+                a + f * (b - a)
+            }
+        }
+    }
+
+    /// The largest opacity the colormap takes on the value range `[vmin, vmax]`, in O(1):
+    /// the interpolated ends and a sparse-table max over the entries strictly between.
+    pub fn max_alpha(&self, vmin: f32, vmax: f32) -> f32 {
+        let (a, b) = (self.position(vmin), self.position(vmax.max(vmin)));
+        match self.interpolation {
+            Interpolation::Nearest => self.alpha_max.max(a.round() as usize, b.round() as usize),
+            Interpolation::Linear => {
+                let ends = self.alpha_at(a).max(self.alpha_at(b));
+                let (i, j) = (a.ceil() as usize, b.floor() as usize);
+                if i <= j {
+                    ends.max(self.alpha_max.max(i, j))
+                } else {
+                    ends
+                }
+            }
+        }
+    }
+
+    /// The colormap that every relevance test reads: the threshold on the *table* opacity
+    /// `Ã` equivalent to `A = 1 − (1 − Ã)^(d/d0) > alpha_thres` for cell diagonal `d`.
+    pub fn table_alpha_threshold(&self, alpha_thres: f32, d: f32, d0: f32) -> f32 {
+        // A > t  <=>  (1 − Ã)^(d/d0) < 1 − t  <=>  Ã > 1 − (1 − t)^(d0/d)
+        1.0 - (1.0 - alpha_thres.clamp(0.0, 1.0)).powf(d0 / d)
+    }
+
+    /// True when no entry has any opacity.
+    pub fn is_transparent(&self) -> bool {
+        self.alpha_max.max(0, self.table.len() - 1) <= 0.0
+    }
+}
+
+fn eval_points(pts: &[ControlPoint], v: f32) -> [f32; 4] {
+    if v <= pts[0].value {
+        return pts[0].rgba;
+    }
+    let last = pts[pts.len() - 1];
+    if v >= last.value {
+        return last.rgba;
+    }
+    let i = pts.partition_point(|p| p.value <= v);
+    let (a, b) = (pts[i - 1], pts[i]);
+    let span = b.value - a.value;
+    let f = if span > 0.0 {
+        (v - a.value) / span
+    } else {
+        1.0
+    };
+    [0, 1, 2, 3].map(|c| a.rgba[c] + f * (b.rgba[c] - a.rgba[c]))
+}
+
+/// Sparse table for O(1) range-max queries over a fixed array.
+#[derive(Clone, Debug)]
+struct SparseMax {
+    levels: Vec<Vec<f32>>,
+}
+
+impl SparseMax {
+    fn new(values: &[f32]) -> Self {
+        let mut levels = vec![values.to_vec()];
+        let mut w = 1;
+        while 2 * w <= values.len() {
+            let prev = &levels[levels.len() - 1];
+            let next = (0..=values.len() - 2 * w)
+                .map(|i| prev[i].max(prev[i + w]))
+                .collect();
+            levels.push(next);
+            w *= 2;
+        }
+        SparseMax { levels }
+    }
+
+    /// Max over `values[i..=j]`, `i <= j`.
+    #[inline]
+    fn max(&self, i: usize, j: usize) -> f32 {
+        let len = j - i + 1;
+        let k = usize::BITS - 1 - len.leading_zeros();
+        let l = &self.levels[k as usize];
+        l[i].max(l[j + 1 - (1 << k)])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_parses_and_names_bad_lines() {
+        let pts = TransferFunction::parse_csv("# c\n0,0,0,0,0\n\n255, 1,1,1, 0.5 # x\n", "t.csv")
+            .unwrap();
+        assert_eq!(pts.len(), 2);
+        assert_eq!(pts[1].rgba[3], 0.5);
+        let e = TransferFunction::parse_csv("0,0,0,0\n", "t.csv").unwrap_err();
+        assert!(e.to_string().contains("t.csv: line 1"), "{e}");
+        let e = TransferFunction::parse_csv("0,0,0,0,2\n", "t.csv").unwrap_err();
+        assert!(e.to_string().contains("0..1"), "{e}");
+        assert!(TransferFunction::parse_csv("# nothing\n", "t.csv").is_err());
+    }
+
+    #[test]
+    fn piecewise_linear_and_clamped() {
+        let pts = [
+            ControlPoint {
+                value: 10.0,
+                rgba: [0.0, 0.0, 0.0, 0.0],
+            },
+            ControlPoint {
+                value: 20.0,
+                rgba: [1.0, 0.5, 0.0, 1.0],
+            },
+        ];
+        let tf = TransferFunction::from_points(&pts, 11).unwrap();
+        assert_eq!(tf.lookup(0.0), [0.0; 4]);
+        assert_eq!(tf.lookup(30.0), [1.0, 0.5, 0.0, 1.0]);
+        let m = tf.lookup(15.0);
+        assert!((m[3] - 0.5).abs() < 1e-6 && (m[1] - 0.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn correction_is_identity_at_reference_distance() {
+        assert!((correct_alpha(0.3, 1.0) - 0.3).abs() < 1e-6);
+        assert!((correct_alpha(0.5, 2.0) - 0.75).abs() < 1e-6);
+        let tf = TransferFunction::from_points(
+            &[ControlPoint {
+                value: 0.0,
+                rgba: [0.0; 4],
+            }],
+            4,
+        )
+        .unwrap();
+        let t = tf.table_alpha_threshold(0.03, 2.0, 1.0);
+        assert!((correct_alpha(t, 2.0) - 0.03).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,394 @@
+//! `Volume`: a grid of scalar samples (x fastest) with physical spacing.
+//!
+//! Samples sit at grid points; a cell is the box between 2×2×2 neighbouring samples,
+//! so a volume of `n` samples per axis has `n − 1` cells on that axis.
+
+use super::error::{Error, Result};
+
+/// Largest number of samples we accept in one volume (2^36, 64 Gi samples): anything
+/// above is a typo in the dimensions rather than a data set.
+pub const MAX_SAMPLES: u64 = 1 << 36;
+
+/// The scalar type of the samples as stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VoxelType {
+    U8,
+    U16,
+    F32,
+}
+
+impl VoxelType {
+    /// Bytes per stored sample.
+    pub fn size(self) -> usize {
+        match self {
+            VoxelType::U8 => 1,
+            VoxelType::U16 => 2,
+            VoxelType::F32 => 4,
+        }
+    }
+
+    /// Bytes per texel on the GPU: u8 stays 8-bit, u16 and f32 become 16-bit unorm.
+    pub fn texel_size(self) -> usize {
+        match self {
+            VoxelType::U8 => 1,
+            VoxelType::U16 | VoxelType::F32 => 2,
+        }
+    }
+
+    /// Parses `u8`, `u16` or `f32`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "u8" | "uint8" => Ok(VoxelType::U8),
+            "u16" | "uint16" => Ok(VoxelType::U16),
+            "f32" | "float" | "float32" => Ok(VoxelType::F32),
+            other => Err(Error::invalid(
+                "voxel type",
+                format!("`{other}` is not one of u8, u16, f32"),
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for VoxelType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            VoxelType::U8 => "u8",
+            VoxelType::U16 => "u16",
+            VoxelType::F32 => "f32",
+        })
+    }
+}
+
+/// The samples, in their stored type.
+#[derive(Clone, Debug)]
+pub enum VoxelData {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+    F32(Vec<f32>),
+}
+
+impl VoxelData {
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        match self {
+            VoxelData::U8(v) => v.len(),
+            VoxelData::U16(v) => v.len(),
+            VoxelData::F32(v) => v.len(),
+        }
+    }
+
+    /// True when there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The stored type.
+    pub fn voxel_type(&self) -> VoxelType {
+        match self {
+            VoxelData::U8(_) => VoxelType::U8,
+            VoxelData::U16(_) => VoxelType::U16,
+            VoxelData::F32(_) => VoxelType::F32,
+        }
+    }
+}
+
+/// A scalar volume: `dims` samples per axis, x fastest, with physical `spacing`.
+#[derive(Clone, Debug)]
+pub struct Volume {
+    dims: [usize; 3],
+    spacing: [f32; 3],
+    data: VoxelData,
+    range: (f32, f32),
+}
+
+/// Checks that `dims` describe a volume with at least one cell and a sane sample count.
+pub fn validate_dims(dims: [usize; 3]) -> Result<u64> {
+    for (axis, &n) in ["x", "y", "z"].iter().zip(&dims) {
+        if n < 2 {
+            return Err(Error::invalid(
+                format!("dims.{axis}"),
+                format!("{n} samples; a volume needs at least 2 samples per axis (one cell)"),
+            ));
+        }
+    }
+    let count = dims
+        .iter()
+        .try_fold(1u64, |acc, &n| acc.checked_mul(n as u64))
+        .filter(|&c| c <= MAX_SAMPLES)
+        .ok_or_else(|| {
+            Error::invalid(
+                "dims",
+                format!(
+                    "{}x{}x{} samples is more than the {} samples we accept",
+                    dims[0], dims[1], dims[2], MAX_SAMPLES
+                ),
+            )
+        })?;
+    Ok(count)
+}
+
+/// Checks that every spacing component is finite and positive.
+pub fn validate_spacing(spacing: [f32; 3]) -> Result<()> {
+    for (axis, &s) in ["x", "y", "z"].iter().zip(&spacing) {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(Error::invalid(
+                format!("spacing.{axis}"),
+                format!("{s}; spacing must be finite and positive"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+impl Volume {
+    /// A volume from its samples. Fails when the sample count does not match `dims`,
+    /// when a dimension is below 2, when spacing is not positive, or when float data
+    /// holds NaN or infinity.
+    pub fn new(dims: [usize; 3], spacing: [f32; 3], data: VoxelData) -> Result<Self> {
+        let count = validate_dims(dims)?;
+        validate_spacing(spacing)?;
+        if data.len() as u64 != count {
+            return Err(Error::invalid(
+                "data",
+                format!(
+                    "{} samples given for dims {}x{}x{} ({} expected)",
+                    data.len(),
+                    dims[0],
+                    dims[1],
+                    dims[2],
+                    count
+                ),
+            ));
+        }
+        let range = scalar_range(&data)?;
+        Ok(Volume {
+            dims,
+            spacing,
+            data,
+            range,
+        })
+    }
+
+    /// Samples per axis.
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// Cells per axis (`dims − 1`).
+    pub fn cell_dims(&self) -> [usize; 3] {
+        self.dims.map(|n| n - 1)
+    }
+
+    /// Total number of cells.
+    pub fn cell_count(&self) -> u64 {
+        self.cell_dims().iter().map(|&n| n as u64).product()
+    }
+
+    /// Physical distance between samples per axis.
+    pub fn spacing(&self) -> [f32; 3] {
+        self.spacing
+    }
+
+    /// The samples.
+    pub fn data(&self) -> &VoxelData {
+        &self.data
+    }
+
+    /// The stored voxel type.
+    pub fn voxel_type(&self) -> VoxelType {
+        self.data.voxel_type()
+    }
+
+    /// Smallest and largest sample value.
+    pub fn range(&self) -> (f32, f32) {
+        self.range
+    }
+
+    /// Linear index of sample (i, j, k).
+    #[inline]
+    pub fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.dims[0] * (j + self.dims[1] * k)
+    }
+
+    /// Sample (i, j, k) in data units.
+    #[inline]
+    pub fn value(&self, i: usize, j: usize, k: usize) -> f32 {
+        let n = self.index(i, j, k);
+        match &self.data {
+            VoxelData::U8(v) => v[n] as f32,
+            VoxelData::U16(v) => v[n] as f32,
+            VoxelData::F32(v) => v[n],
+        }
+    }
+
+    /// Trilinear interpolation at `p` in sample coordinates (sample (i,j,k) at (i,j,k));
+    /// `p` is clamped to the grid.
+    pub fn trilinear(&self, p: [f32; 3]) -> f32 {
+        let mut base = [0usize; 3];
+        let mut frac = [0f32; 3];
+        for a in 0..3 {
+            let max = (self.dims[a] - 1) as f32;
+            let x = p[a].clamp(0.0, max);
+            let i = (x.floor() as usize).min(self.dims[a] - 2);
+            base[a] = i;
+            frac[a] = x - i as f32;
+        }
+        let [i, j, k] = base;
+        let [fx, fy, fz] = frac;
+        let c = |di: usize, dj: usize, dk: usize| self.value(i + di, j + dj, k + dk);
+        let x00 = c(0, 0, 0) + fx * (c(1, 0, 0) - c(0, 0, 0));
+        let x10 = c(0, 1, 0) + fx * (c(1, 1, 0) - c(0, 1, 0));
+        let x01 = c(0, 0, 1) + fx * (c(1, 0, 1) - c(0, 0, 1));
+        let x11 = c(0, 1, 1) + fx * (c(1, 1, 1) - c(0, 1, 1));
+        let y0 = x00 + fy * (x10 - x00);
+        let y1 = x01 + fy * (x11 - x01);
+        y0 + fz * (y1 - y0)
+    }
+
+    /// Lower and upper corner of the volume in world coordinates: sample (i,j,k) sits at
+    /// (i·sx, j·sy, k·sz).
+    pub fn world_bounds(&self) -> ([f32; 3], [f32; 3]) {
+        let hi = [0, 1, 2].map(|a| (self.dims[a] - 1) as f32 * self.spacing[a]);
+        ([0.0; 3], hi)
+    }
+
+    /// Bytes of the stored samples.
+    pub fn bytes(&self) -> u64 {
+        self.data.len() as u64 * self.voxel_type().size() as u64
+    }
+
+    /// How a GPU texel (unorm in 0..1) maps back to data units: `value = scale·t + offset`.
+    pub fn texel_to_value(&self) -> (f32, f32) {
+        match self.voxel_type() {
+            VoxelType::U8 => (255.0, 0.0),
+            VoxelType::U16 => (65535.0, 0.0),
+            VoxelType::F32 => {
+                let (lo, hi) = self.range;
+                ((hi - lo).max(f32::MIN_POSITIVE), lo)
+            }
+        }
+    }
+
+    /// Writes the samples of the box `lo .. lo + size` (sample coordinates) as GPU texels
+    /// (little-endian, x fastest) into `out`, which must hold
+    /// `size.x·size.y·size.z·texel_size` bytes. Float data is normalised over the
+    /// volume's range into u16.
+    pub fn write_texels(&self, lo: [usize; 3], size: [usize; 3], out: &mut [u8]) {
+        let ts = self.voxel_type().texel_size();
+        debug_assert_eq!(out.len(), size[0] * size[1] * size[2] * ts);
+        let row = size[0];
+        let (lo_v, hi_v) = self.range;
+        let inv = if hi_v > lo_v {
+            1.0 / (hi_v - lo_v)
+        } else {
+            0.0
+        };
+        let mut o = 0;
+        for k in 0..size[2] {
+            for j in 0..size[1] {
+                let start = self.index(lo[0], lo[1] + j, lo[2] + k);
+                let dst = &mut out[o..o + row * ts];
+                match &self.data {
+                    VoxelData::U8(v) => dst.copy_from_slice(&v[start..start + row]),
+                    VoxelData::U16(v) => {
+                        for (d, s) in dst.chunks_exact_mut(2).zip(&v[start..start + row]) {
+                            d.copy_from_slice(&s.to_le_bytes());
+                        }
+                    }
+                    VoxelData::F32(v) => {
+                        for (d, s) in dst.chunks_exact_mut(2).zip(&v[start..start + row]) {
+                            let t = ((s - lo_v) * inv).clamp(0.0, 1.0);
+                            let q = (t * 65535.0).round() as u16;
+                            d.copy_from_slice(&q.to_le_bytes());
+                        }
+                    }
+                }
+                o += row * ts;
+            }
+        }
+    }
+}
+
+fn scalar_range(data: &VoxelData) -> Result<(f32, f32)> {
+    use rayon::prelude::*;
+    fn fold<T: Copy + Send + Sync>(v: &[T], f: impl Fn(T) -> f32 + Sync) -> (f32, f32) {
+        v.par_chunks(1 << 16)
+            .map(|c| {
+                c.iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &x| {
+                        let x = f(x);
+                        (lo.min(x), hi.max(x))
+                    })
+            })
+            .reduce(
+                || (f32::INFINITY, f32::NEG_INFINITY),
+                |a, b| (a.0.min(b.0), a.1.max(b.1)),
+            )
+    }
+    let range = match data {
+        VoxelData::U8(v) => fold(v, |x| x as f32),
+        VoxelData::U16(v) => fold(v, |x| x as f32),
+        VoxelData::F32(v) => {
+            if let Some(pos) = v.par_iter().position_any(|x| !x.is_finite()) {
+                return Err(Error::invalid(
+                    "data",
+                    format!(
+                        "sample {pos} is {} (NaN and infinity are not accepted)",
+                        v[pos]
+                    ),
+                ));
+            }
+            fold(v, |x| x)
+        }
+    };
+    Ok(range)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_wrong_sample_count_and_thin_dims() {
+        assert!(Volume::new([2, 2, 2], [1.0; 3], VoxelData::U8(vec![0; 7])).is_err());
+        let e = Volume::new([1, 2, 2], [1.0; 3], VoxelData::U8(vec![0; 4])).unwrap_err();
+        assert!(e.to_string().contains("dims.x"), "{e}");
+        let e = Volume::new([2, 2, 2], [0.0, 1.0, 1.0], VoxelData::U8(vec![0; 8])).unwrap_err();
+        assert!(e.to_string().contains("spacing.x"), "{e}");
+        let e = Volume::new(
+            [2, 2, 2],
+            [1.0; 3],
+            VoxelData::F32(vec![0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("sample 1"), "{e}");
+    }
+
+    #[test]
+    fn trilinear_hits_samples_and_midpoints() {
+        let data: Vec<u8> = (0..27).collect();
+        let v = Volume::new([3, 3, 3], [1.0; 3], VoxelData::U8(data)).unwrap();
+        assert_eq!(v.trilinear([2.0, 1.0, 1.0]), v.value(2, 1, 1));
+        assert_eq!(v.trilinear([2.0, 2.0, 2.0]), 26.0);
+        let mid = v.trilinear([0.5, 0.5, 0.5]);
+        let mean = (0..8)
+            .map(|c| v.value(c & 1, (c >> 1) & 1, c >> 2))
+            .sum::<f32>()
+            / 8.0;
+        assert!((mid - mean).abs() < 1e-5);
+        assert_eq!(v.range(), (0.0, 26.0));
+    }
+
+    #[test]
+    fn texels_of_a_box() {
+        let data: Vec<u16> = (0..27).map(|x| x * 1000).collect();
+        let v = Volume::new([3, 3, 3], [1.0; 3], VoxelData::U16(data)).unwrap();
+        let mut out = vec![0u8; 2 * 2 * 2 * 2];
+        v.write_texels([1, 1, 1], [2, 2, 2], &mut out);
+        let first = u16::from_le_bytes([out[0], out[1]]);
+        assert_eq!(first as f32, v.value(1, 1, 1));
+        let last = u16::from_le_bytes([out[14], out[15]]);
+        assert_eq!(last as f32, v.value(2, 2, 2));
+    }
+}

@@ -1,0 +1,10 @@
+//! sparsevol: renders large, sparse scalar volumes fast.
+//!
+//! The CPU side ([`core`]) covers the cells a colormap makes visible with few
+//! axis-aligned bricks, packs them into one 3D atlas and cuts view-aligned slice
+//! polygons in back-to-front order. The GPU side (`gpu`) uploads the atlas and
+//! composites the slices with hand-written Vulkan.
+
+#![warn(unsafe_op_in_unsafe_fn)]
+
+pub mod core;
