@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
-use sparsevol::core::Volume;
 use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
 use sparsevol::core::volume::VoxelType;
+use sparsevol::core::{ControlPoint, TransferFunction, Volume};
 
 /// The data-source flags every command shares.
 #[derive(Args, Debug, Clone)]
@@ -71,4 +71,51 @@ impl SourceArgs {
         };
         bail!("built-in data set `{name}` is not available yet")
     }
+}
+
+/// The colormap flag every rendering command shares.
+#[derive(Args, Debug, Clone)]
+pub struct TfArgs {
+    /// Colormap: a CSV file of `value,r,g,b,a` control points (value in data units,
+    /// alpha per voxel spacing). Default: the data set's own colormap, else a ramp.
+    #[arg(long)]
+    pub tf: Option<String>,
+}
+
+impl TfArgs {
+    /// The transfer function for `loaded`.
+    pub fn resolve(&self, loaded: &Loaded) -> Result<TransferFunction> {
+        let entries = match loaded.volume.voxel_type() {
+            VoxelType::U8 => 256,
+            _ => sparsevol::core::transfer::DEFAULT_ENTRIES,
+        };
+        if let Some(spec) = &self.tf {
+            let text = std::fs::read_to_string(spec)
+                .with_context(|| format!("reading colormap {spec}"))?;
+            let points = TransferFunction::parse_csv(&text, spec)?;
+            return Ok(TransferFunction::from_points(&points, entries)?);
+        }
+        Ok(default_ramp(&loaded.volume, entries)?)
+    }
+}
+
+/// A grey ramp that hides the lowest quarter of the range.
+fn default_ramp(volume: &Volume, entries: usize) -> sparsevol::core::Result<TransferFunction> {
+    let (lo, hi) = volume.range();
+    let q = lo + 0.25 * (hi - lo);
+    let points = [
+        ControlPoint {
+            value: lo,
+            rgba: [0.0, 0.0, 0.0, 0.0],
+        },
+        ControlPoint {
+            value: q,
+            rgba: [0.2, 0.2, 0.2, 0.0],
+        },
+        ControlPoint {
+            value: hi,
+            rgba: [1.0, 1.0, 1.0, 0.6],
+        },
+    ];
+    TransferFunction::from_points(&points, entries)
 }
