@@ -19,3 +19,8 @@ pub use pack::{AtlasLayout, PackOptions, Placement};
 pub use slice::{DrawRange, SliceGeometry, SliceVertex};
 pub use transfer::{ControlPoint, Interpolation, TransferFunction};
 pub use volume::{Volume, VoxelData, VoxelType};
+pub mod amr;
+pub mod full;
+pub mod octree;
+pub mod pyramid;
+pub mod relevance;
