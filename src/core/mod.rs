@@ -20,6 +20,7 @@ pub use slice::{DrawRange, SliceGeometry, SliceVertex};
 pub use transfer::{ControlPoint, Interpolation, TransferFunction};
 pub use volume::{Volume, VoxelData, VoxelType};
 pub mod amr;
+pub mod bricking;
 pub mod full;
 pub mod octree;
 pub mod pyramid;

@@ -29,3 +29,268 @@ pub struct SliceGeometry {
     /// Slice spacing in world units.
     pub spacing: f32,
 }
+
+use std::sync::LazyLock;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::brick::Brick;
+use super::camera::Camera;
+use super::pack::AtlasLayout;
+
+/// Corner `c` of a unit cube: bit 0 → x, bit 1 → y, bit 2 → z.
+pub fn corner(c: usize) -> [f32; 3] {
+    [(c & 1) as f32, ((c >> 1) & 1) as f32, ((c >> 2) & 1) as f32]
+}
+
+/// The 12 cube edges as corner pairs.
+pub const EDGES: [(u8, u8); 12] = {
+    let mut e = [(0u8, 0u8); 12];
+    let mut n = 0;
+    let mut axis = 0;
+    while axis < 3 {
+        let mut c = 0u8;
+        while c < 8 {
+            if c & (1 << axis) == 0 {
+                e[n] = (c, c | (1 << axis));
+                n += 1;
+            }
+            c += 1;
+        }
+        axis += 1;
+    }
+    e
+};
+
+/// For each 8-bit corner mask (bit `c` set: corner `c` lies beyond the plane, away from
+/// the eye), the intersected edges in polygon order, counter-clockwise seen from the
+/// eye; empty for masks no plane can produce.
+pub struct EdgeTable {
+    pub edges: [[u8; 6]; 256],
+    pub len: [u8; 256],
+}
+
+/// The edge table, generated once.
+pub static EDGE_TABLE: LazyLock<EdgeTable> = LazyLock::new(generate_edge_table);
+
+fn generate_edge_table() -> EdgeTable {
+    let mut table = EdgeTable {
+        edges: [[0; 6]; 256],
+        len: [0; 256],
+    };
+    for mask in 1..255usize {
+        let set = |c: u8| mask >> c & 1 == 1;
+        let cut: Vec<usize> = (0..12)
+            .filter(|&e| set(EDGES[e].0) != set(EDGES[e].1))
+            .collect();
+        if !(3..=6).contains(&cut.len()) {
+            continue;
+        }
+        // Two cut edges are neighbours in the polygon when they lie on a common face:
+        // for edges, that is sharing the fixed value of an axis neither runs along.
+        let shares_face = |a: usize, b: usize| {
+            let (ea, eb) = (EDGES[a], EDGES[b]);
+            let (axa, axb) = (
+                (ea.0 ^ ea.1).trailing_zeros(),
+                (eb.0 ^ eb.1).trailing_zeros(),
+            );
+            (0..3u32).any(|k| k != axa && k != axb && (ea.0 >> k & 1) == (eb.0 >> k & 1))
+                || (axa == axb
+                    && (0..3u32)
+                        .filter(|&k| k != axa)
+                        .any(|k| (ea.0 >> k & 1) == (eb.0 >> k & 1)))
+        };
+        let mut cycle = vec![cut[0]];
+        while cycle.len() < cut.len() {
+            let cur = cycle[cycle.len() - 1];
+            let next = cut
+                .iter()
+                .copied()
+                .filter(|&e| !cycle.contains(&e) && shares_face(cur, e))
+                .collect::<Vec<_>>();
+            // A plane section meets each face in at most one segment: exactly one way on
+            // (two at the start). Anything else is a mask no plane makes.
+            let allowed = if cycle.len() == 1 { 2 } else { 1 };
+            if next.len() != allowed && !(cycle.len() == 1 && next.len() == 1) {
+                break;
+            }
+            cycle.push(next[0]);
+        }
+        if cycle.len() != cut.len() || !shares_face(cycle[0], cycle[cycle.len() - 1]) {
+            continue;
+        }
+        // Orient: the far side's corners minus the near side's approximate the plane
+        // normal n (pointing away from the eye); counter-clockwise seen from the eye
+        // means the polygon's right-hand normal points towards −n.
+        let centroid = |want: bool| {
+            let cs: Vec<Vec3> = (0..8u8)
+                .filter(|&c| set(c) == want)
+                .map(|c| Vec3::from(corner(c as usize)))
+                .collect();
+            cs.iter().copied().sum::<Vec3>() / cs.len() as f32
+        };
+        let n = centroid(true) - centroid(false);
+        let mid = |e: usize| {
+            0.5 * (Vec3::from(corner(EDGES[e].0 as usize))
+                + Vec3::from(corner(EDGES[e].1 as usize)))
+        };
+        let area: Vec3 = (0..cycle.len())
+            .map(|i| mid(cycle[i]).cross(mid(cycle[(i + 1) % cycle.len()])))
+            .sum();
+        if area.dot(n) > 0.0 {
+            cycle.reverse();
+        }
+        table.len[mask] = cycle.len() as u8;
+        for (slot, &e) in table.edges[mask].iter_mut().zip(&cycle) {
+            *slot = e as u8;
+        }
+    }
+    table
+}
+
+/// Polygon of the plane `n·x = t` through the box `[lo, hi]`, in polygon order
+/// (counter-clockwise seen from the side `n` points away from), with the parameter `λ`
+/// of each vertex along its edge. Empty when the plane misses the box.
+pub fn plane_box_polygon(lo: Vec3, hi: Vec3, n: Vec3, t: f32) -> Vec<(u8, f32)> {
+    let pos = |c: usize| {
+        let k = corner(c);
+        Vec3::new(
+            if k[0] > 0.0 { hi.x } else { lo.x },
+            if k[1] > 0.0 { hi.y } else { lo.y },
+            if k[2] > 0.0 { hi.z } else { lo.z },
+        )
+    };
+    let d: [f32; 8] = std::array::from_fn(|c| n.dot(pos(c)));
+    polygon_from_distances(&d, t)
+}
+
+#[inline]
+fn polygon_from_distances(d: &[f32; 8], t: f32) -> Vec<(u8, f32)> {
+    let mask = (0..8).fold(0usize, |m, c| m | (((d[c] > t) as usize) << c));
+    let table = &*EDGE_TABLE;
+    (0..table.len[mask] as usize)
+        .map(|k| {
+            let e = table.edges[mask][k];
+            let (a, b) = EDGES[e as usize];
+            let (da, db) = (d[a as usize], d[b as usize]);
+            (e, if db != da { (t - da) / (db - da) } else { 0.0 })
+        })
+        .collect()
+}
+
+/// Slice spacing (world units) that cuts the bounds into `slices` slabs along `dir`.
+pub fn spacing_for_slices(bounds: ([f32; 3], [f32; 3]), dir: Vec3, slices: u32) -> f32 {
+    let (lo, hi) = (Vec3::from(bounds.0), Vec3::from(bounds.1));
+    let ext = (hi - lo).abs();
+    let depth = ext.x * dir.x.abs() + ext.y * dir.y.abs() + ext.z * dir.z.abs();
+    (depth / slices.max(1) as f32).max(f32::MIN_POSITIVE)
+}
+
+/// Slice polygons of all bricks for `camera`, bricks in `order` (back to front) and
+/// slices within a brick back to front, on the global planes `n·x = n·target + i·Δ`.
+/// A brick owns the planes with `t ∈ [min, max)` of its corner projections, so two
+/// bricks sharing a face never both emit a plane lying in it. Slices nearer than the
+/// camera's near plane are dropped.
+pub fn slice_bricks(
+    bricks: &[Brick],
+    order: &[u32],
+    layout: &AtlasLayout,
+    voxel_spacing: [f32; 3],
+    camera: &Camera,
+    delta: f32,
+) -> SliceGeometry {
+    let n = camera.view_dir();
+    let a = n.dot(camera.target);
+    let t_near = n.dot(camera.eye) + camera.near;
+    let s = Vec3::from(voxel_spacing);
+    let per_brick: Vec<(Vec<SliceVertex>, u32, Option<(i64, i64)>)> = order
+        .par_iter()
+        .map(|&b| {
+            let brick = &bricks[b as usize];
+            let place = layout.placements[b as usize];
+            let dims = Vec3::from(layout.atlases[place.atlas as usize].map(|x| x as f32));
+            let lo_c = Vec3::from(brick.cells.lo.map(|x| x as f32));
+            let size = Vec3::from(brick.cells.size().map(|x| x as f32));
+            let world = |c: usize| (lo_c + size * Vec3::from(corner(c))) * s;
+            let d: [f32; 8] = std::array::from_fn(|c| n.dot(world(c)));
+            let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
+            let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let i_lo = ((dmin - a) / delta)
+                .ceil()
+                .max(((t_near - a) / delta).ceil()) as i64;
+            let i_hi = ((dmax - a) / delta).ceil() as i64 - 1;
+            let origin = Vec3::from(place.offset.map(|x| x as f32)) + 0.5;
+            let mut verts = Vec::new();
+            let mut polys = 0;
+            let mut poly = Vec::with_capacity(6);
+            for i in (i_lo..=i_hi).rev() {
+                let t = a + i as f32 * delta;
+                poly.clear();
+                for (e, lambda) in polygon_from_distances(&d, t) {
+                    let (c0, c1) = EDGES[e as usize];
+                    let local = size
+                        * Vec3::from(corner(c0 as usize))
+                            .lerp(Vec3::from(corner(c1 as usize)), lambda);
+                    poly.push(SliceVertex {
+                        position: ((lo_c + local) * s).into(),
+                        texcoord: ((origin + local) / dims).into(),
+                    });
+                }
+                if poly.len() >= 3 {
+                    polys += 1;
+                    for k in 1..poly.len() - 1 {
+                        verts.extend_from_slice(&[poly[0], poly[k], poly[k + 1]]);
+                    }
+                }
+            }
+            let range = (i_lo <= i_hi).then_some((i_lo, i_hi));
+            (verts, polys, range)
+        })
+        .collect();
+    let mut geo = SliceGeometry {
+        spacing: delta,
+        ..Default::default()
+    };
+    let mut ranges = Vec::new();
+    for (&b, (verts, polys, range)) in order.iter().zip(per_brick) {
+        let atlas = layout.placements[b as usize].atlas;
+        let first = geo.vertices.len() as u32;
+        geo.vertices.extend_from_slice(&verts);
+        geo.polygons += polys;
+        ranges.extend(range);
+        let count = verts.len() as u32;
+        match geo.draws.last_mut() {
+            Some(last) if last.atlas == atlas => last.vertex_count += count,
+            _ if count > 0 => geo.draws.push(DrawRange {
+                atlas,
+                first_vertex: first,
+                vertex_count: count,
+            }),
+            _ => {}
+        }
+    }
+    geo.slices = union_len(&mut ranges) as u32;
+    geo
+}
+
+/// Number of integers in a union of closed ranges.
+fn union_len(ranges: &mut [(i64, i64)]) -> i64 {
+    ranges.sort_unstable();
+    let mut total = 0;
+    let mut cur: Option<(i64, i64)> = None;
+    for &(lo, hi) in ranges.iter() {
+        cur = match cur {
+            Some((cl, ch)) if lo <= ch + 1 => Some((cl, ch.max(hi))),
+            Some((cl, ch)) => {
+                total += ch - cl + 1;
+                Some((lo, hi))
+            }
+            None => Some((lo, hi)),
+        };
+    }
+    if let Some((cl, ch)) = cur {
+        total += ch - cl + 1;
+    }
+    total
+}

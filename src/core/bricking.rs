@@ -1,0 +1,176 @@
+//! One entry point over the three strategies: colormap → relevance → bricks in a tree →
+//! atlas layout, with the timings and coverage statistics the reports need.
+
+use std::time::Instant;
+
+use super::amr::{self, AmrCounters, AmrOptions};
+use super::brick::BrickTree;
+use super::error::Result;
+use super::full;
+use super::octree::{self, OctreeOptions};
+use super::pack::{self, AtlasLayout, PackOptions};
+use super::pyramid::Pyramid;
+use super::relevance::Relevance;
+use super::transfer::TransferFunction;
+use super::volume::Volume;
+
+/// Which bricking strategy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Amr,
+    Octree,
+    Full,
+}
+
+impl std::str::FromStr for Method {
+    type Err = super::error::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "amr" => Ok(Method::Amr),
+            "octree" => Ok(Method::Octree),
+            "full" | "standard" => Ok(Method::Full),
+            _ => Err(super::error::Error::invalid(
+                "method",
+                format!("`{s}`; expected amr, octree or full"),
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Method::Amr => "amr",
+            Method::Octree => "octree",
+            Method::Full => "full",
+        })
+    }
+}
+
+/// All knobs of bricking and packing.
+#[derive(Clone, Copy, Debug)]
+pub struct BrickingOptions {
+    pub method: Method,
+    pub alpha_thres: f32,
+    pub amr: AmrOptions,
+    pub octree: OctreeOptions,
+    pub pack: PackOptions,
+}
+
+impl Default for BrickingOptions {
+    fn default() -> Self {
+        BrickingOptions {
+            method: Method::Amr,
+            alpha_thres: super::relevance::DEFAULT_ALPHA_THRES,
+            amr: AmrOptions::default(),
+            octree: OctreeOptions::default(),
+            pack: PackOptions::default(),
+        }
+    }
+}
+
+/// Milliseconds per stage of a colormap change.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct PrepareTimings {
+    /// Relevance evaluation (inside clustering for AMR).
+    pub relevance: f64,
+    /// Clustering / tree building, relevance excluded.
+    pub cluster: f64,
+    pub pack: f64,
+}
+
+/// Bricks, their tree and their atlas layout for one colormap.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    pub tree: BrickTree,
+    pub layout: AtlasLayout,
+    pub timings: PrepareTimings,
+    pub amr_counters: Option<AmrCounters>,
+}
+
+/// Runs relevance, bricking and packing: the path a colormap change takes (the pyramid
+/// is reused).
+pub fn prepare(
+    volume: &Volume,
+    pyramid: &Pyramid,
+    tf: &TransferFunction,
+    opts: &BrickingOptions,
+) -> Result<Prepared> {
+    let relevance = Relevance::new(tf, pyramid, volume.spacing(), opts.alpha_thres);
+    let mut timings = PrepareTimings::default();
+    let t = Instant::now();
+    let mut amr_counters = None;
+    let tree = match opts.method {
+        Method::Amr => {
+            let r = amr::build(pyramid, &relevance, opts.amr);
+            timings.relevance = r.counters.relevance_ms;
+            amr_counters = Some(r.counters);
+            r.tree
+        }
+        Method::Octree => octree::build(pyramid, &relevance, opts.octree)?,
+        Method::Full => {
+            let cells = pyramid.finest().dims;
+            full::build(
+                cells,
+                opts.pack.max_extent,
+                opts.pack.budget_bytes,
+                opts.pack.texel_bytes,
+            )
+        }
+    };
+    timings.cluster = t.elapsed().as_secs_f64() * 1e3 - timings.relevance;
+    let t = Instant::now();
+    let layout = pack::pack(&tree.bricks, opts.pack)?;
+    timings.pack = t.elapsed().as_secs_f64() * 1e3;
+    Ok(Prepared {
+        tree,
+        layout,
+        timings,
+        amr_counters,
+    })
+}
+
+/// Coverage of the relevant cells by a tree's bricks.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct Coverage {
+    pub cells: u64,
+    pub relevant_cells: u64,
+    pub covered_cells: u64,
+    pub covered_fraction: f64,
+    pub uncovered_relevant_cells: u64,
+    pub irrelevant_covered_cells: u64,
+    /// Cells covered by more than one brick (0 when bricks are disjoint).
+    pub overlapping_cells: u64,
+}
+
+/// Whole-volume coverage statistics (a separate pass, outside the colormap-change path).
+pub fn coverage(pyramid: &Pyramid, relevance: &Relevance, tree: &BrickTree) -> Coverage {
+    let finest = pyramid.finest();
+    let tags = relevance.all(finest);
+    let mut count = vec![0u8; tags.len()];
+    for b in &tree.bricks {
+        let c = &b.cells;
+        for k in c.lo[2]..c.hi[2] {
+            for j in c.lo[1]..c.hi[1] {
+                let row = finest.index(c.lo[0], j, k);
+                for x in &mut count[row..row + c.size()[0] as usize] {
+                    *x = x.saturating_add(1);
+                }
+            }
+        }
+    }
+    let mut cov = Coverage {
+        cells: tags.len() as u64,
+        ..Default::default()
+    };
+    for (&t, &n) in tags.iter().zip(&count) {
+        cov.relevant_cells += t as u64;
+        cov.covered_cells += (n > 0) as u64;
+        cov.uncovered_relevant_cells += (t && n == 0) as u64;
+        cov.irrelevant_covered_cells += (!t && n > 0) as u64;
+        cov.overlapping_cells += (n > 1) as u64;
+    }
+    cov.covered_fraction = cov.covered_cells as f64 / cov.cells.max(1) as f64;
+    cov
+}

@@ -1,0 +1,355 @@
+//! Invariants of the CPU core: coverage and disjointness of bricks, visibility order
+//! against brute force, atlas layouts, and the colormap's range-max.
+
+use glam::Vec3;
+use proptest::prelude::*;
+use sparsevol::core::amr::AmrOptions;
+use sparsevol::core::bricking::{self, BrickingOptions, Method};
+use sparsevol::core::octree::OctreeOptions;
+use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+use sparsevol::core::relevance::Relevance;
+use sparsevol::core::{
+    BrickTree, ControlPoint, Interpolation, TransferFunction, Volume, VoxelData,
+};
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        self.0 >> 11
+    }
+    fn f(&mut self) -> f32 {
+        (self.next() >> 29) as f32 / (1u64 << 24) as f32
+    }
+    fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.f()
+    }
+}
+
+/// Random soft blobs in a u8 volume: structure at several sizes, like sparse data.
+fn blob_volume(dims: [usize; 3], blobs: usize, seed: u64) -> Volume {
+    let mut r = Rng(seed);
+    let centres: Vec<([f32; 3], f32)> = (0..blobs)
+        .map(|_| {
+            let c = [0, 1, 2].map(|a| r.range(0.0, dims[a] as f32));
+            (c, r.range(1.0, 6.0))
+        })
+        .collect();
+    let mut data = vec![0u8; dims.iter().product()];
+    for k in 0..dims[2] {
+        for j in 0..dims[1] {
+            for i in 0..dims[0] {
+                let p = [i as f32, j as f32, k as f32];
+                let v: f32 = centres
+                    .iter()
+                    .map(|(c, rad)| {
+                        let d2: f32 = (0..3).map(|a| (p[a] - c[a]).powi(2)).sum();
+                        (-d2 / (rad * rad)).exp()
+                    })
+                    .fold(0.0, f32::max);
+                data[i + dims[0] * (j + dims[1] * k)] = (v * 255.0) as u8;
+            }
+        }
+    }
+    Volume::new(dims, [1.0, 1.5, 0.8], VoxelData::U8(data)).unwrap()
+}
+
+fn step_tf(threshold: f32) -> TransferFunction {
+    let pts = [
+        ControlPoint {
+            value: 0.0,
+            rgba: [0.0; 4],
+        },
+        ControlPoint {
+            value: threshold,
+            rgba: [1.0, 1.0, 1.0, 0.0],
+        },
+        ControlPoint {
+            value: threshold + 1.0,
+            rgba: [1.0, 1.0, 1.0, 0.5],
+        },
+        ControlPoint {
+            value: 255.0,
+            rgba: [1.0, 1.0, 1.0, 0.5],
+        },
+    ];
+    TransferFunction::from_points(&pts, 256).unwrap()
+}
+
+fn strategies() -> Vec<BrickingOptions> {
+    let mut v = Vec::new();
+    for (eff, m) in [(0.85, 8), (0.7, 4), (0.95, 2)] {
+        v.push(BrickingOptions {
+            method: Method::Amr,
+            amr: AmrOptions {
+                efficiency: eff,
+                min_extent: m,
+            },
+            ..Default::default()
+        });
+    }
+    for (leaf, r) in [(4, 1.0), (8, 0.5), (16, 0.0)] {
+        v.push(BrickingOptions {
+            method: Method::Octree,
+            octree: OctreeOptions {
+                leaf_size: leaf,
+                merge_ratio: r,
+            },
+            ..Default::default()
+        });
+    }
+    v.push(BrickingOptions {
+        method: Method::Full,
+        pack: sparsevol::core::PackOptions {
+            max_extent: 16,
+            ..Default::default()
+        },
+        ..Default::default()
+    });
+    v
+}
+
+fn assert_bricks_disjoint_and_inside(tree: &BrickTree, cells: [u32; 3]) {
+    for (i, a) in tree.bricks.iter().enumerate() {
+        assert!(!a.cells.is_empty());
+        assert!(
+            (0..3).all(|k| a.cells.hi[k] <= cells[k]),
+            "{a:?} outside {cells:?}"
+        );
+        for b in &tree.bricks[i + 1..] {
+            assert!(!a.cells.intersects(&b.cells), "{a:?} overlaps {b:?}");
+        }
+    }
+}
+
+#[test]
+fn every_relevant_cell_in_exactly_one_brick() {
+    for seed in 0..6 {
+        let v = blob_volume([41, 33, 29], 6, seed);
+        let pyr = Pyramid::build(
+            &v,
+            PyramidOptions {
+                min_extent: 2,
+                ..Default::default()
+            },
+            &|_, _| {},
+        )
+        .unwrap();
+        let tf = step_tf(60.0 + 20.0 * seed as f32);
+        let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
+        for opts in strategies() {
+            let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
+            let cov = bricking::coverage(&pyr, &rel, &p.tree);
+            assert!(
+                cov.relevant_cells > 0,
+                "seed {seed}: no relevant cells, test is vacuous"
+            );
+            assert_eq!(
+                cov.uncovered_relevant_cells, 0,
+                "seed {seed} {:?}",
+                opts.method
+            );
+            assert_eq!(cov.overlapping_cells, 0, "seed {seed} {:?}", opts.method);
+            assert_bricks_disjoint_and_inside(&p.tree, pyr.finest().dims);
+            if opts.method == Method::Amr
+                || (opts.method == Method::Octree && opts.octree.merge_ratio >= 0.5)
+            {
+                assert!(
+                    cov.covered_cells < cov.cells,
+                    "seed {seed} {:?}: sparse data covered whole",
+                    opts.method
+                );
+            }
+            assert_eq!(p.tree.back_to_front([0.0; 3]).len(), p.tree.bricks.len());
+        }
+    }
+}
+
+/// Slab test: does the segment `o + s·d`, `s ∈ (0, 1)`, pass through the interior of
+/// the box `[lo, hi]`?
+fn segment_hits_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> bool {
+    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    for a in 0..3 {
+        if d[a].abs() < 1e-12 {
+            if o[a] <= lo[a] || o[a] >= hi[a] {
+                return false;
+            }
+            continue;
+        }
+        let (mut ta, mut tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        t0 = t0.max(ta);
+        t1 = t1.min(tb);
+    }
+    t1 - t0 > 1e-4
+}
+
+#[test]
+fn back_to_front_matches_brute_force_occlusion() {
+    let mut r = Rng(99);
+    let mut checked = 0;
+    for seed in 0..4 {
+        let v = blob_volume([40, 30, 36], 8, 100 + seed);
+        let pyr = Pyramid::build(
+            &v,
+            PyramidOptions {
+                min_extent: 2,
+                ..Default::default()
+            },
+            &|_, _| {},
+        )
+        .unwrap();
+        let tf = step_tf(70.0);
+        let s = Vec3::from(v.spacing());
+        let (_, hi) = v.world_bounds();
+        let hi = Vec3::from(hi);
+        for opts in strategies() {
+            let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
+            let boxes: Vec<(Vec3, Vec3)> = p
+                .tree
+                .bricks
+                .iter()
+                .map(|b| {
+                    (
+                        Vec3::from(b.cells.lo.map(|x| x as f32)) * s,
+                        Vec3::from(b.cells.hi.map(|x| x as f32)) * s,
+                    )
+                })
+                .collect();
+            for e in 0..12 {
+                // Half the eyes inside the volume, half outside.
+                let eye = if e % 2 == 0 {
+                    Vec3::new(r.f(), r.f(), r.f()) * hi
+                } else {
+                    (Vec3::new(r.f(), r.f(), r.f()) * 3.0 - 1.0) * hi
+                };
+                let order = p.tree.back_to_front((eye / s).into());
+                let mut rank = vec![0; boxes.len()];
+                for (i, &b) in order.iter().enumerate() {
+                    rank[b as usize] = i;
+                }
+                for (ia, a) in boxes.iter().enumerate() {
+                    for (ib, b) in boxes.iter().enumerate() {
+                        if ia == ib {
+                            continue;
+                        }
+                        for _ in 0..6 {
+                            let pb = b.0 + (b.1 - b.0) * Vec3::new(r.f(), r.f(), r.f());
+                            if segment_hits_box(eye, pb - eye, a.0, a.1) {
+                                checked += 1;
+                                assert!(
+                                    rank[ib] < rank[ia],
+                                    "{:?}: brick {ia} occludes {ib} from {eye:?} but is drawn first",
+                                    opts.method
+                                );
+                                break;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        checked > 1000,
+        "only {checked} occluding pairs found: test too weak"
+    );
+}
+
+#[test]
+fn orthographic_order_is_back_to_front() {
+    let v = blob_volume([40, 30, 36], 8, 7);
+    let pyr = Pyramid::build(
+        &v,
+        PyramidOptions {
+            min_extent: 2,
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let p = bricking::prepare(
+        &v,
+        &pyr,
+        &step_tf(60.0),
+        &BrickingOptions {
+            amr: AmrOptions {
+                min_extent: 2,
+                efficiency: 0.9,
+            },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let dir = Vec3::new(0.3, -0.5, 0.8).normalize();
+    let order = p.tree.back_to_front_ortho(dir.into());
+    let mut rank = vec![0; order.len()];
+    for (i, &b) in order.iter().enumerate() {
+        rank[b as usize] = i;
+    }
+    // A far-away eye against the direction is the orthographic limit.
+    let eye = Vec3::new(20.0, 15.0, 18.0) - 1e4 * dir;
+    let persp = p.tree.back_to_front(eye.into());
+    assert_eq!(order, persp);
+    assert!(order.len() > 3);
+}
+
+fn random_tf(r: &mut Rng, n: usize, interp: Interpolation) -> TransferFunction {
+    let table = (0..n)
+        .map(|_| [r.f(), r.f(), r.f(), if r.f() < 0.3 { 0.0 } else { r.f() }])
+        .collect();
+    TransferFunction::from_table((-3.0, 17.0), table, interp)
+}
+
+/// Brute force: the max of a piecewise-linear (or nearest) table over a value range is
+/// reached at an end or at an entry inside.
+fn brute_max_alpha(tf: &TransferFunction, a: f32, b: f32) -> f32 {
+    let mut m = tf.lookup(a)[3].max(tf.lookup(b)[3]);
+    let (lo, hi) = tf.domain();
+    let n = tf.table().len();
+    for (i, e) in tf.table().iter().enumerate() {
+        let v = lo + (hi - lo) * i as f32 / (n - 1) as f32;
+        let pos = tf.position(v);
+        if pos >= tf.position(a) && pos <= tf.position(b) {
+            m = m.max(e[3]);
+        }
+    }
+    m
+}
+
+#[test]
+fn range_max_matches_brute_force() {
+    let mut r = Rng(5);
+    for n in [2, 3, 17, 256, 1000, 4096] {
+        for interp in [Interpolation::Linear, Interpolation::Nearest] {
+            let tf = random_tf(&mut r, n, interp);
+            for _ in 0..300 {
+                let (mut a, mut b) = (r.range(-5.0, 20.0), r.range(-5.0, 20.0));
+                if a > b {
+                    std::mem::swap(&mut a, &mut b);
+                }
+                let want = brute_max_alpha(&tf, a, b);
+                let got = tf.max_alpha(a, b);
+                assert!(
+                    (got - want).abs() < 1e-5,
+                    "n={n} {interp:?} [{a},{b}]: {got} vs {want}"
+                );
+            }
+        }
+    }
+}
+
+proptest! {
+    #[test]
+    fn range_max_property(seed in 0u64..10_000, a in -5.0f32..20.0, w in 0.0f32..25.0) {
+        let mut r = Rng(seed);
+        let tf = random_tf(&mut r, 1 + (seed % 300) as usize + 1, Interpolation::Linear);
+        let got = tf.max_alpha(a, a + w);
+        prop_assert!((got - brute_max_alpha(&tf, a, a + w)).abs() < 1e-5);
+    }
+}

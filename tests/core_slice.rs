@@ -1,0 +1,273 @@
+//! Slicing against brute-force plane–box intersection, and seamless slices across bricks.
+
+use glam::Vec3;
+use sparsevol::core::pack::{PackOptions, pack};
+use sparsevol::core::slice::{
+    EDGE_TABLE, EDGES, corner, plane_box_polygon, slice_bricks, spacing_for_slices,
+};
+use sparsevol::core::{Brick, Camera, CellBox, Orbit, SliceGeometry};
+
+struct Rng(u64);
+impl Rng {
+    fn f(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+    fn unit(&mut self) -> Vec3 {
+        loop {
+            let v = Vec3::new(self.f(), self.f(), self.f()) * 2.0 - 1.0;
+            if v.length() > 0.1 && v.length() < 1.0 {
+                return v.normalize();
+            }
+        }
+    }
+}
+
+fn box_corner(lo: Vec3, hi: Vec3, c: usize) -> Vec3 {
+    lo + (hi - lo) * Vec3::from(corner(c))
+}
+
+/// Area vector (½ Σ vᵢ × vᵢ₊₁) of a closed polygon.
+fn area_vec(p: &[Vec3]) -> Vec3 {
+    (0..p.len())
+        .map(|i| p[i].cross(p[(i + 1) % p.len()]))
+        .sum::<Vec3>()
+        * 0.5
+}
+
+#[test]
+fn edge_table_agrees_with_brute_force_intersection() {
+    let mut r = Rng(11);
+    let mut sizes = [0usize; 7];
+    for _ in 0..20_000 {
+        let lo = Vec3::new(r.f(), r.f(), r.f()) * 10.0 - 5.0;
+        let hi = lo + Vec3::new(r.f(), r.f(), r.f()) * 8.0 + 0.05;
+        let n = r.unit();
+        let d: Vec<f32> = (0..8).map(|c| n.dot(box_corner(lo, hi, c))).collect();
+        let (dmin, dmax) = d
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        let t = dmin + (dmax - dmin) * (0.001 + 0.998 * r.f());
+        // Brute force: every edge whose ends straddle the plane.
+        let mut brute: Vec<Vec3> = Vec::new();
+        for (a, b) in EDGES {
+            let (pa, pb) = (
+                box_corner(lo, hi, a as usize),
+                box_corner(lo, hi, b as usize),
+            );
+            let (da, db) = (n.dot(pa), n.dot(pb));
+            if (da > t) != (db > t) {
+                brute.push(pa + (pb - pa) * ((t - da) / (db - da)));
+            }
+        }
+        let poly: Vec<Vec3> = plane_box_polygon(lo, hi, n, t)
+            .into_iter()
+            .map(|(e, l)| {
+                let (a, b) = EDGES[e as usize];
+                box_corner(lo, hi, a as usize).lerp(box_corner(lo, hi, b as usize), l)
+            })
+            .collect();
+        sizes[poly.len()] += 1;
+        assert!((3..=6).contains(&poly.len()), "{} vertices", poly.len());
+        // Same vertex set.
+        assert_eq!(poly.len(), brute.len());
+        for p in &poly {
+            assert!(
+                brute.iter().any(|q| (*p - *q).length() < 1e-3),
+                "{p:?} not in {brute:?}"
+            );
+            assert!((n.dot(*p) - t).abs() < 1e-3, "vertex off the plane");
+        }
+        // Convex, counter-clockwise seen from the eye (the side n points away from).
+        for i in 0..poly.len() {
+            let (a, b, c) = (
+                poly[i],
+                poly[(i + 1) % poly.len()],
+                poly[(i + 2) % poly.len()],
+            );
+            assert!(
+                (b - a).cross(c - b).dot(n) <= 1e-4,
+                "not convex / wrong winding"
+            );
+        }
+        let area = area_vec(&poly);
+        assert!(
+            area.dot(n) < 0.0,
+            "winding must be counter-clockwise seen from the eye"
+        );
+        // Area equals the brute-force convex hull's: sort the points by angle in the plane.
+        let c = brute.iter().copied().sum::<Vec3>() / brute.len() as f32;
+        let u = (brute[0] - c).normalize();
+        let w = n.cross(u);
+        brute.sort_by(|p, q| {
+            let ap = (*p - c).dot(w).atan2((*p - c).dot(u));
+            let aq = (*q - c).dot(w).atan2((*q - c).dot(u));
+            ap.total_cmp(&aq)
+        });
+        let hull = area_vec(&brute).length();
+        assert!(
+            (area.length() - hull).abs() <= 1e-3 * hull.max(1.0),
+            "{} vs {hull}",
+            area.length()
+        );
+    }
+    assert!(
+        sizes[3] > 0 && sizes[4] > 0 && sizes[5] > 0 && sizes[6] > 0,
+        "{sizes:?}"
+    );
+    // Realisable masks only: 2 · (1 + 8 + 12 + 6 + 24 + 6 + ...) entries are non-empty,
+    // every non-empty one has 3..=6 edges.
+    assert!(
+        EDGE_TABLE
+            .len
+            .iter()
+            .all(|&l| l == 0 || (3..=6).contains(&l))
+    );
+}
+
+fn camera(orbit: Orbit, bounds: ([f32; 3], [f32; 3])) -> Camera {
+    Camera::orbit(bounds, orbit, 1.0)
+}
+
+/// Triangle area per global plane index.
+fn area_per_plane(g: &SliceGeometry, cam: &Camera) -> std::collections::BTreeMap<i64, f64> {
+    let n = cam.view_dir();
+    let a = n.dot(cam.target);
+    let mut m = std::collections::BTreeMap::new();
+    for tri in g.vertices.chunks_exact(3) {
+        let p: Vec<Vec3> = tri.iter().map(|v| Vec3::from(v.position)).collect();
+        let idx = (n.dot(p[0]) - a) / g.spacing;
+        let i = idx.round();
+        assert!(
+            (idx - i).abs() < 1e-2,
+            "vertex not on a global plane: {idx}"
+        );
+        let area = 0.5 * (p[1] - p[0]).cross(p[2] - p[0]).length() as f64;
+        *m.entry(i as i64).or_insert(0.0) += area;
+    }
+    m
+}
+
+fn geometry(bricks: &[Brick], spacing: [f32; 3], cam: &Camera, delta: f32) -> SliceGeometry {
+    let layout = pack(bricks, PackOptions::default()).unwrap();
+    let order: Vec<u32> = (0..bricks.len() as u32).collect();
+    let g = slice_bricks(bricks, &order, &layout, spacing, cam, delta);
+    // Texture coordinates stay inside each brick's sample-centre range.
+    let mut v = 0;
+    for d in &g.draws {
+        let dims = Vec3::from(layout.atlases[d.atlas as usize].map(|x| x as f32));
+        for vert in &g.vertices[d.first_vertex as usize..(d.first_vertex + d.vertex_count) as usize]
+        {
+            let tc = Vec3::from(vert.texcoord) * dims;
+            assert!(
+                tc.min_element() >= 0.5 - 1e-3 && tc.cmple(dims - 0.5 + 1e-3).all(),
+                "{tc:?} {dims:?}"
+            );
+            v += 1;
+        }
+    }
+    assert_eq!(v, g.vertices.len());
+    g
+}
+
+#[test]
+fn face_sharing_bricks_slice_like_their_union() {
+    let spacing = [1.0, 0.7, 1.3];
+    let a = Brick {
+        cells: CellBox::new([0, 0, 0], [8, 10, 6]),
+    };
+    let b = Brick {
+        cells: CellBox::new([8, 0, 0], [20, 10, 6]),
+    };
+    let u = Brick {
+        cells: CellBox::new([0, 0, 0], [20, 10, 6]),
+    };
+    let bounds = ([0.0; 3], [20.0, 7.0, 7.8]);
+    let mut orbits: Vec<Orbit> = (0..12)
+        .map(|i| Orbit {
+            azimuth_deg: 31.0 * i as f32,
+            elevation_deg: -60.0 + 11.0 * i as f32,
+            distance: 1.5,
+        })
+        .collect();
+    // Axis-aligned view: slice planes parallel to the shared face.
+    orbits.push(Orbit {
+        azimuth_deg: 90.0,
+        elevation_deg: 0.0,
+        distance: 2.0,
+    });
+    for orbit in orbits {
+        let mut cam = camera(orbit, bounds);
+        if orbit.azimuth_deg == 90.0 {
+            // Put a plane exactly on the shared face x = 8: planes are n·x = n·target + iΔ.
+            cam.target.x = 8.0;
+            cam.eye = cam.target + Vec3::X * 40.0;
+        }
+        let delta = spacing_for_slices(bounds, cam.view_dir(), 37);
+        let split = geometry(&[a, b], spacing, &cam, delta);
+        let whole = geometry(&[u], spacing, &cam, delta);
+        let (ps, pw) = (area_per_plane(&split, &cam), area_per_plane(&whole, &cam));
+        assert_eq!(
+            ps.keys().collect::<Vec<_>>(),
+            pw.keys().collect::<Vec<_>>(),
+            "{orbit:?}: planes differ"
+        );
+        for (i, w) in &pw {
+            let s = ps[i];
+            assert!(
+                (s - w).abs() <= 1e-3 * w.max(1.0),
+                "{orbit:?} plane {i}: split {s} vs whole {w} (gap or overlap)"
+            );
+        }
+        assert_eq!(split.slices, whole.slices);
+        assert!(split.polygons >= whole.polygons);
+    }
+}
+
+#[test]
+fn slices_back_to_front_and_near_plane_drops() {
+    let bricks = [Brick {
+        cells: CellBox::new([0; 3], [16, 16, 16]),
+    }];
+    let bounds = ([0.0; 3], [16.0; 3]);
+    let cam = camera(
+        Orbit {
+            azimuth_deg: 20.0,
+            elevation_deg: 10.0,
+            distance: 2.0,
+        },
+        bounds,
+    );
+    let delta = spacing_for_slices(bounds, cam.view_dir(), 50);
+    let g = geometry(&bricks, [1.0; 3], &cam, delta);
+    assert!((49..=51).contains(&g.slices), "{}", g.slices);
+    // Distance along the view axis never increases through the vertex stream.
+    let n = cam.view_dir();
+    let d: Vec<f32> = g
+        .vertices
+        .chunks_exact(3)
+        .map(|t| n.dot(Vec3::from(t[0].position)))
+        .collect();
+    assert!(
+        d.windows(2).all(|w| w[1] <= w[0] + 1e-4),
+        "slices not back to front"
+    );
+    // An eye inside the volume: nothing nearer than the near plane survives.
+    let mut inside = cam;
+    inside.eye = Vec3::new(8.0, 8.0, 8.0);
+    inside.target = Vec3::new(8.0, 8.0, 0.0);
+    inside.near = 0.5;
+    let g = geometry(&bricks, [1.0; 3], &inside, 0.25);
+    let n = inside.view_dir();
+    assert!(
+        g.vertices
+            .iter()
+            .all(|v| n.dot(Vec3::from(v.position) - inside.eye) >= 0.5 - 1e-4)
+    );
+    assert!((30..=33).contains(&g.slices), "{}", g.slices);
+}
