@@ -1,7 +1,9 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod prepare;
 mod source;
+mod stats;
 
 use std::process::ExitCode;
 
@@ -22,6 +24,8 @@ struct Cli {
 enum Command {
     /// Print what a data source holds.
     Info(source::SourceArgs),
+    /// Bricking statistics of a data set: the seed's tables.
+    Stats(stats::StatsArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -38,6 +42,7 @@ pub fn main() -> ExitCode {
                 v.range()
             );
         }),
+        Command::Stats(args) => stats::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

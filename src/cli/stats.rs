@@ -1,0 +1,159 @@
+//! `sparsevol stats`: what a bricking strategy makes of a data set — the seed's tables.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use clap::Args;
+use serde_json::json;
+
+use sparsevol::core::bricking;
+use sparsevol::core::relevance::Relevance;
+use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::{Camera, Orbit};
+
+use super::prepare::{BrickingArgs, prepare, spinner};
+use super::source::{SourceArgs, TfArgs};
+
+#[derive(Args, Debug)]
+pub struct StatsArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[command(flatten)]
+    pub tf: TfArgs,
+    #[command(flatten)]
+    pub bricking: BrickingArgs,
+    /// Slices through the volume for the slicing figures.
+    #[arg(long, default_value_t = 1200)]
+    pub slices: u32,
+    /// Camera for the slicing figures: azimuth, elevation (degrees), distance (diagonals).
+    #[arg(long, default_value = "30,20,1.6")]
+    pub camera: String,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: StatsArgs) -> Result<()> {
+    anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
+    let orbit = Orbit::parse(&args.camera)?;
+    let loaded = args.source.load()?;
+    let tf = args.tf.resolve(&loaded)?;
+    let scene = prepare(&loaded, tf, &args.bricking)?;
+    let v = &loaded.volume;
+    let p = &scene.prepared;
+
+    let pb = spinner("coverage statistics");
+    let rel = Relevance::new(
+        &scene.tf,
+        &scene.pyramid,
+        v.spacing(),
+        scene.options.alpha_thres,
+    );
+    let cov = bricking::coverage(&scene.pyramid, &rel, &p.tree);
+    pb.finish_and_clear();
+
+    let cam = Camera::orbit(v.world_bounds(), orbit, 764.0 / 793.0);
+    let t = Instant::now();
+    let eye = (cam.eye / glam::Vec3::from(v.spacing())).into();
+    let order = p.tree.back_to_front(eye);
+    let delta = spacing_for_slices(v.world_bounds(), cam.view_dir(), args.slices);
+    let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, v.spacing(), &cam, delta);
+    let slice_ms = t.elapsed().as_secs_f64() * 1e3;
+
+    let bricks = p.tree.bricks.len();
+    let prep_ms = p.timings.relevance + p.timings.cluster + p.timings.pack;
+    let gbps = v.bytes() as f64 / (scene.pyramid_ms * 1e-3) / 1e9;
+    let out = json!({
+        "dataset": loaded.name,
+        "dims": v.dims(),
+        "voxel_type": v.voxel_type(),
+        "method": scene.options.method,
+        "levels": p.tree.levels,
+        "bricks": bricks,
+        "cells": cov.cells,
+        "relevant_cells": cov.relevant_cells,
+        "relevant_fraction": cov.relevant_cells as f64 / cov.cells.max(1) as f64,
+        "covered_cells": cov.covered_cells,
+        "covered_fraction": cov.covered_fraction,
+        "uncovered_relevant_cells": cov.uncovered_relevant_cells,
+        "irrelevant_covered_cells": cov.irrelevant_covered_cells,
+        "irrelevant_per_brick": cov.irrelevant_covered_cells as f64 / bricks.max(1) as f64,
+        "atlas": {
+            "count": p.layout.atlases.len(),
+            "dims": p.layout.atlases,
+            "bytes": p.layout.bytes(),
+            "occupancy": p.layout.occupancy(&p.tree.bricks),
+        },
+        "pyramid": { "levels": scene.pyramid.levels.len(), "bytes": scene.pyramid.bytes(), "gb_per_s": gbps },
+        "amr": p.amr_counters,
+        "timings_ms": {
+            "pyramid": scene.pyramid_ms,
+            "relevance": p.timings.relevance,
+            "cluster": p.timings.cluster,
+            "pack": p.timings.pack,
+            "prepare": prep_ms,
+            "slice": slice_ms,
+        },
+        "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len(), "spacing": delta },
+    });
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let d = v.dims();
+    println!(
+        "data set            {} ({}x{}x{} {})",
+        loaded.name,
+        d[0],
+        d[1],
+        d[2],
+        v.voxel_type()
+    );
+    println!("method              {}", scene.options.method);
+    println!("levels              {}", p.tree.levels);
+    println!("bricks              {bricks}");
+    println!(
+        "relevant cells      {} of {} ({:.3} %)",
+        cov.relevant_cells,
+        cov.cells,
+        100.0 * cov.relevant_cells as f64 / cov.cells.max(1) as f64
+    );
+    println!(
+        "covered             {:.3} % of the volume",
+        100.0 * cov.covered_fraction
+    );
+    println!("uncovered relevant  {}", cov.uncovered_relevant_cells);
+    println!(
+        "irrelevant covered  {} ({:.0} per brick)",
+        cov.irrelevant_covered_cells,
+        cov.irrelevant_covered_cells as f64 / bricks.max(1) as f64
+    );
+    let atlas_dims: Vec<String> = p
+        .layout
+        .atlases
+        .iter()
+        .map(|a| format!("{}x{}x{}", a[0], a[1], a[2]))
+        .collect();
+    println!(
+        "atlas               {} ({}), {:.1} MiB, occupancy {:.1} %",
+        p.layout.atlases.len(),
+        atlas_dims.join(", "),
+        p.layout.bytes() as f64 / (1 << 20) as f64,
+        100.0 * p.layout.occupancy(&p.tree.bricks)
+    );
+    println!(
+        "pyramid             {:.1} ms ({gbps:.2} GB/s)",
+        scene.pyramid_ms
+    );
+    println!(
+        "colormap change     {prep_ms:.2} ms (relevance {:.2}, cluster {:.2}, pack {:.2})",
+        p.timings.relevance, p.timings.cluster, p.timings.pack
+    );
+    println!(
+        "slicing             {slice_ms:.2} ms: {} slices, {} polygons, {} vertices",
+        geo.slices,
+        geo.polygons,
+        geo.vertices.len()
+    );
+    Ok(())
+}
