@@ -14,12 +14,17 @@ use super::transfer::TransferFunction;
 pub const DEFAULT_ALPHA_THRES: f32 = 0.03;
 
 /// The relevance test for one colormap and volume spacing.
+///
+/// Codes are integers, so the exact range-max over `[lo, hi]` is the max over the unit
+/// intervals `[c, c + 1]` inside it. A prefix count of relevant unit intervals (built
+/// once per colormap, one O(1) range-max per code) turns each cell's test into two loads.
 #[derive(Clone, Debug)]
 pub struct Relevance<'a> {
     tf: &'a TransferFunction,
-    codec: Codec,
-    /// Threshold on the table opacity equivalent to the corrected test.
-    table_thres: f32,
+    /// `relevant_units[c]`: relevant unit intervals among `[0,1] .. [c−1, c]`.
+    relevant_units: Vec<u32>,
+    /// `relevant_point[c]`: the value of code `c` alone is relevant.
+    relevant_point: Vec<bool>,
 }
 
 impl<'a> Relevance<'a> {
@@ -32,19 +37,45 @@ impl<'a> Relevance<'a> {
     ) -> Self {
         let d = spacing.iter().map(|s| s * s).sum::<f32>().sqrt();
         let d0 = tf.unit_distance(spacing);
+        let thres = tf.table_alpha_threshold(alpha_thres, d, d0);
+        let codec: Codec = pyramid.codec;
+        let top = pyramid.levels[0]
+            .minmax
+            .iter()
+            .map(|m| m[1])
+            .max()
+            .unwrap_or(0) as usize;
+        let relevant_point: Vec<bool> = (0..=top)
+            .map(|c| tf.max_alpha(codec.value(c as u16), codec.value(c as u16)) > thres)
+            .collect();
+        let mut relevant_units = Vec::with_capacity(top + 1);
+        let mut n = 0u32;
+        relevant_units.push(0);
+        for c in 0..top {
+            n += (tf.max_alpha(codec.value(c as u16), codec.value(c as u16 + 1)) > thres) as u32;
+            relevant_units.push(n);
+        }
         Relevance {
             tf,
-            codec: pyramid.codec,
-            table_thres: tf.table_alpha_threshold(alpha_thres, d, d0),
+            relevant_units,
+            relevant_point,
         }
+    }
+
+    /// The colormap this test reads.
+    pub fn transfer_function(&self) -> &TransferFunction {
+        self.tf
     }
 
     /// True when a cell with `[min, max]` codes is relevant.
     #[inline]
     pub fn test(&self, minmax: [u16; 2]) -> bool {
-        self.tf
-            .max_alpha(self.codec.value(minmax[0]), self.codec.value(minmax[1]))
-            > self.table_thres
+        let [lo, hi] = minmax.map(|c| c as usize);
+        if lo == hi {
+            self.relevant_point[lo]
+        } else {
+            self.relevant_units[hi] > self.relevant_units[lo]
+        }
     }
 
     /// Tags of the cells of `region` (level coordinates) at `level`, x fastest.
@@ -69,5 +100,67 @@ impl<'a> Relevance<'a> {
     pub fn all(&self, level: &Level) -> Vec<bool> {
         use rayon::prelude::*;
         level.minmax.par_iter().map(|&m| self.test(m)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::pyramid::PyramidOptions;
+    use crate::core::transfer::Interpolation;
+    use crate::core::{Volume, VoxelData};
+
+    #[test]
+    fn prefix_test_equals_direct_range_max() {
+        let mut s = 3u64;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as f32 / (1u64 << 31) as f32
+        };
+        for ty in 0..2 {
+            let n = 9 * 9 * 9;
+            let data = if ty == 0 {
+                VoxelData::U8((0..n).map(|_| (rnd() * 255.0) as u8).collect())
+            } else {
+                VoxelData::F32((0..n).map(|_| rnd() * 40.0 - 7.0).collect())
+            };
+            let v = Volume::new([9, 9, 9], [1.0, 2.0, 0.5], data).unwrap();
+            let pyr = Pyramid::build(
+                &v,
+                PyramidOptions {
+                    min_extent: 1,
+                    ..Default::default()
+                },
+                &|_, _| {},
+            )
+            .unwrap();
+            for interp in [Interpolation::Linear, Interpolation::Nearest] {
+                let table: Vec<[f32; 4]> = (0..64)
+                    .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.7 { 0.0 } else { rnd() * 0.2 }])
+                    .collect();
+                let (lo, hi) = v.range();
+                let tf = TransferFunction::from_table((lo + 3.0, hi - 5.0), table, interp);
+                let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
+                let d = (1.0f32 + 4.0 + 0.25).sqrt();
+                let thres = tf.table_alpha_threshold(0.03, d, tf.unit_distance(v.spacing()));
+                let top = pyr.levels[0].minmax[0][1] as f32;
+                let mut relevant = 0;
+                for _ in 0..5000 {
+                    let a = (rnd() * top) as u16;
+                    let b = a
+                        + ((rnd() * (top - a as f32)) as u16).min(if rnd() < 0.3 {
+                            0
+                        } else {
+                            u16::MAX
+                        });
+                    let direct = tf.max_alpha(pyr.codec.value(a), pyr.codec.value(b)) > thres;
+                    assert_eq!(rel.test([a, b]), direct, "type {ty} {interp:?} [{a}, {b}]");
+                    relevant += direct as u32;
+                }
+                assert!(relevant > 100 && relevant < 4900, "vacuous: {relevant}");
+            }
+        }
     }
 }
