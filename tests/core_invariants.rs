@@ -353,3 +353,58 @@ proptest! {
         prop_assert!((got - brute_max_alpha(&tf, a, a + w)).abs() < 1e-5);
     }
 }
+
+#[test]
+fn oversized_bricks_are_split_to_the_device_limit() {
+    let v = blob_volume([60, 20, 20], 30, 3);
+    let pyr = Pyramid::build(
+        &v,
+        PyramidOptions {
+            min_extent: 2,
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let tf = step_tf(1.0);
+    let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
+    for method in [Method::Amr, Method::Octree, Method::Full] {
+        let opts = BrickingOptions {
+            method,
+            octree: OctreeOptions {
+                leaf_size: 16,
+                merge_ratio: 0.0,
+            },
+            amr: AmrOptions {
+                efficiency: 0.1,
+                min_extent: 8,
+            },
+            pack: sparsevol::core::PackOptions {
+                max_extent: 9,
+                budget_bytes: Some(9 * 9 * 6),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
+        assert!(p.tree.bricks.len() > 4, "{method:?}");
+        for b in &p.tree.bricks {
+            let s = b.cells.sample_size();
+            assert!(
+                s.iter().all(|&n| n <= 9) && s.iter().product::<u32>() <= 9 * 9 * 6,
+                "{method:?} {s:?}"
+            );
+        }
+        let cov = bricking::coverage(&pyr, &rel, &p.tree);
+        assert_eq!(
+            (cov.uncovered_relevant_cells, cov.overlapping_cells),
+            (0, 0),
+            "{method:?}"
+        );
+        assert_eq!(
+            p.tree.back_to_front([0.0, 50.0, 0.0]).len(),
+            p.tree.bricks.len()
+        );
+        assert!(p.layout.atlases.iter().all(|a| a.iter().all(|&n| n <= 9)));
+    }
+}

@@ -99,9 +99,14 @@ pub fn prepare(
 ) -> Result<Prepared> {
     let relevance = Relevance::new(tf, pyramid, volume.spacing(), opts.alpha_thres);
     let mut timings = PrepareTimings::default();
+    let limit = full::BrickLimit {
+        max_extent: opts.pack.max_extent,
+        budget_bytes: opts.pack.budget_bytes,
+        texel_bytes: opts.pack.texel_bytes,
+    };
     let t = Instant::now();
     let mut amr_counters = None;
-    let tree = match opts.method {
+    let mut tree = match opts.method {
         Method::Amr => {
             let r = amr::build(pyramid, &relevance, opts.amr);
             timings.relevance = r.counters.relevance_ms;
@@ -109,16 +114,9 @@ pub fn prepare(
             r.tree
         }
         Method::Octree => octree::build(pyramid, &relevance, opts.octree)?,
-        Method::Full => {
-            let cells = pyramid.finest().dims;
-            full::build(
-                cells,
-                opts.pack.max_extent,
-                opts.pack.budget_bytes,
-                opts.pack.texel_bytes,
-            )
-        }
+        Method::Full => full::build(pyramid.finest().dims, limit),
     };
+    full::split_oversized(&mut tree, limit);
     timings.cluster = t.elapsed().as_secs_f64() * 1e3 - timings.relevance;
     let t = Instant::now();
     let layout = pack::pack(&tree.bricks, opts.pack)?;
