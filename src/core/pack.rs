@@ -328,3 +328,167 @@ mod tests {
         );
     }
 }
+
+/// A layout for a new set of bricks that keeps surviving bricks where they were.
+#[derive(Clone, Debug)]
+pub struct Repacked {
+    pub layout: AtlasLayout,
+    /// Bricks (indices into the new set) whose texels must be uploaded.
+    pub upload: Vec<u32>,
+    /// True when the previous atlases were kept (same extents): only `upload` changes.
+    /// False when everything was packed afresh and must be uploaded.
+    pub incremental: bool,
+}
+
+/// After a colormap change: bricks identical to a previous brick keep their atlas place;
+/// new bricks go into the space the vanished bricks (and any unused top of an atlas)
+/// left, first fit by decreasing volume with guillotine splits of the free boxes. When
+/// a new brick fits nowhere, or occupancy would fall below `min_occupancy`, everything
+/// is packed afresh.
+pub fn repack(
+    prev_bricks: &[Brick],
+    prev: &AtlasLayout,
+    bricks: &[Brick],
+    opts: PackOptions,
+    min_occupancy: f64,
+) -> Result<Repacked> {
+    use std::collections::HashMap;
+    let fresh = || -> Result<Repacked> {
+        Ok(Repacked {
+            layout: pack(bricks, opts)?,
+            upload: (0..bricks.len() as u32).collect(),
+            incremental: false,
+        })
+    };
+    if prev.atlases.is_empty() || prev.texel_bytes != opts.texel_bytes {
+        return fresh();
+    }
+    let old: HashMap<_, usize> = prev_bricks
+        .iter()
+        .enumerate()
+        .map(|(i, b)| (b.cells, i))
+        .collect();
+    let mut placements: Vec<Option<Placement>> = bricks
+        .iter()
+        .map(|b| old.get(&b.cells).map(|&i| prev.placements[i]))
+        .collect();
+    let survivors: std::collections::HashSet<usize> = bricks
+        .iter()
+        .filter_map(|b| old.get(&b.cells).copied())
+        .collect();
+    // Free boxes: vanished bricks, and the top of each atlas above its highest brick.
+    let mut free: Vec<(u32, [u32; 3], [u32; 3])> = Vec::new(); // (atlas, offset, size)
+    let mut top = vec![0u32; prev.atlases.len()];
+    for (i, (b, p)) in prev_bricks.iter().zip(&prev.placements).enumerate() {
+        let s = b.cells.sample_size();
+        top[p.atlas as usize] = top[p.atlas as usize].max(p.offset[2] + s[2]);
+        if !survivors.contains(&i) {
+            free.push((p.atlas, p.offset, s));
+        }
+    }
+    for (a, dims) in prev.atlases.iter().enumerate() {
+        if dims[2] > top[a] {
+            free.push((
+                a as u32,
+                [0, 0, top[a]],
+                [dims[0], dims[1], dims[2] - top[a]],
+            ));
+        }
+    }
+    let mut todo: Vec<usize> = (0..bricks.len())
+        .filter(|&i| placements[i].is_none())
+        .collect();
+    todo.sort_by_key(|&i| std::cmp::Reverse(sample_texels(&bricks[i])));
+    for &i in &todo {
+        let s = bricks[i].cells.sample_size();
+        let fit = free
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| (0..3).all(|a| f.2[a] >= s[a]))
+            .min_by_key(|(_, f)| f.2.iter().map(|&n| n as u64).product::<u64>())
+            .map(|(k, _)| k);
+        let Some(k) = fit else {
+            return fresh();
+        };
+        let (atlas, o, f) = free.swap_remove(k);
+        placements[i] = Some(Placement { atlas, offset: o });
+        // Guillotine: the rest of the row, the rest of the layer, the space above.
+        for (off, size) in [
+            ([o[0] + s[0], o[1], o[2]], [f[0] - s[0], s[1], s[2]]),
+            ([o[0], o[1] + s[1], o[2]], [f[0], f[1] - s[1], s[2]]),
+            ([o[0], o[1], o[2] + s[2]], [f[0], f[1], f[2] - s[2]]),
+        ] {
+            if size.iter().all(|&n| n > 0) {
+                free.push((atlas, off, size));
+            }
+        }
+    }
+    let layout = AtlasLayout {
+        atlases: prev.atlases.clone(),
+        placements: placements
+            .into_iter()
+            .map(|p| {
+                p.unwrap_or(Placement {
+                    atlas: 0,
+                    offset: [0; 3],
+                })
+            })
+            .collect(),
+        texel_bytes: opts.texel_bytes,
+    };
+    if layout.occupancy(bricks) < min_occupancy {
+        return fresh();
+    }
+    Ok(Repacked {
+        layout,
+        upload: todo.iter().map(|&i| i as u32).collect(),
+        incremental: true,
+    })
+}
+
+#[cfg(test)]
+mod repack_tests {
+    use super::tests::check_layout;
+    use super::*;
+    use crate::core::brick::CellBox;
+
+    fn b(lo: [u32; 3], hi: [u32; 3]) -> Brick {
+        Brick {
+            cells: CellBox::new(lo, hi),
+        }
+    }
+
+    #[test]
+    fn survivors_keep_their_place_and_newcomers_fill_holes() {
+        let prev: Vec<Brick> = (0..20)
+            .map(|i| b([i * 10, 0, 0], [i * 10 + 8, 8, 8]))
+            .collect();
+        let layout = pack(&prev, PackOptions::default()).unwrap();
+        // Drop every third brick, add smaller ones.
+        let mut next: Vec<Brick> = prev
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| i % 3 != 0)
+            .map(|(_, b)| *b)
+            .collect();
+        next.push(b([500, 0, 0], [505, 6, 7]));
+        next.push(b([600, 0, 0], [604, 4, 4]));
+        let r = repack(&prev, &layout, &next, PackOptions::default(), 0.0).unwrap();
+        assert!(r.incremental);
+        assert_eq!(r.upload.len(), 2);
+        assert_eq!(r.layout.atlases, layout.atlases);
+        for (i, nb) in next.iter().enumerate() {
+            if let Some(j) = prev.iter().position(|p| p == nb) {
+                assert_eq!(r.layout.placements[i], layout.placements[j]);
+                assert!(!r.upload.contains(&(i as u32)));
+            }
+        }
+        check_layout(&next, &r.layout, 4096);
+        // A newcomer larger than any hole forces a fresh pack.
+        next.push(b([700, 0, 0], [760, 60, 60]));
+        let r = repack(&prev, &layout, &next, PackOptions::default(), 0.0).unwrap();
+        assert!(!r.incremental);
+        assert_eq!(r.upload.len(), next.len());
+        check_layout(&next, &r.layout, 4096);
+    }
+}

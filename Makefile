@@ -1,0 +1,28 @@
+# sparsevol: `make run` renders the built-in neurons data set; `make test` runs the suite.
+CARGO ?= cargo
+BIN := $(or $(CARGO_TARGET_DIR),target)/release/sparsevol
+
+.PHONY: run test deps test-deps build check bench clean
+
+deps:
+	@sh scripts/install-deps.sh run
+
+test-deps:
+	@sh scripts/install-deps.sh test
+
+build: deps
+	$(CARGO) build --release
+
+run: build
+	$(BIN) render --dataset neurons --out neurons.png
+	$(BIN) stats --dataset neurons
+
+test: test-deps
+	$(CARGO) test --no-fail-fast
+
+check:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets -- -D warnings
+
+clean:
+	$(CARGO) clean

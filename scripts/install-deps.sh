@@ -1,0 +1,35 @@
+#!/bin/sh
+# Installs the Debian/Ubuntu packages sparsevol needs, if any are missing:
+#   runtime   libvulkan1 mesa-vulkan-drivers (lavapipe) vulkan-validationlayers
+#   build     libshaderc-dev (static glslang / SPIRV-Tools archives for shaderc)
+#   tests     mricron-data insighttoolkit5-examples (real files for the readers)
+# Usage: scripts/install-deps.sh [run|test]
+# As root it runs apt-get; with password-less sudo it uses sudo; otherwise it prints
+# the command to run and fails.
+set -eu
+what=${1:-run}
+pkgs="libvulkan1 mesa-vulkan-drivers vulkan-validationlayers libshaderc-dev pkg-config"
+if [ "$what" = test ]; then
+    pkgs="$pkgs mricron-data insighttoolkit5-examples"
+fi
+missing=""
+for p in $pkgs; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+[ -z "$missing" ] && exit 0
+if ! command -v apt-get >/dev/null 2>&1; then
+    echo "sparsevol: missing packages:$missing (no apt-get here; see README 'Other systems')" >&2
+    exit 1
+fi
+if [ "$(id -u)" = 0 ]; then
+    sudo=""
+elif command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
+    sudo="sudo"
+else
+    echo "sparsevol: missing packages:$missing" >&2
+    echo "run:  sudo apt-get update && sudo apt-get install -y$missing" >&2
+    exit 1
+fi
+echo "sparsevol: installing$missing" >&2
+$sudo apt-get update -qq
+DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq --no-install-recommends $missing
