@@ -5,6 +5,7 @@
 
 pub mod brick;
 pub mod camera;
+pub mod datasets;
 pub mod error;
 pub mod io;
 pub mod pack;
