@@ -8,7 +8,7 @@ use clap::Args;
 
 use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
 use sparsevol::core::volume::VoxelType;
-use sparsevol::core::{ControlPoint, TransferFunction, Volume};
+use sparsevol::core::{ControlPoint, TransferFunction, Volume, datasets};
 
 /// The data-source flags every command shares.
 #[derive(Args, Debug, Clone)]
@@ -40,6 +40,8 @@ pub struct SourceArgs {
 pub struct Loaded {
     pub name: String,
     pub volume: Volume,
+    /// The built-in data set it was generated from, if any (picks the default colormap).
+    pub dataset: Option<String>,
 }
 
 impl SourceArgs {
@@ -64,13 +66,47 @@ impl SourceArgs {
                 || path.display().to_string(),
                 |n| n.to_string_lossy().into(),
             );
-            return Ok(Loaded { name, volume });
+            return Ok(Loaded {
+                name,
+                volume,
+                dataset: None,
+            });
         }
         let Some(name) = &self.dataset else {
             bail!("no data source: give --dataset NAME or --raw FILE --dims X,Y,Z --type T");
         };
-        bail!("built-in data set `{name}` is not available yet")
+        let volume = generate_with_progress(name, self.scale, self.seed)?;
+        Ok(Loaded {
+            name: name.clone(),
+            volume,
+            dataset: Some(name.clone()),
+        })
     }
+}
+
+/// Generates a built-in data set, with a progress bar on a terminal and none when
+/// stderr is piped.
+fn generate_with_progress(name: &str, scale: f32, seed: u64) -> Result<Volume> {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    use std::io::IsTerminal;
+    let bar = ProgressBar::new(0);
+    if std::io::stderr().is_terminal() {
+        bar.set_style(
+            ProgressStyle::with_template("generating {msg} [{bar:40}] {percent}% {elapsed}")
+                .expect("static template")
+                .progress_chars("=> "),
+        );
+        bar.set_message(name.to_string());
+    } else {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let volume = datasets::generate(name, scale, seed, &|done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    })
+    .with_context(|| format!("generating data set `{name}`"))?;
+    bar.finish_and_clear();
+    Ok(volume)
 }
 
 /// The colormap flag every rendering command shares.
@@ -94,6 +130,9 @@ impl TfArgs {
                 .with_context(|| format!("reading colormap {spec}"))?;
             let points = TransferFunction::parse_csv(&text, spec)?;
             return Ok(TransferFunction::from_points(&points, entries)?);
+        }
+        if let Some(name) = &loaded.dataset {
+            return Ok(datasets::default_colormap(name, &loaded.volume)?);
         }
         Ok(default_ramp(&loaded.volume, entries)?)
     }
