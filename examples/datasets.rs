@@ -2,14 +2,17 @@
 //! built-in data set.
 //!
 //! `cargo run --release --example datasets [-- SCALE [NAME...]]`: SCALE defaults to 1
-//! (full size), NAMEs to all. With `DATASETS_PNG=DIR` in the environment, a z
-//! maximum-intensity projection (`NAME.png`, log-scaled for float data) and the middle
-//! z-slice (`NAME_mid.png`) of each data set are written to DIR.
+//! (full size), NAMEs to all. With `DATASETS_PNG=DIR` in the environment, three
+//! previews of each data set are written to DIR: `NAME.png`, the default colormap
+//! composited along z (emission–absorption, one sample per voxel, black background);
+//! `NAME_mip.png`, a grey maximum-intensity projection (log-scaled for float data); and
+//! `NAME_mid.png`, the middle z-slice.
 
 use std::time::Instant;
 
 use sparsevol::core::datasets::{self, NAMES};
-use sparsevol::core::{Volume, VoxelData};
+use sparsevol::core::transfer::correct_alpha;
+use sparsevol::core::{TransferFunction, Volume, VoxelData};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -35,7 +38,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             100.0 * f
         );
         if let Some(dir) = &png_dir {
-            project(&v, false).save(format!("{dir}/{name}.png"))?;
+            composite(&v, &tf).save(format!("{dir}/{name}.png"))?;
+            project(&v, false).save(format!("{dir}/{name}_mip.png"))?;
             project(&v, true).save(format!("{dir}/{name}_mid.png"))?;
         }
     }
@@ -66,5 +70,25 @@ fn project(v: &Volume, middle: bool) -> image::GrayImage {
             .map(|k| v.value(i as usize, j as usize, k))
             .fold(f32::NEG_INFINITY, f32::max);
         image::Luma([map(m)])
+    })
+}
+
+/// Front-to-back compositing along −z under `tf`, one sample per voxel (= d0).
+fn composite(v: &Volume, tf: &TransferFunction) -> image::RgbImage {
+    let [nx, ny, nz] = v.dims();
+    image::RgbImage::from_fn(nx as u32, ny as u32, |i, j| {
+        let (mut c, mut a) = ([0f32; 3], 0f32);
+        for k in (0..nz).rev() {
+            let s = tf.lookup(v.value(i as usize, j as usize, k));
+            let sa = correct_alpha(s[3], 1.0);
+            for (ch, &x) in c.iter_mut().zip(&s[..3]) {
+                *ch += (1.0 - a) * sa * x;
+            }
+            a += (1.0 - a) * sa;
+            if a > 0.995 {
+                break;
+            }
+        }
+        image::Rgb(c.map(|x| (255.0 * x.clamp(0.0, 1.0)) as u8))
     })
 }

@@ -221,11 +221,11 @@ fn log_ramp((lo, hi): (f32, f32)) -> Vec<ControlPoint> {
     // Palette stops (t, rgb, alpha): dark blue → cyan → yellow → red → white.
     const STOPS: [(f32, [f32; 3], f32); 6] = [
         (0.0, [0.05, 0.05, 0.3], 0.0),
-        (0.25, [0.1, 0.3, 0.9], 0.004),
-        (0.5, [0.1, 0.9, 0.9], 0.02),
-        (0.7, [1.0, 0.9, 0.2], 0.08),
-        (0.85, [1.0, 0.3, 0.1], 0.3),
-        (1.0, [1.0, 1.0, 1.0], 0.8),
+        (0.25, [0.1, 0.3, 0.9], 0.0008),
+        (0.5, [0.1, 0.9, 0.9], 0.005),
+        (0.7, [1.0, 0.9, 0.2], 0.04),
+        (0.85, [1.0, 0.3, 0.1], 0.2),
+        (1.0, [1.0, 1.0, 1.0], 0.7),
     ];
     let lo_pos = lo.max(hi * 1e-6).max(f32::MIN_POSITIVE);
     let ratio = (hi / lo_pos).max(1.0 + 1e-6);
@@ -760,14 +760,13 @@ fn grow_vessel(
     while travelled < length {
         omega = omega * 0.8 + rng.unit() * (0.03 + 0.05 / r.max(1.0));
         dir = (dir + omega.cross(dir)).normalize();
-        // Organs are bounded: thin vessels turn back from the faces (thick trunks may
+        // Organs are bounded: thin vessels bounce off the faces (thick trunks may
         // leave, as real ones do).
         if r < 6.0 {
             for a in 0..3 {
                 let margin = 4.0 * r + 8.0;
                 if (pos[a] < margin && dir[a] < 0.0) || (pos[a] > ext[a] - margin && dir[a] > 0.0) {
-                    dir[a] *= 0.6;
-                    dir[a] -= 0.15 * (pos[a] - 0.5 * ext[a]).signum();
+                    dir[a] = -dir[a];
                 }
             }
             dir = dir.normalize();
@@ -1025,6 +1024,20 @@ mod tests {
     }
 
     #[test]
+    fn same_bytes_on_one_thread() {
+        // The parallel fill and rasteriser must not depend on scheduling.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        for name in ["neurons", "vessels", "brain", "blackholes"] {
+            let par = gen_at(name, 0.15, 5);
+            let one = pool.install(|| gen_at(name, 0.15, 5));
+            assert_eq!(bytes(&par), bytes(&one), "{name}");
+        }
+    }
+
+    #[test]
     fn dims_follow_scale() {
         assert_eq!(dims_at("neurons", 1.0).unwrap(), [654, 993, 200]);
         assert_eq!(dims_at("neurons", 0.5).unwrap(), [327, 497, 100]);
@@ -1113,7 +1126,10 @@ mod tests {
         ];
         for (name, scale, lo, hi) in bands {
             let f = fraction(name, scale);
-            assert!((lo..=hi).contains(&f), "{name}@{scale}: {f:.5} not in {lo}..{hi}");
+            assert!(
+                (lo..=hi).contains(&f),
+                "{name}@{scale}: {f:.5} not in {lo}..{hi}"
+            );
         }
     }
 
