@@ -6,7 +6,7 @@
 //! previews of each data set are written to DIR: `NAME.png`, the default colormap
 //! composited along z (emission–absorption, one sample per voxel, black background);
 //! `NAME_mip.png`, a grey maximum-intensity projection (log-scaled for float data); and
-//! `NAME_mid.png`, the middle z-slice.
+//! `NAME_mid.png`, the middle z-slice. `DATASETS_SEED=N` picks the seed (default 1).
 
 use std::time::Instant;
 
@@ -18,6 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let scale: f32 = args.first().map_or(Ok(1.0), |s| s.parse())?;
     let png_dir = std::env::var("DATASETS_PNG").ok();
+    let seed: u64 = std::env::var("DATASETS_SEED").map_or(Ok(1), |s| s.parse())?;
     let only: Vec<&str> = args.iter().skip(1).map(String::as_str).collect();
     println!(
         "{:<11} {:>15} {:>9} {:>10} {:>10}",
@@ -25,7 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     for name in NAMES.iter().filter(|n| only.is_empty() || only.contains(n)) {
         let t = Instant::now();
-        let v = datasets::generate(name, scale, 1, &|_, _| {})?;
+        let v = datasets::generate(name, scale, seed, &|_, _| {})?;
         let gen_s = t.elapsed().as_secs_f64();
         let tf = datasets::default_colormap(name, &v)?;
         let t = Instant::now();

@@ -99,7 +99,7 @@ pub fn default_colormap(name: &str, volume: &Volume) -> Result<TransferFunction>
         // Dark red vessel walls, bright orange-white lumen.
         "vessels" => vec![
             p(0.0, 0.0, 0.0, 0.0, 0.0),
-            p(45.0, 0.4, 0.0, 0.0, 0.0),
+            p(40.0, 0.4, 0.0, 0.0, 0.0),
             p(90.0, 0.7, 0.1, 0.05, 0.2),
             p(170.0, 1.0, 0.45, 0.15, 0.6),
             p(255.0, 1.0, 0.95, 0.8, 0.9),
@@ -133,7 +133,7 @@ pub fn default_colormap(name: &str, volume: &Volume) -> Result<TransferFunction>
 }
 
 /// Where the brain colormap starts to show tissue (data units).
-const BRAIN_CUT: f32 = 128.0;
+const BRAIN_CUT: f32 = 130.0;
 
 /// The fraction of cells that are relevant under `tf` at `alpha_thres` (SPEC §3), by
 /// brute force over every cell: a reference for tuning colormaps and for tests, not the
@@ -821,7 +821,7 @@ fn molecule(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> Vec
         (240.0, 6.6, 0.06),
     ];
     let mut shapes = Vec::new();
-    let clusters = 16;
+    let clusters = 15;
     for _ in 0..clusters {
         let centre = Vec3::new(
             rng.range(0.25, 0.75) * ext.x,
@@ -1207,6 +1207,8 @@ mod tests {
                 "{scale}: the 12 largest of {} components hold {top} of {total} cells",
                 sizes.len()
             );
+            // A handful of trees (somata whose arbours touch merge), not a dust of dots.
+            assert!(sizes.len() <= 40, "{scale}: {} components", sizes.len());
             // Elongated: the largest component spans far more than a soma.
             assert!(
                 sizes[0] > 2000,
