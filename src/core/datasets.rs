@@ -1050,6 +1050,36 @@ mod tests {
     }
 
     #[test]
+    fn scaled_volume_is_a_small_version_of_the_full_one() {
+        // Geometry lives in the full-size frame: a half-scale sample sees what the
+        // nearest full-size sample sees, except near edges (wider anti-aliasing).
+        for name in ["molecule", "neurons"] {
+            let full = gen_at(name, 1.0, 2);
+            let half = gen_at(name, 0.5, 2);
+            let [fx, fy, fz] = full.dims();
+            let [hx, hy, hz] = half.dims();
+            let near = |i: usize, h: usize, f: usize| {
+                (i as f32 * (f - 1) as f32 / (h - 1) as f32).round() as usize
+            };
+            let (mut both, mut either) = (0usize, 0usize);
+            for k in 0..hz {
+                for j in 0..hy {
+                    for i in 0..hx {
+                        let a = half.value(i, j, k) > 60.0;
+                        let b =
+                            full.value(near(i, hx, fx), near(j, hy, fy), near(k, hz, fz)) > 60.0;
+                        both += (a && b) as usize;
+                        either += (a || b) as usize;
+                    }
+                }
+            }
+            let iou = both as f64 / either.max(1) as f64;
+            let want = if name == "molecule" { 0.9 } else { 0.55 };
+            assert!(iou > want, "{name}: bright-region overlap {iou:.3}");
+        }
+    }
+
+    #[test]
     fn bad_name_and_scale_are_errors() {
         let e = generate("nerons", 0.1, 1, &|_, _| {})
             .unwrap_err()
