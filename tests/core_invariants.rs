@@ -408,3 +408,54 @@ fn oversized_bricks_are_split_to_the_device_limit() {
         assert!(p.layout.atlases.iter().all(|a| a.iter().all(|&n| n <= 9)));
     }
 }
+
+#[test]
+fn builtin_data_sets_are_covered_exactly_once() {
+    use sparsevol::core::datasets;
+    for &name in datasets::NAMES {
+        let scale = if name == "blackholes" { 0.08 } else { 0.15 };
+        let v = datasets::generate(name, scale, 1, &|_, _| {}).unwrap();
+        let tf = datasets::default_colormap(name, &v).unwrap();
+        let pyr = Pyramid::build(
+            &v,
+            PyramidOptions {
+                min_extent: 4,
+                ..Default::default()
+            },
+            &|_, _| {},
+        )
+        .unwrap();
+        let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
+        // The pyramid-based relevance agrees with the brute-force per-cell definition.
+        let brute = datasets::relevant_cells(&v, &tf, 0.03);
+        assert_eq!(
+            rel.all(pyr.finest()),
+            brute,
+            "{name}: relevance differs from brute force"
+        );
+        for opts in [
+            BrickingOptions {
+                amr: AmrOptions {
+                    efficiency: 0.85,
+                    min_extent: 4,
+                },
+                ..Default::default()
+            },
+            BrickingOptions {
+                method: Method::Octree,
+                octree: OctreeOptions {
+                    leaf_size: 8,
+                    merge_ratio: 1.0,
+                },
+                ..Default::default()
+            },
+        ] {
+            let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
+            let cov = bricking::coverage(&pyr, &rel, &p.tree);
+            assert!(cov.relevant_cells > 0, "{name}: nothing relevant");
+            assert_eq!(cov.uncovered_relevant_cells, 0, "{name} {:?}", opts.method);
+            assert_eq!(cov.overlapping_cells, 0, "{name} {:?}", opts.method);
+            assert_bricks_disjoint_and_inside(&p.tree, pyr.finest().dims);
+        }
+    }
+}

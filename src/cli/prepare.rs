@@ -108,22 +108,41 @@ pub struct Scene {
 }
 
 /// Builds the pyramid (once) and prepares bricks and atlas layout for `tf`.
-pub fn prepare(loaded: &Loaded, tf: TransferFunction, args: &BrickingArgs) -> Result<Scene> {
+///
+/// With `repeat > 1` the pyramid and the colormap-change path run that many times and
+/// the median timings are kept (benchmarks on a shared machine).
+pub fn prepare(
+    loaded: &Loaded,
+    tf: TransferFunction,
+    args: &BrickingArgs,
+    repeat: u32,
+) -> Result<Scene> {
     let volume = &loaded.volume;
     let options = args.options(volume.voxel_type().texel_size() as u32)?;
     let pb = spinner("building min/max pyramid");
-    let t = Instant::now();
-    let pyramid = Pyramid::build(
-        volume,
-        PyramidOptions {
-            min_extent: args.min_extent,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )?;
-    let pyramid_ms = t.elapsed().as_secs_f64() * 1e3;
+    let pyr_opts = PyramidOptions {
+        min_extent: args.min_extent,
+        ..Default::default()
+    };
+    let mut pyramid_times = Vec::new();
+    let mut pyramid = None;
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        pyramid = Some(Pyramid::build(volume, pyr_opts, &|_, _| {})?);
+        pyramid_times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let pyramid = pyramid.ok_or_else(|| anyhow::anyhow!("no pyramid built"))?;
+    let pyramid_ms = median(&mut pyramid_times);
     pb.finish_and_clear();
-    let prepared = bricking::prepare(volume, &pyramid, &tf, &options)?;
+    let pb = spinner("relevance, clustering, packing");
+    let mut runs = Vec::new();
+    for _ in 0..repeat.max(1) {
+        runs.push(bricking::prepare(volume, &pyramid, &tf, &options)?);
+    }
+    pb.finish_and_clear();
+    // Keep the run whose total is the median.
+    runs.sort_by(|a, b| a.timings.total().total_cmp(&b.timings.total()));
+    let prepared = runs.swap_remove(runs.len() / 2);
     Ok(Scene {
         pyramid,
         pyramid_ms,
@@ -131,4 +150,10 @@ pub fn prepare(loaded: &Loaded, tf: TransferFunction, args: &BrickingArgs) -> Re
         options,
         prepared,
     })
+}
+
+/// Median of a non-empty sample (sorted in place).
+pub fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() { 0.0 } else { v[v.len() / 2] }
 }

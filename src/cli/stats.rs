@@ -11,7 +11,7 @@ use sparsevol::core::relevance::Relevance;
 use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
 use sparsevol::core::{Camera, Orbit};
 
-use super::prepare::{BrickingArgs, prepare, spinner};
+use super::prepare::{BrickingArgs, median, prepare, spinner};
 use super::source::{SourceArgs, TfArgs};
 
 #[derive(Args, Debug)]
@@ -28,6 +28,9 @@ pub struct StatsArgs {
     /// Camera for the slicing figures: azimuth, elevation (degrees), distance (diagonals).
     #[arg(long, default_value = "30,20,1.6")]
     pub camera: String,
+    /// Run pyramid and colormap change this many times and report medians.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: u32,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -38,7 +41,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
     let orbit = Orbit::parse(&args.camera)?;
     let loaded = args.source.load()?;
     let tf = args.tf.resolve(&loaded)?;
-    let scene = prepare(&loaded, tf, &args.bricking)?;
+    let scene = prepare(&loaded, tf, &args.bricking, args.repeat)?;
     let v = &loaded.volume;
     let p = &scene.prepared;
 
@@ -53,12 +56,18 @@ pub fn run(args: StatsArgs) -> Result<()> {
     pb.finish_and_clear();
 
     let cam = Camera::orbit(v.world_bounds(), orbit, 764.0 / 793.0);
-    let t = Instant::now();
-    let eye = (cam.eye / glam::Vec3::from(v.spacing())).into();
-    let order = p.tree.back_to_front(eye);
+    let mut slice_times = Vec::new();
+    let mut geo = Default::default();
     let delta = spacing_for_slices(v.world_bounds(), cam.view_dir(), args.slices);
-    let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, v.spacing(), &cam, delta);
-    let slice_ms = t.elapsed().as_secs_f64() * 1e3;
+    for _ in 0..args.repeat.max(1) {
+        let t = Instant::now();
+        let eye = (cam.eye / glam::Vec3::from(v.spacing())).into();
+        let order = p.tree.back_to_front(eye);
+        geo = slice_bricks(&p.tree.bricks, &order, &p.layout, v.spacing(), &cam, delta);
+        slice_times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let geo: sparsevol::core::SliceGeometry = geo;
+    let slice_ms = median(&mut slice_times);
 
     let bricks = p.tree.bricks.len();
     let prep_ms = p.timings.relevance + p.timings.cluster + p.timings.pack;
@@ -92,6 +101,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
             "cluster": p.timings.cluster,
             "pack": p.timings.pack,
             "prepare": prep_ms,
+            "repeat": args.repeat,
             "slice": slice_ms,
         },
         "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len(), "spacing": delta },

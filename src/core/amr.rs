@@ -58,8 +58,10 @@ pub struct AmrCounters {
     pub holes: u32,
     pub inflections: u32,
     pub bisections: u32,
-    /// Milliseconds spent evaluating relevance (tagging).
+    /// CPU milliseconds spent evaluating relevance (tagging), summed over threads.
     pub relevance_ms: f64,
+    /// CPU milliseconds spent in signature clustering, summed over threads.
+    pub cluster_ms: f64,
 }
 
 /// Tags of a region at one level, x fastest, addressed in level coordinates.
@@ -254,80 +256,125 @@ pub struct AmrResult {
     pub counters: AmrCounters,
 }
 
-/// Builds the AMR hierarchy for a colormap's relevance over the pyramid.
+impl std::ops::AddAssign for AmrCounters {
+    fn add_assign(&mut self, o: Self) {
+        self.inspected_cells += o.inspected_cells;
+        self.holes += o.holes;
+        self.inflections += o.inflections;
+        self.bisections += o.bisections;
+        self.relevance_ms += o.relevance_ms;
+        self.cluster_ms += o.cluster_ms;
+    }
+}
+
+/// The hierarchy while it is built in parallel, before it is flattened into a tree.
+enum Sub {
+    Leaf(CellBox),
+    Nest(CellBox, Box<Sub>),
+    Cut {
+        axis: u8,
+        pos: u32,
+        low: Box<Sub>,
+        high: Box<Sub>,
+    },
+}
+
+/// Builds the AMR hierarchy for a colormap's relevance over the pyramid. Independent
+/// boxes are refined in parallel (rayon); the result does not depend on the thread count.
 pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: AmrOptions) -> AmrResult {
+    let coarsest = &pyramid.levels[0];
+    let domain = CellBox::new([0; 3], coarsest.dims);
+    let (sub, counters) = refine(pyramid, 0, domain, relevance, opts);
     let mut tree = BrickTree {
         levels: pyramid.levels.len() as u32,
         ..Default::default()
     };
-    let mut counters = AmrCounters::default();
-    let coarsest = &pyramid.levels[0];
-    let domain = CellBox::new([0; 3], coarsest.dims);
-    tree.root = refine(
-        pyramid,
-        0,
-        domain,
-        relevance,
-        opts,
-        &mut tree,
-        &mut counters,
-    );
+    tree.root = sub.map(|s| flatten(&s, &mut tree));
     AmrResult { tree, counters }
 }
 
-/// Clusters `region` at level `l` and turns the result into tree nodes, recursing into
-/// finer levels for every accepted box.
+fn flatten(s: &Sub, tree: &mut BrickTree) -> u32 {
+    match s {
+        Sub::Leaf(b) => tree.push_leaf(*b),
+        Sub::Nest(region, child) => {
+            let child = flatten(child, tree);
+            tree.push(Node::Nest {
+                region: *region,
+                child,
+            })
+        }
+        Sub::Cut {
+            axis,
+            pos,
+            low,
+            high,
+        } => {
+            let low = flatten(low, tree);
+            let high = flatten(high, tree);
+            tree.push(Node::Cut {
+                axis: *axis,
+                pos: *pos,
+                low,
+                high,
+            })
+        }
+    }
+}
+
+/// Clusters `region` at level `l` and refines every accepted box at the finer levels.
 fn refine(
     pyramid: &Pyramid,
     l: usize,
     region: CellBox,
     relevance: &Relevance,
     opts: AmrOptions,
-    tree: &mut BrickTree,
-    counters: &mut AmrCounters,
-) -> Option<u32> {
+) -> (Option<Sub>, AmrCounters) {
     let level = &pyramid.levels[l];
     let t = Instant::now();
     let grid = TagGrid {
         region,
         tags: relevance.tags(level, &region),
     };
-    counters.relevance_ms += t.elapsed().as_secs_f64() * 1e3;
-    counters.inspected_cells += region.volume();
+    let t1 = Instant::now();
     let mut c = Clusterer {
         opts,
         grid: &grid,
         counters: AmrCounters::default(),
     };
-    let cluster = c.cluster(region)?;
-    counters.holes += c.counters.holes;
-    counters.inflections += c.counters.inflections;
-    counters.bisections += c.counters.bisections;
+    let cluster = c.cluster(region);
+    let mut counters = c.counters;
+    counters.inspected_cells += region.volume();
+    counters.relevance_ms += (t1 - t).as_secs_f64() * 1e3;
+    counters.cluster_ms += t1.elapsed().as_secs_f64() * 1e3;
     drop(grid);
-    emit(pyramid, l, &cluster, relevance, opts, tree, counters)
+    let Some(cluster) = cluster else {
+        return (None, counters);
+    };
+    let (sub, more) = descend(pyramid, l, &cluster, relevance, opts);
+    counters += more;
+    (sub, counters)
 }
 
-fn emit(
+/// Turns a level's clustering into hierarchy nodes; the two sides of a cut, and so all
+/// accepted boxes, are refined in parallel.
+fn descend(
     pyramid: &Pyramid,
     l: usize,
     cluster: &Cluster,
     relevance: &Relevance,
     opts: AmrOptions,
-    tree: &mut BrickTree,
-    counters: &mut AmrCounters,
-) -> Option<u32> {
+) -> (Option<Sub>, AmrCounters) {
     let level = &pyramid.levels[l];
     let finest = pyramid.finest();
     match cluster {
         Cluster::Box(b) => {
             let region = to_finest(level, finest, b);
             if l + 1 == pyramid.levels.len() {
-                return Some(tree.push_leaf(region));
+                return (Some(Sub::Leaf(region)), AmrCounters::default());
             }
-            let next = &pyramid.levels[l + 1];
-            let sub = map_to_finer(level, next, b);
-            let child = refine(pyramid, l + 1, sub, relevance, opts, tree, counters)?;
-            Some(tree.push(Node::Nest { region, child }))
+            let sub = map_to_finer(level, &pyramid.levels[l + 1], b);
+            let (child, counters) = refine(pyramid, l + 1, sub, relevance, opts);
+            (child.map(|c| Sub::Nest(region, Box::new(c))), counters)
         }
         Cluster::Cut {
             axis,
@@ -338,18 +385,22 @@ fn emit(
         } => {
             let a = *axis as usize;
             let fpos = (pos * level.scale[a]).min(finest.dims[a]);
-            let lo = emit(pyramid, l, low, relevance, opts, tree, counters);
-            let hi = emit(pyramid, l, high, relevance, opts, tree, counters);
-            match (lo, hi) {
-                (Some(low), Some(high)) => Some(tree.push(Node::Cut {
+            let ((lo, mut counters), (hi, c2)) = rayon::join(
+                || descend(pyramid, l, low, relevance, opts),
+                || descend(pyramid, l, high, relevance, opts),
+            );
+            counters += c2;
+            let sub = match (lo, hi) {
+                (Some(low), Some(high)) => Some(Sub::Cut {
                     axis: *axis,
                     pos: fpos,
-                    low,
-                    high,
-                })),
+                    low: Box::new(low),
+                    high: Box::new(high),
+                }),
                 (Some(n), None) | (None, Some(n)) => Some(n),
                 (None, None) => None,
-            }
+            };
+            (sub, counters)
         }
     }
 }

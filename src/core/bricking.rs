@@ -73,11 +73,19 @@ impl Default for BrickingOptions {
 /// Milliseconds per stage of a colormap change.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct PrepareTimings {
-    /// Relevance evaluation (inside clustering for AMR).
+    /// Relevance evaluation. AMR tags and clusters in parallel; its wall time is split
+    /// between `relevance` and `cluster` in proportion to their CPU times.
     pub relevance: f64,
     /// Clustering / tree building, relevance excluded.
     pub cluster: f64,
     pub pack: f64,
+}
+
+impl PrepareTimings {
+    /// Milliseconds of the whole colormap change.
+    pub fn total(&self) -> f64 {
+        self.relevance + self.cluster + self.pack
+    }
 }
 
 /// Bricks, their tree and their atlas layout for one colormap.
@@ -109,7 +117,14 @@ pub fn prepare(
     let mut tree = match opts.method {
         Method::Amr => {
             let r = amr::build(pyramid, &relevance, opts.amr);
-            timings.relevance = r.counters.relevance_ms;
+            // Wall time split between the stages in proportion to their CPU time.
+            let wall = t.elapsed().as_secs_f64() * 1e3;
+            let cpu = r.counters.relevance_ms + r.counters.cluster_ms;
+            timings.relevance = if cpu > 0.0 {
+                wall * r.counters.relevance_ms / cpu
+            } else {
+                0.0
+            };
             amr_counters = Some(r.counters);
             r.tree
         }

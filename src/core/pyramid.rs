@@ -214,10 +214,12 @@ fn coarsen(fine: &Level, f: [u32; 3]) -> Level {
                     let src = &fine.minmax
                         [fine.index(0, fj, fk)..fine.index(0, fj, fk) + fine.dims[0] as usize];
                     let dst = &mut out[(j * dims[0]) as usize..((j + 1) * dims[0]) as usize];
-                    for (fi, m) in src.iter().enumerate() {
-                        let d = &mut dst[fi / f[0] as usize];
-                        d[0] = d[0].min(m[0]);
-                        d[1] = d[1].max(m[1]);
+                    // Chunks of f_x fine cells per coarse cell: no division per cell.
+                    for (d, chunk) in dst.iter_mut().zip(src.chunks(f[0] as usize)) {
+                        for m in chunk {
+                            d[0] = d[0].min(m[0]);
+                            d[1] = d[1].max(m[1]);
+                        }
                     }
                 }
             }
