@@ -1,6 +1,7 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod bench;
 mod prepare;
 mod source;
 mod stats;
@@ -26,6 +27,8 @@ enum Command {
     Info(source::SourceArgs),
     /// Bricking statistics of a data set: the seed's tables.
     Stats(stats::StatsArgs),
+    /// The seed's bricking tables for several data sets and strategies.
+    Bench(bench::BenchArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -43,6 +46,7 @@ pub fn main() -> ExitCode {
             );
         }),
         Command::Stats(args) => stats::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

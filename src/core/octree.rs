@@ -68,32 +68,36 @@ pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: OctreeOptions) -> R
     Ok(b.tree)
 }
 
-/// Whether each block holds a relevant finest cell: read off a pyramid level whose cells
-/// are exactly the blocks, else gathered from the finest level.
+/// Whether each block holds a relevant finest cell, gathered from the coarsest pyramid
+/// level whose cells tile the blocks exactly (scale dividing `s` on every axis).
 fn block_relevance(
     pyramid: &Pyramid,
     relevance: &Relevance,
     s: u32,
     blocks: [u32; 3],
 ) -> Vec<bool> {
-    if let Some(level) = pyramid
+    let level = pyramid
         .levels
         .iter()
-        .find(|l| l.scale == [s; 3] && l.dims == blocks)
-    {
-        return relevance.all(level);
+        .find(|l| l.scale.iter().all(|&f| s % f == 0))
+        .unwrap_or(pyramid.finest());
+    let tags = relevance.all(level);
+    if level.dims == blocks {
+        return tags;
     }
-    let finest = pyramid.finest();
-    let tags = relevance.all(finest);
+    let per: [u32; 3] = level.scale.map(|f| s / f);
     let mut occ = vec![false; (blocks[0] * blocks[1] * blocks[2]) as usize];
-    let d = finest.dims;
+    let d = level.dims;
     for k in 0..d[2] {
         for j in 0..d[1] {
-            let row = finest.index(0, j, k);
-            let brow = ((j / s) * blocks[0] + (k / s) * blocks[0] * blocks[1]) as usize;
-            for i in 0..d[0] {
-                if tags[row + i as usize] {
-                    occ[brow + (i / s) as usize] = true;
+            let row = level.index(0, j, k);
+            let brow = ((j / per[1]) * blocks[0] + (k / per[2]) * blocks[0] * blocks[1]) as usize;
+            for (c, chunk) in tags[row..row + d[0] as usize]
+                .chunks(per[0] as usize)
+                .enumerate()
+            {
+                if chunk.iter().any(|&t| t) {
+                    occ[brow + c] = true;
                 }
             }
         }
