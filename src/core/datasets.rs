@@ -12,7 +12,21 @@
 //! to evaluate in parallel). Shapes are combined with `max`, which is
 //! order-independent, so the parallel rasteriser gives identical bytes on every run.
 //!
-//! All data sets use spacing 1,1,1.
+//! All data sets use spacing 1,1,1 (neurons too: its trees lie mostly in the thin
+//! 200-sample slab, so no anisotropy is needed to look like an optical section).
+//!
+//! | name | dims | type | what | relevant cells, full size, seed 1 (target) |
+//! |---|---|---|---|---|
+//! | `neurons` | 654×993×200 | u8 | 5 somata with tapering branching neurites (r ≈ 0.8–2.3), boutons, noise floor ≤ 24 | 0.15 % (0.1–0.2 %) |
+//! | `vessels` | 528×574×700 | u8 | 3 trees, Murray's-law bifurcations from r = 16 down to capillaries r ≈ 0.8 | 1.15 % (1.2 %) |
+//! | `molecule` | 185×202×157 | u8 | 15 clusters of C/N/O/S atoms, one homogeneous value per type, sharp edges | 13.5 % (14 %) |
+//! | `brain` | 749×495×100 | u8 | three-lobed mask filled with fBm tissue and surface-parallel folds | 22.8 % (23 %) |
+//! | `peak` | 256³ | f32 | 1/(‖x‖² + 10⁻³) on [−1,1]³ | 0.2 % (—) |
+//! | `blackholes` | 512³ | f32 | Σ m/(r + ε)·(1 + ½ sin(ωr + φ)) over 7 potentials | 1.8 % (—) |
+//!
+//! Over seeds 1–5 the sparse fractions vary by about ±15 % (neurons 0.14–0.19 %,
+//! vessels 1.1–1.3 %, molecule 13.5–17.5 %, brain 22.3–25.4 %). `examples/datasets.rs`
+//! measures them and writes preview images.
 
 use std::f32::consts::TAU;
 use std::sync::atomic::{AtomicU64, Ordering};
