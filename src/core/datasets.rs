@@ -24,8 +24,8 @@
 //! | `peak` | 256³ | f32 | 1/(‖x‖² + 10⁻³) on [−1,1]³ | 0.2 % (—) |
 //! | `blackholes` | 512³ | f32 | Σ m/(r + ε)·(1 + ½ sin(ωr + φ)) over 7 potentials | 1.8 % (—) |
 //!
-//! Over seeds 1–5 the sparse fractions vary by about ±15 % (neurons 0.14–0.19 %,
-//! vessels 1.1–1.3 %, molecule 13.5–17.5 %, brain 22.3–25.4 %). `examples/datasets.rs`
+//! Over seeds 1–5 the fractions vary by up to about ±15 % (neurons 0.14–0.19 %,
+//! vessels 1.10–1.33 %, molecule 13.5–17.5 %, brain 22.3–24.7 %). `examples/datasets.rs`
 //! measures them and writes preview images.
 
 use std::f32::consts::TAU;
