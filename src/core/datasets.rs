@@ -996,11 +996,11 @@ fn blackholes(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> V
 #[inline]
 fn fast_sin(x: f32) -> f32 {
     use std::f32::consts::{FRAC_PI_2, PI};
-    // Truncation instead of `round`, which is a libm call without SSE4.1.
-    let mut y = x - TAU * ((x * (1.0 / TAU)) as i32 as f32);
-    // Written as selects so that loops over it vectorise.
-    y = if y > PI { y - TAU } else { y };
-    y = if y < -PI { y + TAU } else { y };
+    // Round to nearest by adding and removing 1.5·2²³ (|x/2π| < 2²²): plain float
+    // adds, where `round` is a libm call without SSE4.1 and `as i32` does not
+    // vectorise. The selects below keep loops over it branch-free.
+    const MAGIC: f32 = 12_582_912.0;
+    let mut y = x - TAU * ((x * (1.0 / TAU) + MAGIC) - MAGIC);
     y = if y > FRAC_PI_2 { PI - y } else { y };
     y = if y < -FRAC_PI_2 { -PI - y } else { y };
     let y2 = y * y;
