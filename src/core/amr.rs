@@ -509,7 +509,7 @@ mod tests {
     #[test]
     fn box_thinner_than_m_is_never_split() {
         // Two blobs 6 cells apart on x: the box is 15 < 2m long, so no cut is admissible.
-        let g = grid([15, 4, 4], |i, _, _| i < 3 || i >= 12);
+        let g = grid([15, 4, 4], |i, _, _| !(3..12).contains(&i));
         assert_eq!(
             run(&g, AmrOptions::default()),
             Some(Cluster::Box(CellBox::new([0; 3], [15, 4, 4])))

@@ -85,10 +85,10 @@ fn remove_brick(tree: &mut BrickTree, b: u32) {
     tree.bricks.swap_remove(b as usize);
     if b != last {
         for n in &mut tree.nodes {
-            if let Node::Leaf { brick } = n {
-                if *brick == last {
-                    *brick = b;
-                }
+            if let Node::Leaf { brick } = n
+                && *brick == last
+            {
+                *brick = b;
             }
         }
     }

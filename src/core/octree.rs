@@ -79,7 +79,7 @@ fn block_relevance(
     let level = pyramid
         .levels
         .iter()
-        .find(|l| l.scale.iter().all(|&f| s % f == 0))
+        .find(|l| l.scale.iter().all(|&f| s.is_multiple_of(f)))
         .unwrap_or(pyramid.finest());
     let tags = relevance.all(level);
     if level.dims == blocks {

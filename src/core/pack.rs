@@ -65,7 +65,7 @@ impl AtlasLayout {
 
     /// Brick texels / atlas texels.
     pub fn occupancy(&self, bricks: &[Brick]) -> f64 {
-        let used: u64 = bricks.iter().map(|b| sample_texels(b)).sum();
+        let used: u64 = bricks.iter().map(sample_texels).sum();
         if self.texels() == 0 {
             0.0
         } else {

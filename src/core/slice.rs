@@ -179,6 +179,9 @@ fn polygon_from_distances(d: &[f32; 8], t: f32) -> Vec<(u8, f32)> {
         .collect()
 }
 
+/// One brick's triangles, polygon count and slice-index range (if any).
+type BrickSlices = (Vec<SliceVertex>, u32, Option<(i64, i64)>);
+
 /// Slice spacing (world units) that cuts the bounds into `slices` slabs along `dir`.
 pub fn spacing_for_slices(bounds: ([f32; 3], [f32; 3]), dir: Vec3, slices: u32) -> f32 {
     let (lo, hi) = (Vec3::from(bounds.0), Vec3::from(bounds.1));
@@ -204,7 +207,7 @@ pub fn slice_bricks(
     let a = n.dot(camera.target);
     let t_near = n.dot(camera.eye) + camera.near;
     let s = Vec3::from(voxel_spacing);
-    let per_brick: Vec<(Vec<SliceVertex>, u32, Option<(i64, i64)>)> = order
+    let per_brick: Vec<BrickSlices> = order
         .par_iter()
         .map(|&b| {
             let brick = &bricks[b as usize];
