@@ -1,6 +1,7 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod convert;
 mod source;
 
 use std::process::ExitCode;
@@ -22,6 +23,8 @@ struct Cli {
 enum Command {
     /// Print what a data source holds.
     Info(source::SourceArgs),
+    /// Write a data source to a file (.nrrd, or .mha MetaImage).
+    Convert(convert::ConvertArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -38,6 +41,7 @@ pub fn main() -> ExitCode {
                 v.range()
             );
         }),
+        Command::Convert(args) => convert::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

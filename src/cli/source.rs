@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use sparsevol::core::io::colormap::{OpacityRamp, load_colormap};
 use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
 use sparsevol::core::volume::VoxelType;
 use sparsevol::core::{ControlPoint, TransferFunction, Volume};
@@ -16,13 +17,18 @@ pub struct SourceArgs {
     /// Built-in data set: neurons, vessels, molecule, brain, peak, blackholes.
     #[arg(long, conflicts_with = "raw")]
     pub dataset: Option<String>,
+    /// Volume file with a header: NRRD (.nrrd, .nhdr), NIfTI (.nii, .nii.gz), MetaImage
+    /// (.mha, .mhd) or a TIFF stack (.tif); dims, spacing and type come from the file.
+    #[arg(long, conflicts_with_all = ["raw", "dataset"])]
+    pub input: Option<PathBuf>,
     /// Shrink the built-in data set by this factor per axis (0 < F <= 1).
     #[arg(long, default_value_t = 1.0)]
     pub scale: f32,
     /// Seed of the built-in generator.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Headerless file: samples x fastest, little endian (needs --dims and --type).
+    /// Headerless file: samples x fastest, little endian (needs --dims and --type);
+    /// a name ending in .gz is read through gzip.
     #[arg(long)]
     pub raw: Option<PathBuf>,
     /// Samples per axis of --raw: X,Y,Z.
@@ -45,6 +51,17 @@ pub struct Loaded {
 impl SourceArgs {
     /// Loads or generates the volume.
     pub fn load(&self) -> Result<Loaded> {
+        if let Some(path) = &self.input {
+            let (volume, notes) = sparsevol::core::io::read_volume(path)?;
+            for n in notes {
+                eprintln!("note: {}: {n}", path.display());
+            }
+            let name = path.file_name().map_or_else(
+                || path.display().to_string(),
+                |n| n.to_string_lossy().into(),
+            );
+            return Ok(Loaded { name, volume });
+        }
         if let Some(path) = &self.raw {
             let dims = self.dims.as_deref().context("--raw needs --dims X,Y,Z")?;
             let ty = self
@@ -67,7 +84,9 @@ impl SourceArgs {
             return Ok(Loaded { name, volume });
         }
         let Some(name) = &self.dataset else {
-            bail!("no data source: give --dataset NAME or --raw FILE --dims X,Y,Z --type T");
+            bail!(
+                "no data source: give --dataset NAME, --input FILE or --raw FILE --dims X,Y,Z --type T"
+            );
         };
         bail!("built-in data set `{name}` is not available yet")
     }
@@ -77,9 +96,15 @@ impl SourceArgs {
 #[derive(Args, Debug, Clone)]
 pub struct TfArgs {
     /// Colormap: a CSV file of `value,r,g,b,a` control points (value in data units,
-    /// alpha per voxel spacing). Default: the data set's own colormap, else a ramp.
+    /// alpha per voxel spacing), a ParaView colormap .json, an MRIcron/ImageJ .lut, or a
+    /// preset (viridis, magma, inferno, plasma, cividis, turbo, grays, ...) stretched over
+    /// the data range. Default: the data set's own colormap, else a ramp.
     #[arg(long)]
     pub tf: Option<String>,
+    /// Opacity ramp in data units for presets, LUTs and ParaView maps: `lo:hi[:max]`
+    /// (0 below lo, rising linearly to max, default 1, at hi).
+    #[arg(long)]
+    pub opacity: Option<String>,
 }
 
 impl TfArgs {
@@ -89,11 +114,17 @@ impl TfArgs {
             VoxelType::U8 => 256,
             _ => sparsevol::core::transfer::DEFAULT_ENTRIES,
         };
-        if let Some(spec) = &self.tf {
-            let text = std::fs::read_to_string(spec)
-                .with_context(|| format!("reading colormap {spec}"))?;
-            let points = TransferFunction::parse_csv(&text, spec)?;
-            return Ok(TransferFunction::from_points(&points, entries)?);
+        let opacity = self
+            .opacity
+            .as_deref()
+            .map(OpacityRamp::parse)
+            .transpose()?;
+        if let Some(spec) = self.tf.as_deref().or(opacity.map(|_| "grays")) {
+            let (tf, notes) = load_colormap(spec, loaded.volume.range(), entries, opacity)?;
+            for n in notes {
+                eprintln!("note: colormap {spec}: {n}");
+            }
+            return Ok(tf);
         }
         Ok(default_ramp(&loaded.volume, entries)?)
     }

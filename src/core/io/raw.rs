@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use super::decode::{Endian, SampleType, check_size, expect_end, read_samples, to_storage};
 use crate::core::error::{Error, Result};
 use crate::core::volume::{Volume, VoxelData, VoxelType, validate_dims, validate_spacing};
 
@@ -33,14 +34,29 @@ pub fn decode_le(bytes: &[u8], voxel_type: VoxelType) -> VoxelData {
     }
 }
 
-/// Reads a raw file. The file's size must be exactly `dims × type size`; the error
-/// names the file and both sizes otherwise.
+/// Reads a raw file, or a gzip-compressed one when the name ends in `.gz`. An
+/// uncompressed file's size must be exactly `dims × type size`; a compressed stream
+/// must hold exactly that many bytes. Errors name the file and both sizes. Samples
+/// are read straight into the volume's buffer (one copy in memory).
 pub fn read_raw(path: &Path, desc: RawDesc) -> Result<Volume> {
+    read_raw_with_notes(path, desc).map(|(v, _)| v)
+}
+
+/// As [`read_raw`], also returning notes (replaced non-finite floats).
+pub fn read_raw_with_notes(path: &Path, desc: RawDesc) -> Result<super::Loaded> {
     let count = validate_dims(desc.dims).map_err(|e| Error::format(path, "dims", e.to_string()))?;
     validate_spacing(desc.spacing).map_err(|e| Error::format(path, "spacing", e.to_string()))?;
+    let ty = match desc.voxel_type {
+        VoxelType::U8 => SampleType::U8,
+        VoxelType::U16 => SampleType::U16,
+        VoxelType::F32 => SampleType::F32,
+    };
     let expected = count * desc.voxel_type.size() as u64;
+    let gz = path
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().to_lowercase().ends_with(".gz"));
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if meta.len() != expected {
+    if !gz && meta.len() != expected {
         let d = desc.dims;
         return Err(Error::format(
             path,
@@ -61,11 +77,30 @@ pub fn read_raw(path: &Path, desc: RawDesc) -> Result<Volume> {
             ),
         ));
     }
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let data = decode_le(&bytes, desc.voxel_type);
-    drop(bytes);
-    Volume::new(desc.dims, desc.spacing, data)
-        .map_err(|e| Error::format(path, "data", e.to_string()))
+    if gz && meta.len() == 0 {
+        return Err(Error::format(
+            path,
+            "size",
+            "the file is empty; expected a gzip stream",
+        ));
+    }
+    let count = check_size(path, desc.dims, ty)?;
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let r = std::io::BufReader::with_capacity(1 << 16, f);
+    let mut notes = Vec::new();
+    let samples = if gz {
+        let mut z = flate2::bufread::MultiGzDecoder::new(r);
+        let s = read_samples(&mut z, ty, count, Endian::Little, path, "the gzip stream")?;
+        expect_end(&mut z, path, "the gzip stream")?;
+        s
+    } else {
+        let mut r = r;
+        read_samples(&mut r, ty, count, Endian::Little, path, "the file")?
+    };
+    let data = to_storage(samples, &mut notes);
+    let v = Volume::new(desc.dims, desc.spacing, data)
+        .map_err(|e| Error::format(path, "data", e.to_string()))?;
+    Ok((v, notes))
 }
 
 /// Parses `X,Y,Z` into three values of `T`.

@@ -1,0 +1,31 @@
+#!/bin/sh
+# Fetches test data nobody here wrote, for tests/real_files.rs:
+#   - Debian packages mricron-data (ch2.nii.gz, .lut files) and insighttoolkit5-examples
+#     (MetaImage, NIfTI): installed with apt-get (needs root), found under /usr/share.
+#   - stardist's img3d.tif (57x61x31 u16 TIFF stack) from PyPI, unpacked into
+#     tests/data/stardist/ (gitignored).
+# Usage: scripts/fetch-test-data.sh [--no-apt]
+set -eu
+cd "$(dirname "$0")/.."
+if [ "${1:-}" != "--no-apt" ]; then
+    if ! dpkg -s mricron-data insighttoolkit5-examples >/dev/null 2>&1; then
+        apt-get update
+        apt-get install -y --no-install-recommends mricron-data insighttoolkit5-examples
+    fi
+fi
+out=tests/data/stardist
+if [ ! -f "$out/img3d.tif" ]; then
+    tmp=$(mktemp -d)
+    python3 -m pip download --no-deps --dest "$tmp" stardist==0.9.2
+    mkdir -p "$out"
+    python3 - "$tmp" "$out" <<'PY'
+import sys, zipfile, glob
+whl = glob.glob(sys.argv[1] + "/stardist-*.whl")[0]
+with zipfile.ZipFile(whl) as z:
+    for name in ("img3d.tif", "mask3d.tif"):
+        with open(sys.argv[2] + "/" + name, "wb") as f:
+            f.write(z.read("stardist/data/images/" + name))
+PY
+    rm -rf "$tmp"
+fi
+ls -l "$out"

@@ -1,0 +1,391 @@
+//! MetaImage (ITK's MetaIO): `.mha` with `ElementDataFile = LOCAL` (data after the
+//! header) or `.mhd` naming a data file. `CompressedData = True` means a zlib stream.
+//! `ElementSpacing` (else `ElementSize`), `BinaryDataByteOrderMSB` /
+//! `ElementByteOrderMSB`, `HeaderSize` (−1: the data are the last bytes). One channel
+//! only. Also a writer (`.mha`, data attached).
+//!
+//! The header parser ([`parse_header`]) is a pure function over text so that it can
+//! be fuzzed.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::Path;
+
+use super::decode::{Endian, SampleType};
+use super::{Compression, DataDesc, Loaded, Start, load_described, parse_list, sibling};
+use crate::core::error::{Error, Result};
+use crate::core::volume::{Volume, VoxelData};
+
+/// Longest header we read.
+const MAX_HEADER: usize = 1 << 20;
+
+/// What a MetaImage header says (the fields we use).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetaHeader {
+    pub ty: SampleType,
+    pub sizes: Vec<usize>,
+    pub spacing: Option<Vec<f64>>,
+    pub endian: Endian,
+    pub compressed: bool,
+    /// `None` for `LOCAL` (data follow the header in the same file).
+    pub data_file: Option<String>,
+    /// −1: the data are the last bytes of the file.
+    pub header_size: i64,
+}
+
+/// True when the bytes look like a MetaImage header (`Key = Value` lines with a known
+/// first key).
+pub fn looks_like_metaimage(head: &[u8]) -> bool {
+    let s = String::from_utf8_lossy(head);
+    let first = s
+        .trim_start()
+        .split(['=', '\n'])
+        .next()
+        .unwrap_or("")
+        .trim();
+    ["ObjectType", "NDims", "Comment", "ObjectSubType", "DimSize"].contains(&first)
+        && s.lines().next().is_some_and(|l| l.contains('='))
+}
+
+fn parse_bool(path: &Path, field: &str, v: &str) -> Result<bool> {
+    match v.to_ascii_lowercase().as_str() {
+        "true" | "1" | "yes" => Ok(true),
+        "false" | "0" | "no" => Ok(false),
+        other => Err(Error::format(
+            path,
+            field,
+            format!("`{other}`; expected True or False"),
+        )),
+    }
+}
+
+/// Parses a MetaImage header up to and including the `ElementDataFile` line (which
+/// must be the last). `path` names the file in errors.
+pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
+    let mut ndims: Option<usize> = None;
+    let mut sizes: Option<Vec<usize>> = None;
+    let mut ty = None;
+    let mut spacing: Option<Vec<f64>> = None;
+    let mut size_fallback: Option<Vec<f64>> = None;
+    let mut endian = Endian::Little;
+    let mut compressed = false;
+    let mut channels = 1usize;
+    let mut data_file: Option<Option<String>> = None;
+    let mut header_size = 0i64;
+    for line in text.lines() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let Some((key, value)) = line.split_once('=') else {
+            return Err(Error::format(
+                path,
+                "header",
+                format!(
+                    "line `{}` is not `Key = Value`",
+                    line.chars().take(80).collect::<String>()
+                ),
+            ));
+        };
+        let (key, value) = (key.trim(), value.trim());
+        match key {
+            "ObjectType" if !value.eq_ignore_ascii_case("image") => {
+                return Err(Error::format(
+                    path,
+                    "ObjectType",
+                    format!("`{value}`; expected Image"),
+                ));
+            }
+            "NDims" => {
+                ndims = Some(
+                    value
+                        .parse()
+                        .ok()
+                        .filter(|n| (1..=16).contains(n))
+                        .ok_or_else(|| {
+                            Error::format(path, "NDims", format!("`{value}`; expected 1..=16"))
+                        })?,
+                )
+            }
+            "DimSize" => sizes = Some(parse_list(path, "DimSize", value, ndims)?),
+            "ElementSpacing" => spacing = Some(parse_list(path, "ElementSpacing", value, ndims)?),
+            "ElementSize" => size_fallback = Some(parse_list(path, "ElementSize", value, ndims)?),
+            "BinaryDataByteOrderMSB" | "ElementByteOrderMSB" | "ByteOrderMSB" => {
+                endian = if parse_bool(path, key, value)? {
+                    Endian::Big
+                } else {
+                    Endian::Little
+                }
+            }
+            "CompressedData" => compressed = parse_bool(path, key, value)?,
+            "BinaryData" if !parse_bool(path, key, value)? => {
+                return Err(Error::format(
+                    path,
+                    "BinaryData",
+                    "False (ASCII data) is not supported; expected True",
+                ));
+            }
+            "ElementNumberOfChannels" => {
+                channels = value
+                    .parse()
+                    .map_err(|_| Error::format(path, key, format!("`{value}` is not a number")))?
+            }
+            "HeaderSize" => {
+                header_size = value
+                    .parse()
+                    .ok()
+                    .filter(|&h: &i64| h >= -1)
+                    .ok_or_else(|| {
+                        Error::format(
+                            path,
+                            "HeaderSize",
+                            format!("`{value}`; expected -1 or >= 0"),
+                        )
+                    })?
+            }
+            "ElementType" => {
+                ty = Some(match value {
+                    "MET_UCHAR" => SampleType::U8,
+                    "MET_CHAR" => SampleType::I8,
+                    "MET_USHORT" => SampleType::U16,
+                    "MET_SHORT" => SampleType::I16,
+                    "MET_UINT" | "MET_ULONG" => SampleType::U32,
+                    "MET_INT" | "MET_LONG" => SampleType::I32,
+                    "MET_FLOAT" => SampleType::F32,
+                    "MET_DOUBLE" => SampleType::F64,
+                    other => {
+                        return Err(Error::format(
+                            path,
+                            "ElementType",
+                            format!(
+                                "unsupported `{other}`; expected MET_UCHAR, MET_CHAR, MET_USHORT, \
+                                 MET_SHORT, MET_UINT, MET_INT, MET_FLOAT or MET_DOUBLE"
+                            ),
+                        ));
+                    }
+                })
+            }
+            "ElementDataFile" => {
+                if value.eq_ignore_ascii_case("LOCAL") {
+                    data_file = Some(None);
+                } else if value.starts_with("LIST") || value.contains('%') {
+                    return Err(Error::format(
+                        path,
+                        "ElementDataFile",
+                        format!(
+                            "`{value}`: multi-file data is not supported; expected LOCAL or one file"
+                        ),
+                    ));
+                } else if value.is_empty() {
+                    return Err(Error::format(
+                        path,
+                        "ElementDataFile",
+                        "empty; expected LOCAL or a file name",
+                    ));
+                } else {
+                    data_file = Some(Some(value.to_string()));
+                }
+                break;
+            }
+            _ => {}
+        }
+    }
+    if channels != 1 {
+        return Err(Error::format(
+            path,
+            "ElementNumberOfChannels",
+            format!("{channels}; only scalar images (1 channel) are supported"),
+        ));
+    }
+    let sizes = sizes
+        .ok_or_else(|| Error::format(path, "DimSize", "missing; expected `DimSize = X Y Z`"))?;
+    if let Some(n) = ndims
+        && sizes.len() != n
+    {
+        return Err(Error::format(
+            path,
+            "DimSize",
+            format!("{} values for NDims {n}", sizes.len()),
+        ));
+    }
+    let ty =
+        ty.ok_or_else(|| Error::format(path, "ElementType", "missing; expected e.g. MET_UCHAR"))?;
+    let data_file = data_file.ok_or_else(|| {
+        Error::format(
+            path,
+            "ElementDataFile",
+            "missing; expected LOCAL or a file name as the last line",
+        )
+    })?;
+    Ok(MetaHeader {
+        ty,
+        sizes,
+        spacing: spacing.or(size_fallback),
+        endian,
+        compressed,
+        data_file,
+        header_size,
+    })
+}
+
+/// Reads a MetaImage file (`.mha` or `.mhd`).
+pub fn read(path: &Path) -> Result<Loaded> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut r = BufReader::new(file);
+    let mut text = String::new();
+    let mut offset = 0u64;
+    loop {
+        let mut line = Vec::new();
+        let n = r
+            .read_until(b'\n', &mut line)
+            .map_err(|e| Error::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        offset += n as u64;
+        let s = String::from_utf8_lossy(&line);
+        text.push_str(&s);
+        if s.trim_start().starts_with("ElementDataFile") {
+            break;
+        }
+        if text.len() > MAX_HEADER {
+            return Err(Error::format(
+                path,
+                "ElementDataFile",
+                "not found within the first 1 MiB; not a MetaImage header",
+            ));
+        }
+    }
+    if text.trim().is_empty() {
+        return Err(Error::format(
+            path,
+            "header",
+            "the file is empty; expected a MetaImage header",
+        ));
+    }
+    let h = parse_header(path, &text)?;
+    let mut notes = Vec::new();
+    let spacing = match &h.spacing {
+        Some(s) => [0, 1, 2].map(|a| s.get(a).copied().unwrap_or(1.0) as f32),
+        None => {
+            notes.push("no ElementSpacing: 1.0 assumed".into());
+            [1.0; 3]
+        }
+    };
+    let (file, offset) = match &h.data_file {
+        Some(name) => (sibling(path, name), 0),
+        None => (path.to_path_buf(), offset),
+    };
+    let start = if h.header_size == -1 {
+        Start::FromEnd
+    } else {
+        Start::Skip {
+            lines: 0,
+            bytes: h.header_size as u64,
+        }
+    };
+    let desc = DataDesc {
+        file,
+        offset,
+        start,
+        compression: if h.compressed {
+            Compression::Zlib
+        } else {
+            Compression::None
+        },
+        ty: h.ty,
+        endian: h.endian,
+        sizes: h.sizes,
+        spacing,
+        sizes_field: "DimSize",
+    };
+    load_described(path, &desc, notes)
+}
+
+fn met_type(data: &VoxelData) -> &'static str {
+    match data {
+        VoxelData::U8(_) => "MET_UCHAR",
+        VoxelData::U16(_) => "MET_USHORT",
+        VoxelData::F32(_) => "MET_FLOAT",
+    }
+}
+
+/// Writes `volume` as a MetaImage with attached data (`.mha`, `ElementDataFile =
+/// LOCAL`), optionally zlib-compressed (`CompressedData = True`).
+pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
+    let io = |e| Error::io(path, e);
+    let f = File::create(path).map_err(io)?;
+    let mut w = BufWriter::with_capacity(1 << 20, f);
+    let [x, y, z] = volume.dims();
+    let [sx, sy, sz] = volume.spacing();
+    write!(
+        w,
+        "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n\
+         CompressedData = {}\nElementSpacing = {sx} {sy} {sz}\nDimSize = {x} {y} {z}\n\
+         ElementType = {}\nElementDataFile = LOCAL\n",
+        if compress { "True" } else { "False" },
+        met_type(volume.data())
+    )
+    .map_err(io)?;
+    if compress {
+        let mut enc = flate2::write::ZlibEncoder::new(w, flate2::Compression::fast());
+        super::nrrd::write_samples(&mut enc, volume.data()).map_err(io)?;
+        enc.finish().map_err(io)?.flush().map_err(io)?;
+    } else {
+        super::nrrd::write_samples(&mut w, volume.data()).map_err(io)?;
+        w.flush().map_err(io)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_fields_and_errors() {
+        let p = Path::new("t.mhd");
+        let h = parse_header(
+            p,
+            "ObjectType = Image\nNDims = 3\nDimSize = 3 4 5\nElementSpacing = 0.5 1 2\n\
+             ElementByteOrderMSB = True\nCompressedData = True\nElementType = MET_SHORT\n\
+             ElementDataFile = d.raw\n",
+        )
+        .unwrap();
+        assert_eq!(h.ty, SampleType::I16);
+        assert_eq!(h.sizes, vec![3, 4, 5]);
+        assert_eq!(h.spacing, Some(vec![0.5, 1.0, 2.0]));
+        assert_eq!(h.endian, Endian::Big);
+        assert!(h.compressed);
+        assert_eq!(h.data_file.as_deref(), Some("d.raw"));
+        let cases = [
+            (
+                "NDims = 3\nDimSize = 3 4\n",
+                "DimSize",
+                "2 values given; expected 3",
+            ),
+            (
+                "NDims = 3\nDimSize = 3 4 5\nElementType = MET_LONG_LONG\n",
+                "ElementType",
+                "unsupported `MET_LONG_LONG`",
+            ),
+            (
+                "NDims = 3\nDimSize = 3 4 5\nElementType = MET_UCHAR\n",
+                "ElementDataFile",
+                "missing",
+            ),
+            (
+                "NDims = 3\nDimSize = 3 4 5\nElementNumberOfChannels = 3\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n",
+                "ElementNumberOfChannels",
+                "only scalar",
+            ),
+        ];
+        for (text, field, msg) in cases {
+            let e = parse_header(p, text).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("t.mhd: {field}: ")) && e.contains(msg),
+                "{e}"
+            );
+        }
+    }
+}

@@ -1,0 +1,481 @@
+//! NRRD (teem's "nearly raw raster data"): `.nrrd` with the data attached after a
+//! blank line, `.nhdr` with a detached `data file:`. Encodings `raw` and `gzip`;
+//! `endian`; `sizes`; spacing from `spacings` or the lengths of `space directions`;
+//! `byte skip` (including −1 for raw) and `line skip`. Also the writer used by
+//! `sparsevol convert`.
+//!
+//! The header parser ([`parse_header`]) is a pure function over text so that it can
+//! be fuzzed.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::Path;
+
+use super::decode::{Endian, SampleType};
+use super::{Compression, DataDesc, Loaded, Start, load_described, parse_list, sibling};
+use crate::core::error::{Error, Result};
+use crate::core::volume::{Volume, VoxelData};
+
+/// Longest header we read before deciding the file is not NRRD.
+const MAX_HEADER: usize = 1 << 20;
+
+/// What an NRRD header says (the fields we use).
+#[derive(Clone, Debug, PartialEq)]
+pub struct NrrdHeader {
+    pub ty: SampleType,
+    pub sizes: Vec<usize>,
+    pub encoding: Compression,
+    pub endian: Option<Endian>,
+    /// Per-axis spacing from `spacings` or `space directions` (None where absent).
+    pub spacing: Vec<Option<f64>>,
+    /// `data file:` when detached.
+    pub data_file: Option<String>,
+    pub line_skip: u64,
+    /// −1 means "the data are the last bytes of the file".
+    pub byte_skip: i64,
+}
+
+fn parse_type(path: &Path, s: &str) -> Result<SampleType> {
+    let t = s.trim().to_ascii_lowercase();
+    Ok(match t.as_str() {
+        "signed char" | "int8" | "int8_t" => SampleType::I8,
+        "uchar" | "unsigned char" | "uint8" | "uint8_t" => SampleType::U8,
+        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
+            SampleType::I16
+        }
+        "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => {
+            SampleType::U16
+        }
+        "int" | "signed int" | "int32" | "int32_t" => SampleType::I32,
+        "uint" | "unsigned int" | "uint32" | "uint32_t" => SampleType::U32,
+        "float" => SampleType::F32,
+        "double" => SampleType::F64,
+        _ => {
+            return Err(Error::format(
+                path,
+                "type",
+                format!(
+                    "unsupported type `{}`; expected one of int8, uint8, int16, uint16, int32, \
+                     uint32, float, double",
+                    s.trim()
+                ),
+            ));
+        }
+    })
+}
+
+fn parse_vector(path: &Path, tok: &str) -> Result<Option<f64>> {
+    let t = tok.trim();
+    if t == "none" {
+        return Ok(None);
+    }
+    let inner = t
+        .strip_prefix('(')
+        .and_then(|t| t.strip_suffix(')'))
+        .ok_or_else(|| {
+            Error::format(
+                path,
+                "space directions",
+                format!("`{t}` is not a vector like (1,0,0) or none"),
+            )
+        })?;
+    let mut sq = 0.0f64;
+    for c in inner.split(',') {
+        let x: f64 = c.trim().parse().map_err(|_| {
+            Error::format(
+                path,
+                "space directions",
+                format!("`{}` in `{t}` is not a number", c.trim()),
+            )
+        })?;
+        sq += x * x;
+    }
+    Ok(Some(sq.sqrt()))
+}
+
+/// Parses an NRRD header (magic line included, up to but not including the blank line
+/// before attached data). `path` names the file in errors.
+pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
+    let mut lines = text.lines();
+    let magic = lines.next().unwrap_or("").trim_end();
+    if !(magic.starts_with("NRRD000") && magic.len() == 8) {
+        return Err(Error::format(
+            path,
+            "magic",
+            format!(
+                "first line is `{}`; expected NRRD0001..NRRD0005",
+                truncate(magic)
+            ),
+        ));
+    }
+    let mut ty = None;
+    let mut dimension: Option<usize> = None;
+    let mut sizes: Option<Vec<usize>> = None;
+    let mut encoding = None;
+    let mut endian = None;
+    let mut spacings: Option<Vec<Option<f64>>> = None;
+    let mut directions: Option<Vec<Option<f64>>> = None;
+    let mut data_file = None;
+    let mut line_skip = 0u64;
+    let mut byte_skip = 0i64;
+    for line in lines {
+        let line = line.trim_end_matches('\r');
+        if line.starts_with('#') || line.trim().is_empty() {
+            continue;
+        }
+        if line.contains(":=") && !line.contains(": ") {
+            continue; // key/value pair
+        }
+        let Some((field, value)) = line.split_once(": ") else {
+            if line.contains(":=") {
+                continue;
+            }
+            return Err(Error::format(
+                path,
+                "header",
+                format!("line `{}` is not `field: value`", truncate(line)),
+            ));
+        };
+        let value = value.trim();
+        match field.trim().to_ascii_lowercase().as_str() {
+            "type" => ty = Some(parse_type(path, value)?),
+            "dimension" => {
+                let d: usize = value.parse().map_err(|_| {
+                    Error::format(path, "dimension", format!("`{value}` is not a number"))
+                })?;
+                if !(1..=16).contains(&d) {
+                    return Err(Error::format(
+                        path,
+                        "dimension",
+                        format!("{d}; expected 1..=16"),
+                    ));
+                }
+                dimension = Some(d);
+            }
+            "sizes" => sizes = Some(parse_list(path, "sizes", value, None)?),
+            "encoding" => {
+                encoding = Some(match value.to_ascii_lowercase().as_str() {
+                    "raw" => Compression::None,
+                    "gzip" | "gz" => Compression::Gzip,
+                    other => {
+                        return Err(Error::format(
+                            path,
+                            "encoding",
+                            format!("unsupported encoding `{other}`; expected raw or gzip"),
+                        ));
+                    }
+                })
+            }
+            "endian" => {
+                endian = Some(match value.to_ascii_lowercase().as_str() {
+                    "little" => Endian::Little,
+                    "big" => Endian::Big,
+                    other => {
+                        return Err(Error::format(
+                            path,
+                            "endian",
+                            format!("`{other}`; expected little or big"),
+                        ));
+                    }
+                })
+            }
+            "spacings" => {
+                let mut v = Vec::new();
+                for tok in value.split_whitespace() {
+                    v.push(if tok.eq_ignore_ascii_case("nan") {
+                        None
+                    } else {
+                        Some(tok.parse::<f64>().map_err(|_| {
+                            Error::format(path, "spacings", format!("`{tok}` is not a number"))
+                        })?)
+                    });
+                }
+                spacings = Some(v);
+            }
+            "space directions" => {
+                let mut v = Vec::new();
+                for tok in value.split_whitespace() {
+                    v.push(parse_vector(path, tok)?);
+                }
+                directions = Some(v);
+            }
+            "data file" | "datafile" => {
+                if value.starts_with("LIST") || value.split_whitespace().count() > 1 {
+                    return Err(Error::format(
+                        path,
+                        "data file",
+                        format!(
+                            "`{}`: multi-file data (LIST or a name pattern) is not supported; \
+                             expected one file name",
+                            truncate(value)
+                        ),
+                    ));
+                }
+                data_file = Some(value.to_string());
+            }
+            "line skip" | "lineskip" => {
+                line_skip = value.parse().map_err(|_| {
+                    Error::format(
+                        path,
+                        "line skip",
+                        format!("`{value}`; expected a count >= 0"),
+                    )
+                })?
+            }
+            "byte skip" | "byteskip" => {
+                byte_skip = value
+                    .parse()
+                    .ok()
+                    .filter(|&b: &i64| b >= -1)
+                    .ok_or_else(|| {
+                        Error::format(path, "byte skip", format!("`{value}`; expected -1 or >= 0"))
+                    })?
+            }
+            _ => {} // content, kinds, space, space origin, units, ...: not needed
+        }
+    }
+    let ty =
+        ty.ok_or_else(|| Error::format(path, "type", "missing; expected e.g. `type: uint8`"))?;
+    let dimension = dimension
+        .ok_or_else(|| Error::format(path, "dimension", "missing; expected `dimension: 3`"))?;
+    let sizes =
+        sizes.ok_or_else(|| Error::format(path, "sizes", "missing; expected `sizes: X Y Z`"))?;
+    if sizes.len() != dimension {
+        return Err(Error::format(
+            path,
+            "sizes",
+            format!("{} sizes for dimension {dimension}", sizes.len()),
+        ));
+    }
+    let encoding =
+        encoding.ok_or_else(|| Error::format(path, "encoding", "missing; expected raw or gzip"))?;
+    let per_axis = |v: Option<Vec<Option<f64>>>, field: &str| -> Result<Option<Vec<Option<f64>>>> {
+        match v {
+            Some(v) if v.len() != dimension => Err(Error::format(
+                path,
+                field,
+                format!("{} values for dimension {dimension}", v.len()),
+            )),
+            other => Ok(other),
+        }
+    };
+    let spacings = per_axis(spacings, "spacings")?;
+    let directions = per_axis(directions, "space directions")?;
+    let spacing = directions
+        .or(spacings)
+        .unwrap_or_else(|| vec![None; dimension]);
+    Ok(NrrdHeader {
+        ty,
+        sizes,
+        encoding,
+        endian,
+        spacing,
+        data_file,
+        line_skip,
+        byte_skip,
+    })
+}
+
+fn truncate(s: &str) -> String {
+    s.chars().take(80).collect()
+}
+
+/// Reads an NRRD file (`.nrrd` attached or `.nhdr` detached).
+pub fn read(path: &Path) -> Result<Loaded> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut r = BufReader::new(file);
+    let mut text = String::new();
+    let mut offset = 0u64;
+    loop {
+        let mut line = Vec::new();
+        let n = r
+            .read_until(b'\n', &mut line)
+            .map_err(|e| Error::io(path, e))?;
+        offset += n as u64;
+        if n == 0 {
+            break;
+        }
+        let s = String::from_utf8_lossy(&line);
+        if s.trim_end_matches(['\r', '\n']).is_empty() {
+            break;
+        }
+        if offset == n as u64 && !s.starts_with("NRRD") {
+            return Err(Error::format(
+                path,
+                "magic",
+                "file does not start with NRRD000x; not an NRRD file",
+            ));
+        }
+        text.push_str(&s);
+        if text.len() > MAX_HEADER {
+            return Err(Error::format(
+                path,
+                "header",
+                "no blank line ending the header within 1 MiB",
+            ));
+        }
+    }
+    if text.is_empty() {
+        return Err(Error::format(
+            path,
+            "magic",
+            "the file is empty; expected an NRRD header",
+        ));
+    }
+    let h = parse_header(path, &text)?;
+    let mut notes = Vec::new();
+    let endian = match h.endian {
+        Some(e) => e,
+        None => {
+            if h.ty.size() > 1 {
+                notes.push("no `endian:` field: assumed little endian".into());
+            }
+            Endian::Little
+        }
+    };
+    let spacing = [0, 1, 2].map(|a| {
+        h.spacing
+            .get(a)
+            .copied()
+            .flatten()
+            .map_or(1.0, |s| s as f32)
+    });
+    if h.spacing.iter().take(3).any(|s| s.is_none()) {
+        notes.push("an axis has no spacing: 1.0 assumed".into());
+    }
+    let (file, offset) = match &h.data_file {
+        Some(name) => (sibling(path, name), 0),
+        None => (path.to_path_buf(), offset),
+    };
+    let start = if h.byte_skip == -1 {
+        Start::FromEnd
+    } else {
+        Start::Skip {
+            lines: h.line_skip,
+            bytes: h.byte_skip as u64,
+        }
+    };
+    let desc = DataDesc {
+        file,
+        offset,
+        start,
+        compression: h.encoding,
+        ty: h.ty,
+        endian,
+        sizes: h.sizes,
+        spacing,
+        sizes_field: "sizes",
+    };
+    load_described(path, &desc, notes)
+}
+
+/// NRRD type name and little-endian sample bytes of a volume.
+pub(crate) fn type_name(data: &VoxelData) -> &'static str {
+    match data {
+        VoxelData::U8(_) => "uint8",
+        VoxelData::U16(_) => "uint16",
+        VoxelData::F32(_) => "float",
+    }
+}
+
+/// Writes the samples as little-endian bytes, in chunks.
+pub(crate) fn write_samples(w: &mut impl Write, data: &VoxelData) -> std::io::Result<()> {
+    match data {
+        VoxelData::U8(v) => w.write_all(v),
+        VoxelData::U16(v) => {
+            for c in v.chunks(1 << 16) {
+                let b: Vec<u8> = c.iter().flat_map(|x| x.to_le_bytes()).collect();
+                w.write_all(&b)?;
+            }
+            Ok(())
+        }
+        VoxelData::F32(v) => {
+            for c in v.chunks(1 << 16) {
+                let b: Vec<u8> = c.iter().flat_map(|x| x.to_le_bytes()).collect();
+                w.write_all(&b)?;
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Writes `volume` as an attached NRRD (`.nrrd`), raw or gzip-compressed. Spacing is
+/// written with `spacings` in the shortest form that reads back bit-exact.
+pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
+    let io = |e| Error::io(path, e);
+    let f = File::create(path).map_err(io)?;
+    let mut w = BufWriter::with_capacity(1 << 20, f);
+    let [x, y, z] = volume.dims();
+    let [sx, sy, sz] = volume.spacing();
+    write!(
+        w,
+        "NRRD0004\n# written by sparsevol\ntype: {}\ndimension: 3\nsizes: {x} {y} {z}\n\
+         spacings: {sx} {sy} {sz}\nkinds: domain domain domain\nendian: little\nencoding: {}\n\n",
+        type_name(volume.data()),
+        if gzip { "gzip" } else { "raw" }
+    )
+    .map_err(io)?;
+    if gzip {
+        let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::fast());
+        write_samples(&mut enc, volume.data()).map_err(io)?;
+        enc.finish().map_err(io)?.flush().map_err(io)?;
+    } else {
+        write_samples(&mut w, volume.data()).map_err(io)?;
+        w.flush().map_err(io)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_fields() {
+        let h = parse_header(
+            Path::new("t.nhdr"),
+            "NRRD0004\n# c\ntype: short\ndimension: 3\nsizes: 4 5 6\n\
+             space directions: (2,0,0) (0,3,0) (0,0,4)\nendian: big\nencoding: gz\n\
+             data file: x.raw.gz\nbyte skip: 7\nfoo:=bar\n",
+        )
+        .unwrap();
+        assert_eq!(h.ty, SampleType::I16);
+        assert_eq!(h.sizes, vec![4, 5, 6]);
+        assert_eq!(h.spacing, vec![Some(2.0), Some(3.0), Some(4.0)]);
+        assert_eq!(h.endian, Some(Endian::Big));
+        assert_eq!(h.encoding, Compression::Gzip);
+        assert_eq!(h.data_file.as_deref(), Some("x.raw.gz"));
+        assert_eq!(h.byte_skip, 7);
+    }
+
+    #[test]
+    fn header_errors_name_the_field() {
+        let p = Path::new("t.nrrd");
+        let cases = [
+            ("NRRD0004\ntype: long long\n", "type", "unsupported type"),
+            (
+                "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2\nencoding: raw\n",
+                "sizes",
+                "2 sizes for dimension 3",
+            ),
+            (
+                "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: bzip2\n",
+                "encoding",
+                "unsupported encoding `bzip2`",
+            ),
+            (
+                "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2 2\n",
+                "encoding",
+                "missing",
+            ),
+            ("P5\n", "magic", "expected NRRD"),
+        ];
+        for (text, field, msg) in cases {
+            let e = parse_header(p, text).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("t.nrrd: {field}: ")) && e.contains(msg),
+                "{e}"
+            );
+        }
+    }
+}

@@ -1,0 +1,245 @@
+//! Multi-page TIFF stacks (`.tif`, `.tiff`), one grey page per z slice, read page by
+//! page with the `tiff` crate. ImageJ's `ImageDescription` is honoured: `spacing=`
+//! gives z spacing, `slices=`/`images=` the page count, `channels=`/`frames=` > 1 keep
+//! the first channel of the first frame (with a note); x/y spacing come from
+//! `XResolution`/`YResolution` (pixels per unit).
+
+use std::fs::File;
+use std::io::BufReader;
+use std::path::Path;
+
+use ::tiff::decoder::{Decoder, DecodingResult, Limits};
+use ::tiff::tags::Tag;
+
+use super::decode::{self, SampleType, Samples};
+use super::{Loaded, finish};
+use crate::core::error::{Error, Result};
+
+/// What ImageJ writes into `ImageDescription` (the fields we use).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImageJInfo {
+    pub images: Option<usize>,
+    pub slices: Option<usize>,
+    pub channels: Option<usize>,
+    pub frames: Option<usize>,
+    pub spacing: Option<f64>,
+    pub unit: Option<String>,
+}
+
+/// Parses ImageJ's `key=value` description; None when it is not ImageJ's.
+pub fn parse_imagej(desc: &str) -> Option<ImageJInfo> {
+    if !desc.starts_with("ImageJ=") {
+        return None;
+    }
+    let mut info = ImageJInfo::default();
+    for line in desc.lines() {
+        let Some((k, v)) = line.split_once('=') else {
+            continue;
+        };
+        let v = v.trim();
+        match k.trim() {
+            "images" => info.images = v.parse().ok(),
+            "slices" => info.slices = v.parse().ok(),
+            "channels" => info.channels = v.parse().ok(),
+            "frames" => info.frames = v.parse().ok(),
+            "spacing" => info.spacing = v.parse().ok().filter(|s: &f64| s.is_finite() && *s > 0.0),
+            "unit" => info.unit = Some(v.to_string()),
+            _ => {}
+        }
+    }
+    Some(info)
+}
+
+fn tiff_err(path: &Path, page: usize, e: ::tiff::TiffError) -> Error {
+    Error::format(path, format!("page {page}"), e.to_string())
+}
+
+fn resolution(dec: &mut Decoder<BufReader<File>>, tag: Tag) -> Option<f64> {
+    let v = dec.find_tag(tag).ok()??;
+    let res = match v {
+        ::tiff::decoder::ifd::Value::Rational(n, d) if d != 0 => n as f64 / d as f64,
+        other => other.into_f64().ok()?,
+    };
+    (res.is_finite() && res > 0.0).then(|| 1.0 / res)
+}
+
+fn type_of(r: &DecodingResult) -> Option<SampleType> {
+    Some(match r {
+        DecodingResult::U8(_) => SampleType::U8,
+        DecodingResult::I8(_) => SampleType::I8,
+        DecodingResult::U16(_) => SampleType::U16,
+        DecodingResult::I16(_) => SampleType::I16,
+        DecodingResult::U32(_) => SampleType::U32,
+        DecodingResult::I32(_) => SampleType::I32,
+        DecodingResult::F32(_) => SampleType::F32,
+        DecodingResult::F64(_) => SampleType::F64,
+        _ => return None,
+    })
+}
+
+/// Reads a multi-page grey TIFF as a volume (page = z slice).
+pub fn read(path: &Path) -> Result<Loaded> {
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut dec = Decoder::new(BufReader::new(f))
+        .map_err(|e| tiff_err(path, 0, e))?
+        .with_limits(Limits::unlimited());
+    let mut notes = Vec::new();
+    let (w, h) = dec.dimensions().map_err(|e| tiff_err(path, 0, e))?;
+    let color = dec.colortype().map_err(|e| tiff_err(path, 0, e))?;
+    if !matches!(color, ::tiff::ColorType::Gray(_)) {
+        return Err(Error::format(
+            path,
+            "page 0",
+            format!("colour type {color:?}; expected single-channel grey pages"),
+        ));
+    }
+    let ij = dec
+        .find_tag(Tag::ImageDescription)
+        .ok()
+        .flatten()
+        .and_then(|v| v.into_string().ok())
+        .and_then(|d| parse_imagej(&d));
+    let sx = resolution(&mut dec, Tag::XResolution);
+    let sy = resolution(&mut dec, Tag::YResolution);
+    let channels = ij.as_ref().and_then(|i| i.channels).unwrap_or(1).max(1);
+    let frames = ij.as_ref().and_then(|i| i.frames).unwrap_or(1).max(1);
+    let slices = ij.as_ref().and_then(|i| i.slices.or(i.images));
+    if channels > 1 || frames > 1 {
+        notes.push(format!(
+            "ImageJ hyperstack with {channels} channels and {frames} frames: loaded channel 1 of frame 1"
+        ));
+    }
+    let spacing_z = ij.as_ref().and_then(|i| i.spacing);
+    let spacing = [sx, sy, spacing_z].map(|s| s.map_or(1.0, |s| s as f32));
+    if ij.is_none() {
+        notes.push("not an ImageJ TIFF: z spacing 1.0 assumed".into());
+    }
+    if let Some(u) = ij.as_ref().and_then(|i| i.unit.clone()) {
+        notes.push(format!("spacing unit: {u}"));
+    }
+    let (w, h) = (w as usize, h as usize);
+    let page_len = w * h;
+    let mut out: Option<Samples> = None;
+    let mut page = 0usize;
+    let mut z = 0usize;
+    let mut want_z = slices;
+    loop {
+        let (pw, ph) = dec.dimensions().map_err(|e| tiff_err(path, page, e))?;
+        if (pw as usize, ph as usize) != (w, h) {
+            return Err(Error::format(
+                path,
+                format!("page {page}"),
+                format!("{pw}x{ph} pixels; page 0 was {w}x{h} (all pages of a stack must match)"),
+            ));
+        }
+        // With channels interleaved (ImageJ order c, z, t), z slice k of channel 1 is
+        // page k·channels.
+        if page % channels == 0 {
+            let img = dec.read_image().map_err(|e| tiff_err(path, page, e))?;
+            let ty = type_of(&img).ok_or_else(|| {
+                Error::format(
+                    path,
+                    format!("page {page}"),
+                    "unsupported sample type (f16 or 64-bit integers)",
+                )
+            })?;
+            if img_len(&img) != page_len {
+                return Err(Error::format(
+                    path,
+                    format!("page {page}"),
+                    format!(
+                        "{} samples; expected {page_len} ({w}x{h}, one grey channel)",
+                        img_len(&img)
+                    ),
+                ));
+            }
+            if out.is_none() {
+                let n = want_z.unwrap_or(1).max(2);
+                decode::check_size(path, [w, h, n], ty)?;
+            }
+            append(&mut out, img, want_z.map(|n| n * page_len), path, page, ty)?;
+            z += 1;
+            if want_z.is_some_and(|n| z >= n) {
+                break;
+            }
+        }
+        if !dec.more_images() {
+            break;
+        }
+        dec.next_image().map_err(|e| tiff_err(path, page + 1, e))?;
+        page += 1;
+        if want_z.is_none() && z % 64 == 0 {
+            let n = z + 64;
+            decode::check_size(path, [w.max(2), h.max(2), n], out_type(&out))?;
+        }
+    }
+    if let Some(n) = want_z.take()
+        && z < n
+    {
+        notes.push(format!(
+            "ImageJ says {n} slices but the file holds {z} pages: {z} used"
+        ));
+    }
+    let samples = out.ok_or_else(|| Error::format(path, "pages", "no pages"))?;
+    finish(path, [w, h, z], spacing, samples, notes)
+}
+
+fn img_len(r: &DecodingResult) -> usize {
+    match r {
+        DecodingResult::U8(v) => v.len(),
+        DecodingResult::I8(v) => v.len(),
+        DecodingResult::U16(v) => v.len(),
+        DecodingResult::I16(v) => v.len(),
+        DecodingResult::U32(v) => v.len(),
+        DecodingResult::I32(v) => v.len(),
+        DecodingResult::F32(v) => v.len(),
+        DecodingResult::F64(v) => v.len(),
+        _ => 0,
+    }
+}
+
+fn out_type(out: &Option<Samples>) -> SampleType {
+    match out {
+        Some(Samples::I8(_)) => SampleType::I8,
+        Some(Samples::U16(_)) => SampleType::U16,
+        Some(Samples::I16(_)) => SampleType::I16,
+        Some(Samples::U32(_)) => SampleType::U32,
+        Some(Samples::I32(_)) => SampleType::I32,
+        Some(Samples::F32(_)) => SampleType::F32,
+        Some(Samples::F64(_)) => SampleType::F64,
+        _ => SampleType::U8,
+    }
+}
+
+fn append(
+    out: &mut Option<Samples>,
+    img: DecodingResult,
+    capacity: Option<usize>,
+    path: &Path,
+    page: usize,
+    ty: SampleType,
+) -> Result<()> {
+    macro_rules! push {
+        ($($v:ident),*) => {
+            match (out.as_mut(), img) {
+                $(
+                    (None, DecodingResult::$v(p)) => {
+                        let mut v = Vec::with_capacity(capacity.unwrap_or(p.len()));
+                        v.extend_from_slice(&p);
+                        *out = Some(Samples::$v(v));
+                    }
+                    (Some(Samples::$v(v)), DecodingResult::$v(p)) => v.extend_from_slice(&p),
+                )*
+                _ => {
+                    return Err(Error::format(
+                        path,
+                        format!("page {page}"),
+                        format!("sample type {ty} differs from page 0 (all pages of a stack must match)"),
+                    ))
+                }
+            }
+        };
+    }
+    push!(U8, I8, U16, I16, U32, I32, F32, F64);
+    Ok(())
+}
