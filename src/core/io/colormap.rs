@@ -282,7 +282,11 @@ pub fn parse_lut(bytes: &[u8], source: &str) -> Result<Vec<[f32; 3]>> {
         return Err(Error::format(
             source,
             "lut",
-            "the colormap has no points (no rows of r g b)",
+            format!(
+                "the colormap has no points: {} bytes with no rows of r g b; expected 768 bytes \
+                 (256 R, 256 G, 256 B) or text rows `index r g b`",
+                bytes.len()
+            ),
         ));
     }
     Ok(rows)
