@@ -121,7 +121,7 @@ pub fn memory_limit() -> u64 {
 /// samples fit in memory, before anything is allocated. Returns the sample count.
 pub fn check_size(path: &Path, dims: [usize; 3], ty: SampleType) -> Result<usize> {
     let count = validate_dims(dims).map_err(|e| Error::format(path, "dims", e.to_string()))?;
-    // Peak: the file's samples plus, for converting types, the stored copy.
+    // Peak: one copy of the stored samples (see `read_stored`).
     let peak = count.saturating_mul(peak_bytes_per_sample(ty));
     let limit = memory_limit();
     if peak > limit {
@@ -149,16 +149,13 @@ pub fn check_size(path: &Path, dims: [usize; 3], ty: SampleType) -> Result<usize
 }
 
 fn peak_bytes_per_sample(ty: SampleType) -> u64 {
-    match ty {
-        SampleType::U8 | SampleType::U16 | SampleType::F32 => ty.size() as u64,
-        // i32 → f32 converts in place; the other conversions need a second buffer.
-        SampleType::I32 => 4,
-        _ => (ty.size() + ty.stored_size()) as u64,
-    }
+    // Storage types are read in place; the others stream into their stored type
+    // (worst case f32).
+    ty.stored_size() as u64
 }
 
 /// Fills `buf` from `r`, returning how many bytes were read before the end of data.
-fn fill(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+fn fill<R: Read + ?Sized>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut done = 0;
     while done < buf.len() {
         match r.read(&mut buf[done..]) {
@@ -240,7 +237,7 @@ pub fn read_samples(
 
 /// Fails when `r` still has data after the samples (the header promises fewer bytes
 /// than the file holds).
-pub fn expect_end(r: &mut impl Read, path: &Path, what: &str) -> Result<()> {
+pub fn expect_end<R: Read + ?Sized>(r: &mut R, path: &Path, what: &str) -> Result<()> {
     let mut probe = [0u8; 1];
     match fill(r, &mut probe) {
         Ok(0) => Ok(()),
@@ -275,6 +272,158 @@ pub fn check_file_len(path: &Path, file_len: u64, offset: u64, need: u64) -> Res
                 }
             ),
         ));
+    }
+    Ok(())
+}
+
+/// A reader factory: each call opens the samples anew, positioned at the first one.
+pub type Opener<'a> = dyn FnMut() -> Result<Box<dyn Read>> + 'a;
+
+/// Samples per chunk of the streaming converter.
+const CHUNK: usize = 1 << 16;
+
+/// True when `ty` is stored as it is (no conversion, read in place).
+pub fn is_storage_type(ty: SampleType) -> bool {
+    matches!(ty, SampleType::U8 | SampleType::U16 | SampleType::F32)
+}
+
+/// Reads `count` samples and maps them to storage with peak memory near one copy of
+/// the *stored* volume: storage types are read in place ([`read_samples`]); other types
+/// are streamed twice through `open`, once to find their range (and check the length),
+/// once to convert chunk by chunk into the final buffer. `check_end`: fail when the
+/// stream holds more than `count` samples.
+pub fn read_stored(
+    open: &mut Opener<'_>,
+    ty: SampleType,
+    count: usize,
+    endian: Endian,
+    path: &Path,
+    what: &str,
+    check_end: bool,
+    notes: &mut Vec<String>,
+) -> Result<VoxelData> {
+    if is_storage_type(ty) {
+        let mut r = open()?;
+        let s = read_samples(&mut r, ty, count, endian, path, what)?;
+        if check_end {
+            expect_end(&mut r, path, what)?;
+        }
+        return Ok(to_storage(s, notes));
+    }
+    let swap = (endian == Endian::Big) != cfg!(target_endian = "big");
+    // Pass 1: range.
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    {
+        let mut r = open()?;
+        stream(&mut r, ty, count, swap, path, what, |chunk| {
+            for &x in chunk.iter().filter(|x| x.is_finite()) {
+                if x < lo {
+                    lo = x;
+                }
+                if x > hi {
+                    hi = x;
+                }
+            }
+        })?;
+        if check_end {
+            expect_end(&mut r, path, what)?;
+        }
+    }
+    let to_u16 = match ty {
+        SampleType::I8 | SampleType::I16 => lo >= 0.0,
+        SampleType::U32 | SampleType::I32 => lo >= 0.0 && hi <= u16::MAX as f64,
+        _ => false,
+    };
+    let mut r = open()?;
+    if ty == SampleType::I8 && to_u16 {
+        notes.push("i8 samples are all >= 0: stored as u8 (values unchanged)".into());
+        let mut out: Vec<u8> = Vec::with_capacity(count);
+        stream(&mut r, ty, count, swap, path, what, |c| {
+            out.extend(c.iter().map(|&x| x as u8))
+        })?;
+        return Ok(VoxelData::U8(out));
+    }
+    if to_u16 {
+        notes.push(format!(
+            "{ty} samples lie in {lo}..={hi}: stored as u16 (values unchanged)"
+        ));
+        let mut out: Vec<u16> = Vec::with_capacity(count);
+        stream(&mut r, ty, count, swap, path, what, |c| {
+            out.extend(c.iter().map(|&x| x as u16))
+        })?;
+        return Ok(VoxelData::U16(out));
+    }
+    let exact = match ty {
+        SampleType::F64 => "rounded to nearest",
+        _ if lo.abs().max(hi.abs()) > (1u64 << 24) as f64 => "values beyond ±2^24 rounded",
+        _ => "values unchanged",
+    };
+    notes.push(format!(
+        "{ty} samples (range {lo}..={hi}) stored as f32 ({exact})"
+    ));
+    let mut out: Vec<f32> = Vec::with_capacity(count);
+    stream(&mut r, ty, count, swap, path, what, |c| {
+        out.extend(c.iter().map(|&x| x as f32))
+    })?;
+    replace_non_finite(&mut out, notes);
+    Ok(VoxelData::F32(out))
+}
+
+/// Decodes `count` samples of a converting type chunk by chunk, handing each chunk
+/// to `f` as f64 (exact for every integer type we read and for f64).
+fn stream(
+    r: &mut dyn Read,
+    ty: SampleType,
+    count: usize,
+    swap: bool,
+    path: &Path,
+    what: &str,
+    mut f: impl FnMut(&[f64]),
+) -> Result<()> {
+    let size = ty.size();
+    let mut bytes = vec![0u8; CHUNK * size];
+    let mut vals = vec![0f64; CHUNK];
+    let mut done = 0usize;
+    while done < count {
+        let n = (count - done).min(CHUNK);
+        let buf = &mut bytes[..n * size];
+        let got = fill(r, buf)
+            .map_err(|e| Error::format(path, "data", format!("reading {what} failed: {e}")))?;
+        if got < buf.len() {
+            return Err(Error::format(
+                path,
+                "data",
+                format!(
+                    "truncated: {what} ended after {} of the {} bytes the header promises",
+                    done * size + got,
+                    count as u64 * size as u64
+                ),
+            ));
+        }
+        macro_rules! conv {
+            ($t:ty, $n:literal) => {{
+                for (v, c) in vals.iter_mut().zip(buf.chunks_exact($n)) {
+                    let a: [u8; $n] = c.try_into().unwrap_or([0; $n]);
+                    *v = if swap {
+                        <$t>::from_be_bytes(a)
+                    } else {
+                        <$t>::from_le_bytes(a)
+                    } as f64;
+                }
+            }};
+        }
+        match ty {
+            SampleType::I8 => conv!(i8, 1),
+            SampleType::U8 => conv!(u8, 1),
+            SampleType::I16 => conv!(i16, 2),
+            SampleType::U16 => conv!(u16, 2),
+            SampleType::I32 => conv!(i32, 4),
+            SampleType::U32 => conv!(u32, 4),
+            SampleType::F32 => conv!(f32, 4),
+            SampleType::F64 => conv!(f64, 8),
+        }
+        f(&vals[..n]);
+        done += n;
     }
     Ok(())
 }
@@ -449,6 +598,97 @@ mod tests {
         let mut v = vec![f32::NAN; 3];
         replace_non_finite(&mut v, &mut notes);
         assert_eq!(v, vec![0.0; 3]);
+    }
+
+    fn stored(
+        bytes: Vec<u8>,
+        ty: SampleType,
+        count: usize,
+        endian: Endian,
+    ) -> (VoxelData, Vec<String>) {
+        let mut notes = Vec::new();
+        let mut open =
+            || -> Result<Box<dyn Read>> { Ok(Box::new(std::io::Cursor::new(bytes.clone()))) };
+        let d = read_stored(
+            &mut open,
+            ty,
+            count,
+            endian,
+            Path::new("s"),
+            "data",
+            true,
+            &mut notes,
+        )
+        .unwrap();
+        (d, notes)
+    }
+
+    #[test]
+    fn streaming_conversion_picks_the_stored_type() {
+        match stored(vec![0, 5, 127], SampleType::I8, 3, Endian::Little).0 {
+            VoxelData::U8(v) => assert_eq!(v, vec![0, 5, 127]),
+            other => panic!("{other:?}"),
+        }
+        match stored(vec![0xff, 5], SampleType::I8, 2, Endian::Little).0 {
+            VoxelData::F32(v) => assert_eq!(v, vec![-1.0, 5.0]),
+            other => panic!("{other:?}"),
+        }
+        let be: Vec<u8> = [70000u32, 3].iter().flat_map(|x| x.to_be_bytes()).collect();
+        match stored(be, SampleType::U32, 2, Endian::Big).0 {
+            VoxelData::F32(v) => assert_eq!(v, vec![70000.0, 3.0]),
+            other => panic!("{other:?}"),
+        }
+        let le: Vec<u8> = [65535i32, 0].iter().flat_map(|x| x.to_le_bytes()).collect();
+        match stored(le, SampleType::I32, 2, Endian::Little).0 {
+            VoxelData::U16(v) => assert_eq!(v, vec![65535, 0]),
+            other => panic!("{other:?}"),
+        }
+        let f: Vec<u8> = [2.5f64, f64::NAN, 1e300, -4.0]
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        let (d, notes) = stored(f, SampleType::F64, 4, Endian::Little);
+        match d {
+            VoxelData::F32(v) => assert_eq!(v, vec![2.5, -4.0, -4.0, -4.0]),
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            notes.iter().any(|n| n.contains("NaN: 1, +Inf: 1")),
+            "{notes:?}"
+        );
+        // Length checks: short and long streams.
+        let mut notes = Vec::new();
+        let mut open =
+            || -> Result<Box<dyn Read>> { Ok(Box::new(std::io::Cursor::new(vec![1u8, 0, 2]))) };
+        let e = read_stored(
+            &mut open,
+            SampleType::I16,
+            2,
+            Endian::Little,
+            Path::new("s"),
+            "data",
+            true,
+            &mut notes,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("truncated") && e.contains("3 of the 4"), "{e}");
+        let mut open = || -> Result<Box<dyn Read>> {
+            Ok(Box::new(std::io::Cursor::new(vec![1u8, 0, 2, 0, 9])))
+        };
+        let e = read_stored(
+            &mut open,
+            SampleType::I16,
+            2,
+            Endian::Little,
+            Path::new("s"),
+            "data",
+            true,
+            &mut notes,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("more data"), "{e}");
     }
 
     #[test]

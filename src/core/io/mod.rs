@@ -263,35 +263,45 @@ pub(crate) fn load_described(
             pos
         }
     };
-    seek_to(data_pos, &mut r)?;
+    drop(r);
     let what = match d.compression {
         Compression::None => "the data",
         Compression::Gzip => "the gzip stream",
         Compression::Zlib => "the zlib stream",
     };
-    let mut source: Box<dyn Read> = match d.compression {
-        Compression::None => Box::new(r),
-        Compression::Gzip => Box::new(flate2::bufread::MultiGzDecoder::new(r)),
-        Compression::Zlib => Box::new(flate2::bufread::ZlibDecoder::new(r)),
-    };
-    if let (Compression::Gzip | Compression::Zlib, Start::Skip { bytes, .. }) =
-        (d.compression, d.start)
-    {
-        let skipped = std::io::copy(&mut (&mut source).take(bytes), &mut std::io::sink())
-            .map_err(|e| Error::format(path, "data", format!("reading {what} failed: {e}")))?;
-        if skipped < bytes {
-            return Err(Error::format(
-                path,
-                "byte skip",
-                format!("{what} ends within the {bytes} bytes to skip"),
-            ));
+    let (compression, start) = (d.compression, d.start);
+    let mut open = || -> Result<Box<dyn Read>> {
+        let mut f = File::open(path).map_err(|e| Error::io(path, e))?;
+        f.seek(SeekFrom::Start(data_pos))
+            .map_err(|e| Error::io(path, e))?;
+        let r = BufReader::with_capacity(1 << 16, f);
+        let mut source: Box<dyn Read> = match compression {
+            Compression::None => Box::new(r),
+            Compression::Gzip => Box::new(flate2::bufread::MultiGzDecoder::new(r)),
+            Compression::Zlib => Box::new(flate2::bufread::ZlibDecoder::new(r)),
+        };
+        if let (Compression::Gzip | Compression::Zlib, Start::Skip { bytes, .. }) =
+            (compression, start)
+        {
+            let skipped = std::io::copy(&mut (&mut source).take(bytes), &mut std::io::sink())
+                .map_err(|e| Error::format(path, "data", format!("reading {what} failed: {e}")))?;
+            if skipped < bytes {
+                return Err(Error::format(
+                    path,
+                    "byte skip",
+                    format!("{what} ends within the {bytes} bytes to skip"),
+                ));
+            }
         }
-    }
-    let samples = decode::read_samples(&mut source, d.ty, count, d.endian, path, what)?;
-    if d.compression != Compression::None && total == count as u64 {
-        decode::expect_end(&mut source, path, what)?;
-    }
-    finish(header, dims, d.spacing, samples, notes)
+        Ok(source)
+    };
+    let check_end = d.compression != Compression::None && total == count as u64;
+    let data = decode::read_stored(
+        &mut open, d.ty, count, d.endian, path, what, check_end, &mut notes,
+    )?;
+    let v = Volume::new(dims, d.spacing, data)
+        .map_err(|e| Error::format(header, "data", e.to_string()))?;
+    Ok((v, notes))
 }
 
 /// Maps samples to storage and builds the volume.

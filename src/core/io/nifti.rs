@@ -286,41 +286,46 @@ pub fn read(path: &Path) -> Result<Loaded> {
         spacing
     };
     let count = decode::check_size(path, dims, info.ty)?;
-    let (data_path, mut data, skip) = if info.pair {
-        let img = image_file(path);
-        let r = open(&img)?;
-        (img, r, info.vox_offset)
+    drop(r);
+    let (data_path, skip) = if info.pair {
+        (image_file(path), info.vox_offset)
     } else {
-        let skip = info.vox_offset.checked_sub(hlen as u64).ok_or_else(|| {
-            Error::format(
+        // The stream is reopened from the start: skip the header too.
+        if info.vox_offset < hlen as u64 {
+            return Err(Error::format(
                 path,
                 "vox_offset",
                 format!(
                     "{}; expected >= {hlen} (the header length)",
                     info.vox_offset
                 ),
-            )
-        })?;
-        (path.to_path_buf(), r, skip)
+            ));
+        }
+        (path.to_path_buf(), info.vox_offset)
     };
-    let skipped = std::io::copy(&mut (&mut data).take(skip), &mut std::io::sink())
-        .map_err(|e| Error::format(&data_path, "data", format!("reading failed: {e}")))?;
-    if skipped < skip {
-        return Err(Error::format(
-            &data_path,
-            "vox_offset",
-            format!("the file ends before the data offset {}", info.vox_offset),
-        ));
-    }
-    let samples = decode::read_samples(
-        &mut data,
+    let mut open_data = || -> Result<Box<dyn Read>> {
+        let mut data = open(&data_path)?;
+        let skipped = std::io::copy(&mut (&mut data).take(skip), &mut std::io::sink())
+            .map_err(|e| Error::format(&data_path, "data", format!("reading failed: {e}")))?;
+        if skipped < skip {
+            return Err(Error::format(
+                &data_path,
+                "vox_offset",
+                format!("the file ends before the data offset {}", info.vox_offset),
+            ));
+        }
+        Ok(data)
+    };
+    let mut data = decode::read_stored(
+        &mut open_data,
         info.ty,
         count,
         info.endian,
         &data_path,
         "the data",
+        false,
+        &mut notes,
     )?;
-    let mut data = decode::to_storage(samples, &mut notes);
     let (slope, inter) = (info.slope as f32, info.inter as f32);
     if slope.is_finite() && slope != 0.0 && inter.is_finite() && (slope != 1.0 || inter != 0.0) {
         data = decode::apply_scale(data, slope, inter, &mut notes);
