@@ -279,6 +279,14 @@ pub fn check_file_len(path: &Path, file_len: u64, offset: u64, need: u64) -> Res
 /// A reader factory: each call opens the samples anew, positioned at the first one.
 pub type Opener<'a> = dyn FnMut() -> Result<Box<dyn Read>> + 'a;
 
+/// How the samples lie in a stream: type, how many, byte order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub ty: SampleType,
+    pub count: usize,
+    pub endian: Endian,
+}
+
 /// Samples per chunk of the streaming converter.
 const CHUNK: usize = 1 << 16;
 
@@ -294,14 +302,13 @@ pub fn is_storage_type(ty: SampleType) -> bool {
 /// stream holds more than `count` samples.
 pub fn read_stored(
     open: &mut Opener<'_>,
-    ty: SampleType,
-    count: usize,
-    endian: Endian,
+    layout: Layout,
     path: &Path,
     what: &str,
     check_end: bool,
     notes: &mut Vec<String>,
 ) -> Result<VoxelData> {
+    let Layout { ty, count, endian } = layout;
     if is_storage_type(ty) {
         let mut r = open()?;
         let s = read_samples(&mut r, ty, count, endian, path, what)?;
@@ -611,9 +618,11 @@ mod tests {
             || -> Result<Box<dyn Read>> { Ok(Box::new(std::io::Cursor::new(bytes.clone()))) };
         let d = read_stored(
             &mut open,
-            ty,
-            count,
-            endian,
+            Layout {
+                ty,
+                count,
+                endian,
+            },
             Path::new("s"),
             "data",
             true,
@@ -662,9 +671,11 @@ mod tests {
             || -> Result<Box<dyn Read>> { Ok(Box::new(std::io::Cursor::new(vec![1u8, 0, 2]))) };
         let e = read_stored(
             &mut open,
-            SampleType::I16,
-            2,
-            Endian::Little,
+            Layout {
+                ty: SampleType::I16,
+                count: 2,
+                endian: Endian::Little,
+            },
             Path::new("s"),
             "data",
             true,
@@ -678,9 +689,11 @@ mod tests {
         };
         let e = read_stored(
             &mut open,
-            SampleType::I16,
-            2,
-            Endian::Little,
+            Layout {
+                ty: SampleType::I16,
+                count: 2,
+                endian: Endian::Little,
+            },
             Path::new("s"),
             "data",
             true,

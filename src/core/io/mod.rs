@@ -297,7 +297,16 @@ pub(crate) fn load_described(
     };
     let check_end = d.compression != Compression::None && total == count as u64;
     let data = decode::read_stored(
-        &mut open, d.ty, count, d.endian, path, what, check_end, &mut notes,
+        &mut open,
+        decode::Layout {
+            ty: d.ty,
+            count,
+            endian: d.endian,
+        },
+        path,
+        what,
+        check_end,
+        &mut notes,
     )?;
     let v = Volume::new(dims, d.spacing, data)
         .map_err(|e| Error::format(header, "data", e.to_string()))?;

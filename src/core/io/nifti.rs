@@ -318,9 +318,11 @@ pub fn read(path: &Path) -> Result<Loaded> {
     };
     let mut data = decode::read_stored(
         &mut open_data,
-        info.ty,
-        count,
-        info.endian,
+        decode::Layout {
+            ty: info.ty,
+            count,
+            endian: info.endian,
+        },
         &data_path,
         "the data",
         false,

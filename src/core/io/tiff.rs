@@ -134,7 +134,7 @@ pub fn read(path: &Path) -> Result<Loaded> {
         }
         // With channels interleaved (ImageJ order c, z, t), z slice k of channel 1 is
         // page k·channels.
-        if page % channels == 0 {
+        if page.is_multiple_of(channels) {
             let img = dec.read_image().map_err(|e| tiff_err(path, page, e))?;
             let ty = type_of(&img).ok_or_else(|| {
                 Error::format(
@@ -168,7 +168,7 @@ pub fn read(path: &Path) -> Result<Loaded> {
         }
         dec.next_image().map_err(|e| tiff_err(path, page + 1, e))?;
         page += 1;
-        if want_z.is_none() && z % 64 == 0 {
+        if want_z.is_none() && z.is_multiple_of(64) {
             let n = z + 64;
             decode::check_size(path, [w.max(2), h.max(2), n], out_type(&out))?;
         }
