@@ -322,3 +322,22 @@ fn format_detection_by_magic_ignores_extension() {
     metaimage::write(&m, &v, false).unwrap();
     assert_eq!(io::detect_format(&m).unwrap(), io::Format::MetaImage);
 }
+
+#[test]
+fn nifti1_hdr_img_pair() {
+    let dir = scratch("nii-pair");
+    let vals: Vec<u8> = (0..27).collect();
+    let mut h = nifti1(&[3, 3, 3], 2, 8, [1.0, 2.0, 3.0], 0.0, 0.0, &[]);
+    h.truncate(348);
+    h[108..112].copy_from_slice(&0f32.to_le_bytes());
+    h[344..348].copy_from_slice(b"ni1\0");
+    std::fs::write(dir.join("p.hdr"), &h).unwrap();
+    std::fs::write(dir.join("p.img"), &vals).unwrap();
+    let (v, _) = io::read_volume(&dir.join("p.hdr")).unwrap();
+    assert_eq!(v.dims(), [3, 3, 3]);
+    assert_eq!(v.spacing(), [1.0, 2.0, 3.0]);
+    assert_eq!(
+        values(&v),
+        vals.iter().map(|&x| x as f32).collect::<Vec<_>>()
+    );
+}

@@ -618,11 +618,7 @@ mod tests {
             || -> Result<Box<dyn Read>> { Ok(Box::new(std::io::Cursor::new(bytes.clone()))) };
         let d = read_stored(
             &mut open,
-            Layout {
-                ty,
-                count,
-                endian,
-            },
+            Layout { ty, count, endian },
             Path::new("s"),
             "data",
             true,

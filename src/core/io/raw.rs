@@ -1,4 +1,5 @@
-//! Raw volumes: headerless samples, x fastest, little endian, described by flags.
+//! Raw volumes: headerless samples, x fastest, little endian, described by flags;
+//! a name ending in `.gz` is read through gzip.
 
 use std::path::Path;
 
