@@ -8,7 +8,7 @@
 //! be fuzzed.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
 use super::decode::{Endian, SampleType};
@@ -236,7 +236,9 @@ pub fn read(path: &Path) -> Result<Loaded> {
     let mut offset = 0u64;
     loop {
         let mut line = Vec::new();
-        let n = r
+        // A line may not exceed the header limit (a binary file has no newlines).
+        let n = (&mut r)
+            .take(MAX_HEADER as u64 + 1)
             .read_until(b'\n', &mut line)
             .map_err(|e| Error::io(path, e))?;
         if n == 0 {

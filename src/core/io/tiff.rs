@@ -118,6 +118,13 @@ pub fn read(path: &Path) -> Result<Loaded> {
         notes.push(format!("spacing unit: {u}"));
     }
     let (w, h) = (w as usize, h as usize);
+    // Refuse absurd pages before the decoder allocates one.
+    let guess = match color {
+        ::tiff::ColorType::Gray(b) if b <= 8 => SampleType::U8,
+        ::tiff::ColorType::Gray(b) if b <= 16 => SampleType::U16,
+        _ => SampleType::F32,
+    };
+    decode::check_size(path, [w, h, slices.unwrap_or(2).max(2)], guess)?;
     let page_len = w * h;
     let mut out: Option<Samples> = None;
     let mut page = 0usize;
