@@ -16,7 +16,8 @@ fi
 out=tests/data/stardist
 if [ ! -f "$out/img3d.tif" ]; then
     tmp=$(mktemp -d)
-    python3 -m pip download --no-deps --dest "$tmp" stardist==0.9.2
+    python3 -m pip download --no-deps --only-binary=:all: --python-version 3.11 \
+        --platform manylinux_2_28_x86_64 --dest "$tmp" stardist==0.9.2
     mkdir -p "$out"
     python3 - "$tmp" "$out" <<'PY'
 import sys, zipfile, glob
@@ -28,4 +29,6 @@ with zipfile.ZipFile(whl) as z:
 PY
     rm -rf "$tmp"
 fi
+# The tests assert values computed from exactly this file.
+echo "f5626d500c7a738cd321698f43df36e2ac149d98456579c5cbcf8af48c7253e8  $out/img3d.tif" | sha256sum -c -
 ls -l "$out"
