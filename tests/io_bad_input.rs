@@ -377,3 +377,14 @@ fn cli_convert_round_trip() {
         common::assert_same(&v, &io::read_volume(&o).unwrap().0);
     }
 }
+
+/// Regression (found by `cargo fuzz run read_volume` in 5 s): a mutated copy of
+/// stardist's mask3d.tif whose later IFD has a tag count that made the `tiff`
+/// decoder allocate 44 GB before reading (we had lifted its limits); now an error.
+#[test]
+fn tiff_tag_with_absurd_count() {
+    let p =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz-tiff-huge-tag-count.tif");
+    let e = err(&p);
+    assert!(e.contains("fuzz-tiff-huge-tag-count.tif: page "), "{e}");
+}

@@ -50,6 +50,17 @@ pub fn parse_imagej(desc: &str) -> Option<ImageJInfo> {
     Some(info)
 }
 
+/// The decoder's limits: pages as large as memory allows (each is checked against
+/// [`decode::check_size`] first), but tag values capped at 16 MiB, because the decoder
+/// allocates a tag's declared count before reading it (found by fuzzing: a corrupt
+/// count asked for 44 GB).
+fn limits() -> Limits {
+    let mut l = Limits::default();
+    l.decoding_buffer_size = usize::try_from(decode::memory_limit()).unwrap_or(usize::MAX);
+    l.ifd_value_size = 16 << 20;
+    l
+}
+
 fn tiff_err(path: &Path, page: usize, e: ::tiff::TiffError) -> Error {
     Error::format(path, format!("page {page}"), e.to_string())
 }
@@ -82,7 +93,7 @@ pub fn read(path: &Path) -> Result<Loaded> {
     let f = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut dec = Decoder::new(BufReader::new(f))
         .map_err(|e| tiff_err(path, 0, e))?
-        .with_limits(Limits::unlimited());
+        .with_limits(limits());
     let mut notes = Vec::new();
     let (w, h) = dec.dimensions().map_err(|e| tiff_err(path, 0, e))?;
     let color = dec.colortype().map_err(|e| tiff_err(path, 0, e))?;
