@@ -127,8 +127,8 @@ fn mricron_inia19_float32() {
     assert_eq!(v.spacing(), [0.5, 0.5, 0.5]);
     assert_eq!(v.voxel_type(), VoxelType::F32);
     assert!((sum(&v) - 75356682.643).abs() < 1e-2, "{}", sum(&v));
-    assert_eq!(v.range().1, 383.175537109375);
-    assert_eq!(v.value(84, 103, 64), 88.77368927001953);
+    assert_eq!(v.range().1, 383.17554_f32);
+    assert_eq!(v.value(84, 103, 64), 88.77369_f32);
 }
 
 #[test]

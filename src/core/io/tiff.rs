@@ -140,7 +140,20 @@ pub fn read(path: &Path) -> Result<Loaded> {
     let mut out: Option<Samples> = None;
     let mut page = 0usize;
     let mut z = 0usize;
-    let mut want_z = slices;
+    // Without ImageJ's count, count the pages (directories only, no pixel data) so
+    // that the volume is allocated once at its final size.
+    let want_z = match slices {
+        Some(n) => n,
+        None => {
+            let mut pages = 1usize;
+            while dec.more_images() {
+                dec.next_image().map_err(|e| tiff_err(path, pages, e))?;
+                pages += 1;
+            }
+            dec.seek_to_image(0).map_err(|e| tiff_err(path, 0, e))?;
+            pages.div_ceil(channels)
+        }
+    };
     loop {
         let (pw, ph) = dec.dimensions().map_err(|e| tiff_err(path, page, e))?;
         if (pw as usize, ph as usize) != (w, h) {
@@ -172,12 +185,18 @@ pub fn read(path: &Path) -> Result<Loaded> {
                 ));
             }
             if out.is_none() {
-                let n = want_z.unwrap_or(1).max(2);
-                decode::check_size(path, [w, h, n], ty)?;
+                decode::check_size(path, [w, h, want_z.max(2)], ty)?;
             }
-            append(&mut out, img, want_z.map(|n| n * page_len), path, page, ty)?;
+            append(
+                &mut out,
+                img,
+                want_z.saturating_mul(page_len),
+                path,
+                page,
+                ty,
+            )?;
             z += 1;
-            if want_z.is_some_and(|n| z >= n) {
+            if z >= want_z {
                 break;
             }
         }
@@ -186,16 +205,10 @@ pub fn read(path: &Path) -> Result<Loaded> {
         }
         dec.next_image().map_err(|e| tiff_err(path, page + 1, e))?;
         page += 1;
-        if want_z.is_none() && z.is_multiple_of(64) {
-            let n = z + 64;
-            decode::check_size(path, [w.max(2), h.max(2), n], out_type(&out))?;
-        }
     }
-    if let Some(n) = want_z.take()
-        && z < n
-    {
+    if z < want_z {
         notes.push(format!(
-            "ImageJ says {n} slices but the file holds {z} pages: {z} used"
+            "ImageJ says {want_z} slices but the file holds {z}: {z} used"
         ));
     }
     let samples = out.ok_or_else(|| Error::format(path, "pages", "no pages"))?;
@@ -216,23 +229,10 @@ fn img_len(r: &DecodingResult) -> usize {
     }
 }
 
-fn out_type(out: &Option<Samples>) -> SampleType {
-    match out {
-        Some(Samples::I8(_)) => SampleType::I8,
-        Some(Samples::U16(_)) => SampleType::U16,
-        Some(Samples::I16(_)) => SampleType::I16,
-        Some(Samples::U32(_)) => SampleType::U32,
-        Some(Samples::I32(_)) => SampleType::I32,
-        Some(Samples::F32(_)) => SampleType::F32,
-        Some(Samples::F64(_)) => SampleType::F64,
-        _ => SampleType::U8,
-    }
-}
-
 fn append(
     out: &mut Option<Samples>,
     img: DecodingResult,
-    capacity: Option<usize>,
+    capacity: usize,
     path: &Path,
     page: usize,
     ty: SampleType,
@@ -242,7 +242,7 @@ fn append(
             match (out.as_mut(), img) {
                 $(
                     (None, DecodingResult::$v(p)) => {
-                        let mut v = Vec::with_capacity(capacity.unwrap_or(p.len()));
+                        let mut v = Vec::with_capacity(capacity.max(p.len()));
                         v.extend_from_slice(&p);
                         *out = Some(Samples::$v(v));
                     }
