@@ -9,6 +9,7 @@ deps:
 
 test-deps:
 	@sh scripts/install-deps.sh test
+	@sh scripts/fetch-test-data.sh --no-apt
 
 build: deps
 	$(CARGO) build --release

@@ -2,6 +2,7 @@
 //! `source`.
 
 mod bench;
+mod convert;
 mod prepare;
 mod source;
 mod stats;
@@ -29,6 +30,8 @@ enum Command {
     Stats(stats::StatsArgs),
     /// The seed's bricking tables for several data sets and strategies.
     Bench(bench::BenchArgs),
+    /// Write a data source to a file (.nrrd, or .mha MetaImage).
+    Convert(convert::ConvertArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -47,6 +50,7 @@ pub fn main() -> ExitCode {
         }),
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Convert(args) => convert::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
