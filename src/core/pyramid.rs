@@ -162,32 +162,34 @@ fn finest_level(volume: &Volume) -> (Level, Codec) {
                 row_hi.iter_mut().for_each(|x| *x = 0);
                 for (dj, dk) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
                     let start = volume.index(0, j + dj, k + dk);
+                    // Zipped iterators (no indexing) so the loops vectorise.
+                    let rows = row_lo.iter_mut().zip(row_hi.iter_mut());
                     match volume.data() {
                         VoxelData::U8(v) => {
-                            for (i, &s) in v[start..start + nx].iter().enumerate() {
-                                row_lo[i] = row_lo[i].min(s as u16);
-                                row_hi[i] = row_hi[i].max(s as u16);
+                            for ((lo, hi), &s) in rows.zip(&v[start..start + nx]) {
+                                *lo = (*lo).min(s as u16);
+                                *hi = (*hi).max(s as u16);
                             }
                         }
                         VoxelData::U16(v) => {
-                            for (i, &s) in v[start..start + nx].iter().enumerate() {
-                                row_lo[i] = row_lo[i].min(s);
-                                row_hi[i] = row_hi[i].max(s);
+                            for ((lo, hi), &s) in rows.zip(&v[start..start + nx]) {
+                                *lo = (*lo).min(s);
+                                *hi = (*hi).max(s);
                             }
                         }
                         VoxelData::F32(v) => {
                             let inv = 1.0 / codec.scale;
-                            for (i, &s) in v[start..start + nx].iter().enumerate() {
+                            for ((lo, hi), &s) in rows.zip(&v[start..start + nx]) {
                                 let t = ((s - codec.offset) * inv).clamp(0.0, 65535.0);
-                                row_lo[i] = row_lo[i].min(t.floor() as u16);
-                                row_hi[i] = row_hi[i].max(t.ceil() as u16);
+                                *lo = (*lo).min(t.floor() as u16);
+                                *hi = (*hi).max(t.ceil() as u16);
                             }
                         }
                     }
                 }
                 let dst = &mut out[j * cdims[0]..(j + 1) * cdims[0]];
-                for (i, d) in dst.iter_mut().enumerate() {
-                    *d = [row_lo[i].min(row_lo[i + 1]), row_hi[i].max(row_hi[i + 1])];
+                for ((d, lo), hi) in dst.iter_mut().zip(row_lo.windows(2)).zip(row_hi.windows(2)) {
+                    *d = [lo[0].min(lo[1]), hi[0].max(hi[1])];
                 }
             }
         });
