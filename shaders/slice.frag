@@ -1,0 +1,24 @@
+#version 450
+// One slice sample: atlas texel -> data value -> colormap entry, premultiplied out.
+// The colormap's opacity is already corrected for the slice spacing on the CPU
+// (alpha' = 1 - (1 - alpha)^(spacing / d0)); blending is ONE, ONE_MINUS_SRC_ALPHA.
+
+#include "slice_common.glsl"
+
+layout(set = 0, binding = 0) uniform sampler3D atlas;
+layout(set = 0, binding = 1) uniform sampler1D colormap;
+
+layout(location = 0) in vec3 v_texcoord;
+
+layout(location = 0) out vec4 out_color;
+
+void main() {
+    float t = texture(atlas, v_texcoord).r;
+    float value = pc.value_map.x * t + pc.value_map.y;
+    float x = clamp((value - pc.value_map.z) * pc.value_map.w, 0.0, 1.0);
+    // Entry i sits at the centre of texel i, so linear filtering interpolates between
+    // neighbouring entries and nearest filtering picks round(x * (N - 1)).
+    float n = pc.colormap.x;
+    vec4 c = texture(colormap, (x * (n - 1.0) + 0.5) / n);
+    out_color = vec4(c.rgb * c.a, c.a);
+}
