@@ -86,7 +86,10 @@ fn compile_one(
     options.set_include_callback(move |requested, _ty, requester, _depth| {
         let path = include_dir.join(requested);
         let content = std::fs::read_to_string(&path).map_err(|e| {
-            format!("{requester}: cannot include `{requested}` ({}): {e}", path.display())
+            format!(
+                "{requester}: cannot include `{requested}` ({}): {e}",
+                path.display()
+            )
         })?;
         Ok(shaderc::ResolvedInclude {
             resolved_name: path.display().to_string(),

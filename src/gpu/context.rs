@@ -1,0 +1,559 @@
+//! The Vulkan context: instance, physical device, device, one queue and the memory
+//! allocator — either created here (and destroyed by [`Context::destroy`]) or borrowed
+//! from a host engine (and never destroyed by us).
+//!
+//! Owned contexts install a debug-utils messenger that records every validation warning
+//! and error into a [`ValidationLog`], so tests can fail on any message.
+
+use std::ffi::{CStr, CString, c_void};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use ash::vk;
+use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+
+use super::error::{Error, Result, VkResultExt};
+
+/// Whether to enable the Khronos validation layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Validation {
+    /// No layer.
+    #[default]
+    Off,
+    /// The layer when it is installed, nothing otherwise.
+    IfAvailable,
+    /// The layer, or [`Error::Unsupported`] when it is not installed (tests use this).
+    Required,
+}
+
+/// How to create an owned context.
+#[derive(Clone, Debug, Default)]
+pub struct ContextDesc {
+    /// Application name given to the driver.
+    pub app_name: String,
+    /// Case-insensitive substring of the device name to pick (`--device NAME`); `None`
+    /// takes the first discrete GPU, else integrated, else anything (lavapipe).
+    pub device_filter: Option<String>,
+    /// Validation layer policy.
+    pub validation: Validation,
+}
+
+/// Validation and driver messages (warnings and errors) recorded by the messenger.
+/// Cloning shares the log.
+#[derive(Clone, Debug, Default)]
+pub struct ValidationLog(Arc<Mutex<Vec<String>>>);
+
+impl ValidationLog {
+    fn lock(&self) -> MutexGuard<'_, Vec<String>> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Appends a message.
+    pub fn push(&self, message: String) {
+        self.lock().push(message);
+    }
+
+    /// A copy of all messages so far.
+    pub fn messages(&self) -> Vec<String> {
+        self.lock().clone()
+    }
+
+    /// Removes and returns all messages so far.
+    pub fn take(&self) -> Vec<String> {
+        std::mem::take(&mut *self.lock())
+    }
+
+    /// True when nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.lock().is_empty()
+    }
+}
+
+/// Handles a host engine lends us. We use them and never destroy them.
+pub struct HostHandles {
+    pub entry: ash::Entry,
+    pub instance: ash::Instance,
+    pub physical_device: vk::PhysicalDevice,
+    pub device: ash::Device,
+    /// Family of `queue`; must support graphics.
+    pub queue_family: u32,
+    pub queue: vk::Queue,
+    pub allocator: Arc<Mutex<Allocator>>,
+    /// True when the host enabled `VK_EXT_debug_utils` on the instance, so we may name
+    /// our objects.
+    pub debug_utils: bool,
+}
+
+struct Messenger {
+    loader: ash::ext::debug_utils::Instance,
+    raw: vk::DebugUtilsMessengerEXT,
+    // Pointed to by the messenger's user data; lives until the messenger is destroyed.
+    log: Box<ValidationLog>,
+}
+
+/// Instance, device, queue and allocator, owned or borrowed.
+pub struct Context {
+    pub entry: ash::Entry,
+    pub instance: ash::Instance,
+    pub physical_device: vk::PhysicalDevice,
+    pub device: ash::Device,
+    pub queue_family: u32,
+    pub queue: vk::Queue,
+    /// Properties (and limits) of the physical device.
+    pub properties: vk::PhysicalDeviceProperties,
+    /// Valid bits of timestamps on `queue_family` (0: no timestamps).
+    pub timestamp_valid_bits: u32,
+    allocator: Option<Arc<Mutex<Allocator>>>,
+    debug_device: Option<ash::ext::debug_utils::Device>,
+    messenger: Option<Messenger>,
+    owned: bool,
+    log: ValidationLog,
+}
+
+const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+unsafe extern "system" fn debug_callback(
+    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
+    types: vk::DebugUtilsMessageTypeFlagsEXT,
+    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
+    user: *mut c_void,
+) -> vk::Bool32 {
+    // SAFETY: the loader passes valid callback data for the duration of the call, and
+    // `user` is the `ValidationLog` boxed in `Messenger`, alive until the messenger is
+    // destroyed.
+    let (message, log) = unsafe {
+        let message = data
+            .as_ref()
+            .and_then(|d| d.message_as_c_str())
+            .map(|m| m.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        (message, (user as *const ValidationLog).as_ref())
+    };
+    let line = format!("[{severity:?} {types:?}] {message}");
+    eprintln!("vulkan: {line}");
+    if let Some(log) = log {
+        log.push(line);
+    }
+    vk::FALSE
+}
+
+fn messenger_info(log: &ValidationLog) -> vk::DebugUtilsMessengerCreateInfoEXT<'static> {
+    vk::DebugUtilsMessengerCreateInfoEXT::default()
+        .message_severity(
+            vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+                | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+        )
+        .message_type(
+            vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
+        )
+        .pfn_user_callback(Some(debug_callback))
+        .user_data(log as *const ValidationLog as *mut c_void)
+}
+
+fn device_type_rank(t: vk::PhysicalDeviceType) -> u32 {
+    match t {
+        vk::PhysicalDeviceType::DISCRETE_GPU => 0,
+        vk::PhysicalDeviceType::INTEGRATED_GPU => 1,
+        vk::PhysicalDeviceType::VIRTUAL_GPU => 2,
+        vk::PhysicalDeviceType::CPU => 3,
+        _ => 4,
+    }
+}
+
+/// Everything created so far in `Context::new`, undone in reverse on failure.
+struct Partial {
+    instance: Option<ash::Instance>,
+    messenger: Option<Messenger>,
+    device: Option<ash::Device>,
+}
+
+impl Partial {
+    fn undo(self) {
+        // SAFETY: the handles were created by us in `Context::new` and nothing else
+        // uses them; destruction is in reverse order of creation.
+        unsafe {
+            if let Some(d) = self.device {
+                d.destroy_device(None);
+            }
+            let log = self.messenger.map(|m| {
+                m.loader.destroy_debug_utils_messenger(m.raw, None);
+                m.log
+            });
+            if let Some(i) = self.instance {
+                i.destroy_instance(None);
+            }
+            // The instance's own messenger (chained at creation) points at the log
+            // until the instance is gone.
+            drop(log);
+        }
+    }
+}
+
+impl Context {
+    /// Creates an instance (Vulkan 1.3), picks a device and creates a device with one
+    /// graphics queue and an allocator.
+    pub fn new(desc: &ContextDesc) -> Result<Context> {
+        // SAFETY: loading the system Vulkan loader; its initialisation has no
+        // preconditions on our side.
+        let entry = unsafe { ash::Entry::load() }.map_err(|e| Error::Loader(e.to_string()))?;
+        let log = ValidationLog::default();
+        let mut partial = Partial {
+            instance: None,
+            messenger: None,
+            device: None,
+        };
+        match Self::create(entry, desc, log, &mut partial) {
+            Ok(ctx) => Ok(ctx),
+            Err(e) => {
+                partial.undo();
+                Err(e)
+            }
+        }
+    }
+
+    fn create(
+        entry: ash::Entry,
+        desc: &ContextDesc,
+        log: ValidationLog,
+        partial: &mut Partial,
+    ) -> Result<Context> {
+        // SAFETY: plain queries on a loaded entry.
+        let version = unsafe { entry.try_enumerate_instance_version() }
+            .vk("vkEnumerateInstanceVersion")?
+            .unwrap_or(vk::API_VERSION_1_0);
+        if version < vk::API_VERSION_1_3 {
+            return Err(Error::Unsupported(format!(
+                "the Vulkan loader supports {}.{}, we need 1.3",
+                vk::api_version_major(version),
+                vk::api_version_minor(version)
+            )));
+        }
+        // SAFETY: as above.
+        let layers = unsafe { entry.enumerate_instance_layer_properties() }
+            .vk("vkEnumerateInstanceLayerProperties")?;
+        let has_validation = layers
+            .iter()
+            .any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER));
+        let validation = match desc.validation {
+            Validation::Off => false,
+            Validation::IfAvailable => has_validation,
+            Validation::Required if has_validation => true,
+            Validation::Required => {
+                return Err(Error::Unsupported(
+                    "the Khronos validation layer is not installed (Debian: vulkan-validationlayers)"
+                        .into(),
+                ));
+            }
+        };
+        // SAFETY: as above.
+        let extensions = unsafe { entry.enumerate_instance_extension_properties(None) }
+            .vk("vkEnumerateInstanceExtensionProperties")?;
+        let has_ext = |name: &CStr| {
+            extensions
+                .iter()
+                .any(|e| e.extension_name_as_c_str() == Ok(name))
+        };
+        let debug_utils = has_ext(ash::ext::debug_utils::NAME);
+        let mut ext_names = Vec::new();
+        if debug_utils {
+            ext_names.push(ash::ext::debug_utils::NAME.as_ptr());
+        }
+        let mut layer_names = Vec::new();
+        let mut sync_validation = false;
+        if validation {
+            layer_names.push(VALIDATION_LAYER.as_ptr());
+            // SAFETY: as above, for the layer's own extensions.
+            let layer_ext =
+                unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
+                    .vk("vkEnumerateInstanceExtensionProperties")?;
+            if layer_ext
+                .iter()
+                .any(|e| e.extension_name_as_c_str() == Ok(ash::ext::validation_features::NAME))
+            {
+                ext_names.push(ash::ext::validation_features::NAME.as_ptr());
+                sync_validation = true;
+            }
+        }
+        let app_name = CString::new(desc.app_name.as_str()).unwrap_or_default();
+        let app = vk::ApplicationInfo::default()
+            .application_name(&app_name)
+            .engine_name(c"sparsevol")
+            .api_version(vk::API_VERSION_1_3);
+        let log_box = Box::new(log.clone());
+        let mut instance_messenger = messenger_info(&log_box);
+        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+        let mut features =
+            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+        let mut info = vk::InstanceCreateInfo::default()
+            .application_info(&app)
+            .enabled_layer_names(&layer_names)
+            .enabled_extension_names(&ext_names);
+        if debug_utils {
+            info = info.push_next(&mut instance_messenger);
+        }
+        if sync_validation {
+            info = info.push_next(&mut features);
+        }
+        // SAFETY: `info` and everything it points to live until the call returns.
+        let instance = unsafe { entry.create_instance(&info, None) }.vk("vkCreateInstance")?;
+        partial.instance = Some(instance.clone());
+
+        if debug_utils {
+            let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
+            // SAFETY: valid instance with debug-utils enabled; the user data (the boxed
+            // log) outlives the messenger, see `Messenger`.
+            let raw =
+                unsafe { loader.create_debug_utils_messenger(&messenger_info(&log_box), None) }
+                    .vk("vkCreateDebugUtilsMessengerEXT")?;
+            partial.messenger = Some(Messenger {
+                loader,
+                raw,
+                log: log_box,
+            });
+        }
+
+        let (physical_device, properties, queue_family, timestamp_valid_bits) =
+            pick_device(&instance, desc.device_filter.as_deref())?;
+
+        let priorities = [1.0f32];
+        let queues = [vk::DeviceQueueCreateInfo::default()
+            .queue_family_index(queue_family)
+            .queue_priorities(&priorities)];
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default().dynamic_rendering(true);
+        let info = vk::DeviceCreateInfo::default()
+            .queue_create_infos(&queues)
+            .push_next(&mut f13);
+        // SAFETY: `physical_device` comes from this instance; `info` lives through the call.
+        let device =
+            unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
+        partial.device = Some(device.clone());
+        // SAFETY: the family and index were requested at device creation.
+        let queue = unsafe { device.get_device_queue(queue_family, 0) };
+
+        let allocator = Allocator::new(&AllocatorCreateDesc {
+            instance: instance.clone(),
+            device: device.clone(),
+            physical_device,
+            debug_settings: Default::default(),
+            buffer_device_address: false,
+            allocation_sizes: Default::default(),
+        })
+        .map_err(|e| Error::allocation("allocator creation", e))?;
+
+        let debug_device =
+            debug_utils.then(|| ash::ext::debug_utils::Device::new(&instance, &device));
+        let ctx = Context {
+            entry,
+            instance,
+            physical_device,
+            device,
+            queue_family,
+            queue,
+            properties,
+            timestamp_valid_bits,
+            allocator: Some(Arc::new(Mutex::new(allocator))),
+            debug_device,
+            messenger: partial.messenger.take(),
+            owned: true,
+            log,
+        };
+        partial.device = None;
+        partial.instance = None;
+        ctx.name(ctx.queue, "sparsevol queue");
+        Ok(ctx)
+    }
+
+    /// Wraps a host's handles. [`Context::destroy`] will not destroy any of them.
+    pub fn from_host(host: HostHandles) -> Result<Context> {
+        // SAFETY: the host guarantees valid handles from one instance.
+        let properties = unsafe {
+            host.instance
+                .get_physical_device_properties(host.physical_device)
+        };
+        // SAFETY: as above.
+        let families = unsafe {
+            host.instance
+                .get_physical_device_queue_family_properties(host.physical_device)
+        };
+        let family = families
+            .get(host.queue_family as usize)
+            .ok_or_else(|| Error::invalid("queue_family", "not a family of this device"))?;
+        if !family.queue_flags.contains(vk::QueueFlags::GRAPHICS) {
+            return Err(Error::invalid("queue_family", "must support graphics"));
+        }
+        let debug_device = host
+            .debug_utils
+            .then(|| ash::ext::debug_utils::Device::new(&host.instance, &host.device));
+        Ok(Context {
+            entry: host.entry,
+            instance: host.instance,
+            physical_device: host.physical_device,
+            device: host.device,
+            queue_family: host.queue_family,
+            queue: host.queue,
+            properties,
+            timestamp_valid_bits: family.timestamp_valid_bits,
+            allocator: Some(host.allocator),
+            debug_device,
+            messenger: None,
+            owned: false,
+            log: ValidationLog::default(),
+        })
+    }
+
+    /// The device's name as the driver reports it.
+    pub fn device_name(&self) -> String {
+        self.properties
+            .device_name_as_c_str()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    }
+
+    /// The log of validation messages (empty for host contexts: the host owns the
+    /// messenger).
+    pub fn validation_log(&self) -> ValidationLog {
+        self.log.clone()
+    }
+
+    /// Nanoseconds per timestamp tick, or `None` when the queue has no timestamps.
+    pub fn timestamp_period(&self) -> Option<f64> {
+        (self.timestamp_valid_bits > 0 && self.properties.limits.timestamp_period > 0.0)
+            .then_some(self.properties.limits.timestamp_period as f64)
+    }
+
+    /// The shared allocator.
+    pub fn allocator(&self) -> MutexGuard<'_, Allocator> {
+        // `allocator` is only `None` inside `destroy`, which consumes the context.
+        let arc = self.allocator.as_ref().unwrap_or_else(|| unreachable!());
+        arc.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Gives `object` a debug name (no-op without debug-utils).
+    pub fn name<H: vk::Handle>(&self, object: H, name: &str) {
+        let Some(d) = &self.debug_device else {
+            return;
+        };
+        let Ok(name) = CString::new(name) else {
+            return;
+        };
+        let info = vk::DebugUtilsObjectNameInfoEXT::default()
+            .object_handle(object)
+            .object_name(&name);
+        // SAFETY: `object` is a handle of this device; naming is advisory, so a failure
+        // is ignored.
+        let _ = unsafe { d.set_debug_utils_object_name(&info) };
+    }
+
+    /// Waits until the device is idle.
+    pub fn wait_idle(&self) -> Result<()> {
+        // SAFETY: valid device; no other thread of ours submits meanwhile.
+        unsafe { self.device.device_wait_idle() }.vk("vkDeviceWaitIdle")
+    }
+
+    /// Destroys what this context created (allocator, device, messenger, instance, in
+    /// that order); a host context destroys nothing. Live allocations are recorded in
+    /// the validation log as leaks, and the device is then left alive rather than freed
+    /// under them.
+    pub fn destroy(mut self) {
+        if !self.owned {
+            return;
+        }
+        if let Err(e) = self.wait_idle() {
+            self.log.push(format!("[context] destroy: {e}"));
+        }
+        let allocator = self.allocator.take().and_then(|a| Arc::try_unwrap(a).ok());
+        let Some(allocator) = allocator else {
+            self.log.push(
+                "[context] destroy: the allocator is still shared; device not destroyed".into(),
+            );
+            return;
+        };
+        let allocator = allocator.into_inner().unwrap_or_else(|e| e.into_inner());
+        let report = allocator.generate_report();
+        let leaked = !report.allocations.is_empty();
+        if leaked {
+            let names: Vec<_> = report.allocations.iter().map(|a| a.name.clone()).collect();
+            self.log.push(format!(
+                "[context] leak: {} allocations still live: {names:?}",
+                names.len()
+            ));
+        }
+        drop(allocator);
+        // SAFETY: we created device, messenger and instance; the device is idle, and all
+        // allocator memory is released above. Reverse order of creation.
+        unsafe {
+            self.device.destroy_device(None);
+            let log = self.messenger.take().map(|m| {
+                m.loader.destroy_debug_utils_messenger(m.raw, None);
+                m.log
+            });
+            self.instance.destroy_instance(None);
+            // See `Partial::undo`: the instance's chained messenger uses the log too.
+            drop(log);
+        }
+    }
+}
+
+/// Picks a device with Vulkan 1.3, dynamic rendering and a graphics queue.
+fn pick_device(
+    instance: &ash::Instance,
+    filter: Option<&str>,
+) -> Result<(vk::PhysicalDevice, vk::PhysicalDeviceProperties, u32, u32)> {
+    // SAFETY: valid instance.
+    let devices =
+        unsafe { instance.enumerate_physical_devices() }.vk("vkEnumeratePhysicalDevices")?;
+    if devices.is_empty() {
+        return Err(Error::NoDevice(
+            "the Vulkan loader reports no device (for a CPU device install mesa-vulkan-drivers, which brings lavapipe)".into(),
+        ));
+    }
+    let mut names = Vec::new();
+    let mut candidates = Vec::new();
+    let mut rejected = Vec::new();
+    for &pd in &devices {
+        // SAFETY: `pd` comes from this instance.
+        let props = unsafe { instance.get_physical_device_properties(pd) };
+        let name = props
+            .device_name_as_c_str()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        names.push(name.clone());
+        if let Some(f) = filter {
+            if !name.to_lowercase().contains(&f.to_lowercase()) {
+                continue;
+            }
+        }
+        if props.api_version < vk::API_VERSION_1_3 {
+            rejected.push(format!("{name}: Vulkan 1.3 required"));
+            continue;
+        }
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default();
+        let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f13);
+        // SAFETY: as above.
+        unsafe { instance.get_physical_device_features2(pd, &mut f2) };
+        if f13.dynamic_rendering == vk::FALSE {
+            rejected.push(format!("{name}: no dynamic rendering"));
+            continue;
+        }
+        // SAFETY: as above.
+        let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
+        let Some((family, fp)) = families
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.queue_flags.contains(vk::QueueFlags::GRAPHICS))
+        else {
+            rejected.push(format!("{name}: no graphics queue"));
+            continue;
+        };
+        candidates.push((pd, props, family as u32, fp.timestamp_valid_bits));
+    }
+    candidates.sort_by_key(|c| device_type_rank(c.1.device_type));
+    candidates.into_iter().next().ok_or_else(|| {
+        let why = match filter {
+            Some(f) if rejected.is_empty() => format!("no device name contains `{f}`"),
+            _ => format!("rejected: {}", rejected.join("; ")),
+        };
+        Error::NoDevice(format!("{why}; available: {}", names.join(", ")))
+    })
+}

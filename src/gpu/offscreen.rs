@@ -1,0 +1,430 @@
+//! The first host of the renderer: an RGBA8 offscreen target, its own command buffer
+//! and fence, readback to an `image::RgbaImage` and PNG. The CLI and the tests use it.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use ash::vk;
+use gpu_allocator::MemoryLocation;
+
+use super::barrier::{Barriers, ImageState, to_color_attachment, to_transfer_src};
+use super::buffer::{Buffer, BufferDesc};
+use super::context::Context;
+use super::error::{Error, Result, VkResultExt};
+use super::image::{COLOR_LAYERS, Image, ImageDesc};
+use super::renderer::{DrawView, LayoutChange, Renderer, RendererDesc};
+use crate::core::{AtlasLayout, Brick, SliceGeometry, TransferFunction, Volume};
+
+/// Format of the offscreen target.
+pub const TARGET_FORMAT: vk::Format = vk::Format::R8G8B8A8_UNORM;
+
+/// What an upload moved and how fast.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct UploadReport {
+    /// Bytes copied (bricks and colormap).
+    pub bytes: u64,
+    /// Copy regions.
+    pub regions: u32,
+    /// Staging-buffer chunks (submissions).
+    pub chunks: u32,
+    /// Sum of the GPU copy times (timestamps), ms.
+    pub gpu_ms: f64,
+    /// CPU time writing texels into staging, ms.
+    pub staging_write_ms: f64,
+    /// Wall time of the whole upload: staging writes, submits and waits, ms.
+    pub wall_ms: f64,
+}
+
+impl UploadReport {
+    /// Throughput in MB/s (10^6 bytes) over the wall time.
+    pub fn wall_mb_per_s(&self) -> f64 {
+        mb_per_s(self.bytes, self.wall_ms)
+    }
+
+    /// Throughput in MB/s over the GPU copy time.
+    pub fn gpu_mb_per_s(&self) -> f64 {
+        mb_per_s(self.bytes, self.gpu_ms)
+    }
+}
+
+fn mb_per_s(bytes: u64, ms: f64) -> f64 {
+    if ms > 0.0 {
+        bytes as f64 / 1e6 / (ms * 1e-3)
+    } else {
+        0.0
+    }
+}
+
+/// Times of one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct FrameReport {
+    /// GPU time of the draws (timestamps), ms.
+    pub draw_gpu_ms: f64,
+    /// Wall time: vertex upload (set_geometry), record, submit and wait, ms.
+    pub wall_ms: f64,
+}
+
+/// Offscreen target, command buffer and renderer.
+pub struct Offscreen {
+    pub renderer: Renderer,
+    target: Image,
+    target_state: ImageState,
+    readback: Buffer,
+    pool: vk::CommandPool,
+    cb: vk::CommandBuffer,
+    fence: vk::Fence,
+    width: u32,
+    height: u32,
+}
+
+/// Checks an image size against the device.
+pub fn check_size(ctx: &Context, width: u32, height: u32) -> Result<()> {
+    let max = ctx.properties.limits.max_image_dimension2_d;
+    if width == 0 || height == 0 || width > max || height > max {
+        return Err(Error::invalid(
+            "image size",
+            format!("{width}x{height}; each side must be 1 ..= {max}"),
+        ));
+    }
+    Ok(())
+}
+
+impl Offscreen {
+    /// A `width × height` RGBA8 target with a renderer for it.
+    pub fn new(ctx: &Context, width: u32, height: u32) -> Result<Offscreen> {
+        check_size(ctx, width, height)?;
+        let renderer = Renderer::new(ctx, &RendererDesc::dynamic(TARGET_FORMAT))?;
+        let target = match Image::create(
+            ctx,
+            &ImageDesc {
+                name: "offscreen target",
+                image_type: vk::ImageType::TYPE_2D,
+                format: TARGET_FORMAT,
+                extent: vk::Extent3D {
+                    width,
+                    height,
+                    depth: 1,
+                },
+                usage: vk::ImageUsageFlags::COLOR_ATTACHMENT | vk::ImageUsageFlags::TRANSFER_SRC,
+            },
+        ) {
+            Ok(t) => t,
+            Err(e) => {
+                renderer.destroy(ctx);
+                return Err(e);
+            }
+        };
+        let readback = match Buffer::create(
+            ctx,
+            &BufferDesc {
+                name: "offscreen readback",
+                size: width as u64 * height as u64 * 4,
+                usage: vk::BufferUsageFlags::TRANSFER_DST,
+                location: MemoryLocation::GpuToCpu,
+            },
+        ) {
+            Ok(b) => b,
+            Err(e) => {
+                target.destroy(ctx);
+                renderer.destroy(ctx);
+                return Err(e);
+            }
+        };
+        let mut o = Offscreen {
+            renderer,
+            target,
+            target_state: ImageState::Undefined,
+            readback,
+            pool: vk::CommandPool::null(),
+            cb: vk::CommandBuffer::null(),
+            fence: vk::Fence::null(),
+            width,
+            height,
+        };
+        match o.create_sync(ctx) {
+            Ok(()) => Ok(o),
+            Err(e) => {
+                o.destroy(ctx);
+                Err(e)
+            }
+        }
+    }
+
+    fn create_sync(&mut self, ctx: &Context) -> Result<()> {
+        let info = vk::CommandPoolCreateInfo::default()
+            .queue_family_index(ctx.queue_family)
+            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
+        // SAFETY: valid device and create info.
+        self.pool =
+            unsafe { ctx.device.create_command_pool(&info, None) }.vk("vkCreateCommandPool")?;
+        ctx.name(self.pool, "offscreen command pool");
+        let info = vk::CommandBufferAllocateInfo::default()
+            .command_pool(self.pool)
+            .level(vk::CommandBufferLevel::PRIMARY)
+            .command_buffer_count(1);
+        // SAFETY: the pool is ours.
+        let cbs =
+            unsafe { ctx.device.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?;
+        self.cb = cbs[0];
+        ctx.name(self.cb, "offscreen commands");
+        // SAFETY: valid device.
+        self.fence = unsafe {
+            ctx.device
+                .create_fence(&vk::FenceCreateInfo::default(), None)
+        }
+        .vk("vkCreateFence")?;
+        ctx.name(self.fence, "offscreen fence");
+        Ok(())
+    }
+
+    /// Target width and height.
+    pub fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// Records with `f` into the command buffer, submits and waits.
+    fn submit(
+        &mut self,
+        ctx: &Context,
+        f: impl FnOnce(&mut Self, vk::CommandBuffer) -> Result<()>,
+    ) -> Result<()> {
+        let cb = self.cb;
+        let d = &ctx.device;
+        // SAFETY: the command buffer is ours and not pending (every submit waits).
+        unsafe {
+            d.reset_command_buffer(cb, vk::CommandBufferResetFlags::empty())
+                .vk("vkResetCommandBuffer")?;
+            d.begin_command_buffer(
+                cb,
+                &vk::CommandBufferBeginInfo::default()
+                    .flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
+            )
+            .vk("vkBeginCommandBuffer")?;
+        }
+        let recorded = f(self, cb);
+        // SAFETY: recording state; ended even when `f` failed so the buffer can reset.
+        let ended = unsafe { ctx.device.end_command_buffer(cb) }.vk("vkEndCommandBuffer");
+        recorded?;
+        ended?;
+        let cbs = [cb];
+        let submit = vk::SubmitInfo::default().command_buffers(&cbs);
+        // SAFETY: the buffer is fully recorded; fence unsignalled (reset after each wait).
+        unsafe {
+            ctx.device
+                .queue_submit(ctx.queue, &[submit], self.fence)
+                .vk("vkQueueSubmit")?;
+            ctx.device
+                .wait_for_fences(&[self.fence], true, u64::MAX)
+                .vk("vkWaitForFences")?;
+            ctx.device.reset_fences(&[self.fence]).vk("vkResetFences")?;
+        }
+        Ok(())
+    }
+
+    /// Sets volume, bricks, layout and colormap, and uploads them (chunked).
+    pub fn load(
+        &mut self,
+        ctx: &Context,
+        volume: Arc<Volume>,
+        tf: &TransferFunction,
+        bricks: &[Brick],
+        layout: &AtlasLayout,
+    ) -> Result<(LayoutChange, UploadReport)> {
+        let d0 = tf.unit_distance(volume.spacing());
+        let change = self.renderer.set_volume(ctx, volume, bricks, layout)?;
+        self.renderer.set_colormap(ctx, tf, d0)?;
+        let report = self.upload(ctx)?;
+        Ok((change, report))
+    }
+
+    /// Uploads whatever is pending, one staging chunk per submission.
+    pub fn upload(&mut self, ctx: &Context) -> Result<UploadReport> {
+        let t0 = Instant::now();
+        let mut report = UploadReport::default();
+        loop {
+            let mut chunk = Default::default();
+            self.submit(ctx, |s, cb| {
+                // SAFETY: outside a pass; the previous submission was waited for.
+                chunk = unsafe { s.renderer.record_uploads(ctx, cb) }?;
+                Ok(())
+            })?;
+            let t = self.renderer.read_timings(ctx)?;
+            report.bytes += chunk.bytes;
+            report.regions += chunk.regions;
+            report.chunks += 1;
+            report.gpu_ms += t.upload_ms.unwrap_or(0.0);
+            report.staging_write_ms += chunk.staging_write_ms;
+            if !chunk.more {
+                break;
+            }
+        }
+        report.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+        Ok(report)
+    }
+
+    /// Draws `geometry` seen through `view_proj` over an opaque `background` (RGB in
+    /// 0..1) and waits for the GPU. Pending uploads (a colormap corrected for a new
+    /// slice spacing, say) go first. The image stays on the GPU until
+    /// [`Offscreen::read_image`].
+    pub fn draw(
+        &mut self,
+        ctx: &Context,
+        geometry: &SliceGeometry,
+        view_proj: glam::Mat4,
+        background: [f32; 3],
+    ) -> Result<FrameReport> {
+        let t0 = Instant::now();
+        self.renderer.set_geometry(ctx, geometry)?;
+        if self.renderer.has_pending_uploads() {
+            self.upload(ctx)?;
+        }
+        let area = vk::Rect2D {
+            offset: vk::Offset2D { x: 0, y: 0 },
+            extent: vk::Extent2D {
+                width: self.width,
+                height: self.height,
+            },
+        };
+        self.submit(ctx, |s, cb| {
+            // SAFETY: outside a pass, previous submission complete.
+            unsafe { s.renderer.record_uploads(ctx, cb) }?;
+            let from = s.target_state;
+            // SAFETY: recording, outside a pass; the target is ours.
+            unsafe {
+                Barriers::new()
+                    .image(to_color_attachment(s.target.raw, from))
+                    .record(&ctx.device, cb)
+            };
+            s.target_state = ImageState::ColorAttachment;
+            let attachments = [vk::RenderingAttachmentInfo::default()
+                .image_view(s.target.view)
+                .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
+                .load_op(vk::AttachmentLoadOp::CLEAR)
+                .store_op(vk::AttachmentStoreOp::STORE)
+                .clear_value(vk::ClearValue {
+                    color: vk::ClearColorValue {
+                        float32: [background[0], background[1], background[2], 1.0],
+                    },
+                })];
+            let info = vk::RenderingInfo::default()
+                .render_area(area)
+                .layer_count(1)
+                .color_attachments(&attachments);
+            // SAFETY: dynamic rendering into our target, in COLOR_ATTACHMENT_OPTIMAL.
+            unsafe { ctx.device.cmd_begin_rendering(cb, &info) };
+            let view = DrawView { view_proj, area };
+            // SAFETY: inside dynamic rendering compatible with the pipeline's format.
+            let drawn = unsafe { s.renderer.record_draw(ctx, cb, &view) };
+            // SAFETY: matches the begin above; ended even when the draw failed.
+            unsafe { ctx.device.cmd_end_rendering(cb) };
+            drawn
+        })?;
+        let t = self.renderer.read_timings(ctx)?;
+        Ok(FrameReport {
+            draw_gpu_ms: t.draw_ms.unwrap_or(0.0),
+            wall_ms: t0.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
+    /// Copies the target back and returns it (row 0 is the top row).
+    pub fn read_image(&mut self, ctx: &Context) -> Result<image::RgbaImage> {
+        if self.target_state == ImageState::Undefined {
+            return Err(Error::invalid("read_image", "nothing drawn yet"));
+        }
+        self.submit(ctx, |s, cb| {
+            let region = vk::BufferImageCopy::default()
+                .image_subresource(COLOR_LAYERS)
+                .image_extent(s.target.extent);
+            // SAFETY: outside a pass; target and readback buffer are ours.
+            unsafe {
+                Barriers::new()
+                    .image(to_transfer_src(s.target.raw, s.target_state))
+                    .record(&ctx.device, cb);
+                ctx.device.cmd_copy_image_to_buffer(
+                    cb,
+                    s.target.raw,
+                    vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
+                    s.readback.raw,
+                    &[region],
+                );
+                Barriers::new().transfer_to_host().record(&ctx.device, cb);
+            }
+            s.target_state = ImageState::TransferSrc;
+            Ok(())
+        })?;
+        let bytes = self.readback.mapped()?.to_vec();
+        image::RgbaImage::from_raw(self.width, self.height, bytes)
+            .ok_or_else(|| Error::invalid("readback", "buffer smaller than the image"))
+    }
+
+    /// Destroys fence, command pool, readback buffer, target and renderer. Waits for
+    /// the GPU first.
+    pub fn destroy(self, ctx: &Context) {
+        if let Err(e) = ctx.wait_idle() {
+            ctx.validation_log()
+                .push(format!("[offscreen] destroy: {e}"));
+        }
+        // SAFETY: ours, and the device is idle; null handles are no-ops.
+        unsafe {
+            ctx.device.destroy_fence(self.fence, None);
+            ctx.device.destroy_command_pool(self.pool, None);
+        }
+        self.readback.destroy(ctx);
+        self.target.destroy(ctx);
+        self.renderer.destroy(ctx);
+    }
+}
+
+/// Writes `image` as PNG.
+pub fn save_png(image: &image::RgbaImage, path: &Path) -> Result<()> {
+    image
+        .save_with_format(path, image::ImageFormat::Png)
+        .map_err(|source| Error::Image {
+            path: path.to_path_buf(),
+            source,
+        })
+}
+
+/// Timings of [`render_to_image`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Timings {
+    pub upload: UploadReport,
+    pub frame: FrameReport,
+    /// Readback wall time, ms.
+    pub readback_ms: f64,
+}
+
+/// Everything one still image needs: volume, colormap, bricks and their layout, slice
+/// geometry and camera. Uploads, draws once, reads back, cleans up.
+#[allow(clippy::too_many_arguments)]
+pub fn render_to_image(
+    ctx: &Context,
+    volume: Arc<Volume>,
+    tf: &TransferFunction,
+    bricks: &[Brick],
+    layout: &AtlasLayout,
+    geometry: &SliceGeometry,
+    view_proj: glam::Mat4,
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+) -> Result<(image::RgbaImage, Timings)> {
+    let mut off = Offscreen::new(ctx, width, height)?;
+    let result = (|| {
+        let (_, upload) = off.load(ctx, volume, tf, bricks, layout)?;
+        let frame = off.draw(ctx, geometry, view_proj, background)?;
+        let t = Instant::now();
+        let img = off.read_image(ctx)?;
+        Ok((
+            img,
+            Timings {
+                upload,
+                frame,
+                readback_ms: t.elapsed().as_secs_f64() * 1e3,
+            },
+        ))
+    })();
+    off.destroy(ctx);
+    result
+}

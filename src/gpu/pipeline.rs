@@ -1,0 +1,253 @@
+//! The slice pipeline: vertex input [`SliceVertex`], push-constant view-projection and
+//! value mapping, atlas + colormap samplers in set 0, blending `ONE, ONE_MINUS_SRC_ALPHA`,
+//! no depth test, viewport and scissor dynamic. Built for dynamic rendering (Vulkan 1.3)
+//! or against a host's render pass.
+
+use std::io::Cursor;
+
+use ash::vk;
+
+use super::context::Context;
+use super::error::{Error, Result, VkResultExt};
+use crate::core::SliceVertex;
+
+static SLICE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.vert.spv"));
+static SLICE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.frag.spv"));
+
+/// Push constants of both slice shaders; matches `shaders/slice_common.glsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct SlicePushConstants {
+    /// World → clip, column major.
+    pub view_proj: [f32; 16],
+    /// Texel → value scale and offset, colormap domain low and 1/(high − low).
+    pub value_map: [f32; 4],
+    /// Colormap entries, then unused.
+    pub colormap: [f32; 4],
+}
+
+/// Where the pipeline draws.
+#[derive(Clone, Copy, Debug)]
+pub enum RenderTarget {
+    /// Dynamic rendering (`vkCmdBeginRendering`) into one colour attachment.
+    Dynamic {
+        color_format: vk::Format,
+        samples: vk::SampleCountFlags,
+    },
+    /// Subpass `subpass` of a host's render pass.
+    RenderPass {
+        render_pass: vk::RenderPass,
+        subpass: u32,
+        samples: vk::SampleCountFlags,
+    },
+}
+
+/// Pipeline, its layout and descriptor set layout.
+#[derive(Debug)]
+pub struct SlicePipeline {
+    pub set_layout: vk::DescriptorSetLayout,
+    pub layout: vk::PipelineLayout,
+    pub raw: vk::Pipeline,
+}
+
+fn shader_module(ctx: &Context, bytes: &[u8], name: &str) -> Result<vk::ShaderModule> {
+    let code = ash::util::read_spv(&mut Cursor::new(bytes))
+        .map_err(|e| Error::invalid(name, format!("bad SPIR-V: {e}")))?;
+    let info = vk::ShaderModuleCreateInfo::default().code(&code);
+    // SAFETY: valid device; `code` is SPIR-V produced by build.rs.
+    let m = unsafe { ctx.device.create_shader_module(&info, None) }.vk("vkCreateShaderModule")?;
+    ctx.name(m, name);
+    Ok(m)
+}
+
+impl SlicePipeline {
+    /// Creates set layout, pipeline layout and pipeline for `target`.
+    pub fn create(ctx: &Context, target: &RenderTarget) -> Result<SlicePipeline> {
+        let bindings = [
+            vk::DescriptorSetLayoutBinding::default()
+                .binding(0)
+                .descriptor_type(vk::DescriptorType::COMBINED_IMAGE_SAMPLER)
+                .descriptor_count(1)
+                .stage_flags(vk::ShaderStageFlags::FRAGMENT),
+            vk::DescriptorSetLayoutBinding::default()
+                .binding(1)
+                .descriptor_type(vk::DescriptorType::COMBINED_IMAGE_SAMPLER)
+                .descriptor_count(1)
+                .stage_flags(vk::ShaderStageFlags::FRAGMENT),
+        ];
+        let info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
+        // SAFETY: valid device and create info.
+        let set_layout = unsafe { ctx.device.create_descriptor_set_layout(&info, None) }
+            .vk("vkCreateDescriptorSetLayout")?;
+        ctx.name(set_layout, "slice set layout");
+        let mut out = SlicePipeline {
+            set_layout,
+            layout: vk::PipelineLayout::null(),
+            raw: vk::Pipeline::null(),
+        };
+        match out.create_rest(ctx, target) {
+            Ok(()) => Ok(out),
+            Err(e) => {
+                out.destroy(ctx);
+                Err(e)
+            }
+        }
+    }
+
+    fn create_rest(&mut self, ctx: &Context, target: &RenderTarget) -> Result<()> {
+        let ranges = [vk::PushConstantRange::default()
+            .stage_flags(vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT)
+            .offset(0)
+            .size(size_of::<SlicePushConstants>() as u32)];
+        let set_layouts = [self.set_layout];
+        let info = vk::PipelineLayoutCreateInfo::default()
+            .set_layouts(&set_layouts)
+            .push_constant_ranges(&ranges);
+        // SAFETY: valid device and create info.
+        self.layout = unsafe { ctx.device.create_pipeline_layout(&info, None) }
+            .vk("vkCreatePipelineLayout")?;
+        ctx.name(self.layout, "slice pipeline layout");
+
+        let vert = shader_module(ctx, SLICE_VERT, "slice.vert")?;
+        let frag = match shader_module(ctx, SLICE_FRAG, "slice.frag") {
+            Ok(f) => f,
+            Err(e) => {
+                // SAFETY: unused, just created.
+                unsafe { ctx.device.destroy_shader_module(vert, None) };
+                return Err(e);
+            }
+        };
+        let result = self.create_pipeline(ctx, target, vert, frag);
+        // SAFETY: modules are only needed during pipeline creation.
+        unsafe {
+            ctx.device.destroy_shader_module(vert, None);
+            ctx.device.destroy_shader_module(frag, None);
+        }
+        self.raw = result?;
+        ctx.name(self.raw, "slice pipeline");
+        Ok(())
+    }
+
+    fn create_pipeline(
+        &self,
+        ctx: &Context,
+        target: &RenderTarget,
+        vert: vk::ShaderModule,
+        frag: vk::ShaderModule,
+    ) -> Result<vk::Pipeline> {
+        let stages = [
+            vk::PipelineShaderStageCreateInfo::default()
+                .stage(vk::ShaderStageFlags::VERTEX)
+                .module(vert)
+                .name(c"main"),
+            vk::PipelineShaderStageCreateInfo::default()
+                .stage(vk::ShaderStageFlags::FRAGMENT)
+                .module(frag)
+                .name(c"main"),
+        ];
+        let vertex_bindings = [vk::VertexInputBindingDescription::default()
+            .binding(0)
+            .stride(size_of::<SliceVertex>() as u32)
+            .input_rate(vk::VertexInputRate::VERTEX)];
+        let attributes = [
+            vk::VertexInputAttributeDescription::default()
+                .location(0)
+                .binding(0)
+                .format(vk::Format::R32G32B32_SFLOAT)
+                .offset(std::mem::offset_of!(SliceVertex, position) as u32),
+            vk::VertexInputAttributeDescription::default()
+                .location(1)
+                .binding(0)
+                .format(vk::Format::R32G32B32_SFLOAT)
+                .offset(std::mem::offset_of!(SliceVertex, texcoord) as u32),
+        ];
+        let vertex_input = vk::PipelineVertexInputStateCreateInfo::default()
+            .vertex_binding_descriptions(&vertex_bindings)
+            .vertex_attribute_descriptions(&attributes);
+        let input_assembly = vk::PipelineInputAssemblyStateCreateInfo::default()
+            .topology(vk::PrimitiveTopology::TRIANGLE_LIST);
+        let viewport = vk::PipelineViewportStateCreateInfo::default()
+            .viewport_count(1)
+            .scissor_count(1);
+        let raster = vk::PipelineRasterizationStateCreateInfo::default()
+            .polygon_mode(vk::PolygonMode::FILL)
+            .cull_mode(vk::CullModeFlags::NONE)
+            .front_face(vk::FrontFace::COUNTER_CLOCKWISE)
+            .line_width(1.0);
+        let samples = match *target {
+            RenderTarget::Dynamic { samples, .. } | RenderTarget::RenderPass { samples, .. } => {
+                samples
+            }
+        };
+        let multisample =
+            vk::PipelineMultisampleStateCreateInfo::default().rasterization_samples(samples);
+        // No depth test: slices are drawn back to front and composited by blending.
+        let depth = vk::PipelineDepthStencilStateCreateInfo::default()
+            .depth_test_enable(false)
+            .depth_write_enable(false);
+        let blend_attachments = [vk::PipelineColorBlendAttachmentState::default()
+            .blend_enable(true)
+            .src_color_blend_factor(vk::BlendFactor::ONE)
+            .dst_color_blend_factor(vk::BlendFactor::ONE_MINUS_SRC_ALPHA)
+            .color_blend_op(vk::BlendOp::ADD)
+            .src_alpha_blend_factor(vk::BlendFactor::ONE)
+            .dst_alpha_blend_factor(vk::BlendFactor::ONE_MINUS_SRC_ALPHA)
+            .alpha_blend_op(vk::BlendOp::ADD)
+            .color_write_mask(vk::ColorComponentFlags::RGBA)];
+        let blend =
+            vk::PipelineColorBlendStateCreateInfo::default().attachments(&blend_attachments);
+        let dynamic_states = [vk::DynamicState::VIEWPORT, vk::DynamicState::SCISSOR];
+        let dynamic = vk::PipelineDynamicStateCreateInfo::default().dynamic_states(&dynamic_states);
+        let formats;
+        let mut rendering;
+        let mut info = vk::GraphicsPipelineCreateInfo::default()
+            .stages(&stages)
+            .vertex_input_state(&vertex_input)
+            .input_assembly_state(&input_assembly)
+            .viewport_state(&viewport)
+            .rasterization_state(&raster)
+            .multisample_state(&multisample)
+            .depth_stencil_state(&depth)
+            .color_blend_state(&blend)
+            .dynamic_state(&dynamic)
+            .layout(self.layout);
+        match *target {
+            RenderTarget::Dynamic { color_format, .. } => {
+                formats = [color_format];
+                rendering =
+                    vk::PipelineRenderingCreateInfo::default().color_attachment_formats(&formats);
+                info = info.push_next(&mut rendering);
+            }
+            RenderTarget::RenderPass {
+                render_pass,
+                subpass,
+                ..
+            } => {
+                info = info.render_pass(render_pass).subpass(subpass);
+            }
+        }
+        // SAFETY: everything `info` points to lives through the call.
+        let pipelines = unsafe {
+            ctx.device
+                .create_graphics_pipelines(vk::PipelineCache::null(), &[info], None)
+        }
+        .map_err(|(_, r)| Error::from_vk("vkCreateGraphicsPipelines", r))?;
+        pipelines
+            .into_iter()
+            .next()
+            .ok_or_else(|| Error::from_vk("vkCreateGraphicsPipelines", vk::Result::ERROR_UNKNOWN))
+    }
+
+    /// Destroys pipeline, layout and set layout (null handles are skipped). The GPU must
+    /// be done with them.
+    pub fn destroy(self, ctx: &Context) {
+        // SAFETY: created by us on this device; the caller guarantees they are unused.
+        // Destroying a null handle is a no-op.
+        unsafe {
+            ctx.device.destroy_pipeline(self.raw, None);
+            ctx.device.destroy_pipeline_layout(self.layout, None);
+            ctx.device
+                .destroy_descriptor_set_layout(self.set_layout, None);
+        }
+    }
+}
