@@ -203,17 +203,19 @@ impl Context {
             messenger: None,
             device: None,
         };
-        match Self::create(entry, desc, log, &mut partial) {
+        match Self::create(&entry, desc, log, &mut partial) {
             Ok(ctx) => Ok(ctx),
             Err(e) => {
+                // `entry` (the loaded library) must outlive the undo.
                 partial.undo();
+                drop(entry);
                 Err(e)
             }
         }
     }
 
     fn create(
-        entry: ash::Entry,
+        entry: &ash::Entry,
         desc: &ContextDesc,
         log: ValidationLog,
         partial: &mut Partial,
@@ -300,7 +302,7 @@ impl Context {
         partial.instance = Some(instance.clone());
 
         if debug_utils {
-            let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
+            let loader = ash::ext::debug_utils::Instance::new(entry, &instance);
             // SAFETY: valid instance with debug-utils enabled; the user data (the boxed
             // log) outlives the messenger, see `Messenger`.
             let raw =
@@ -344,7 +346,7 @@ impl Context {
         let debug_device =
             debug_utils.then(|| ash::ext::debug_utils::Device::new(&instance, &device));
         let ctx = Context {
-            entry,
+            entry: entry.clone(),
             instance,
             physical_device,
             device,
@@ -519,10 +521,10 @@ fn pick_device(
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         names.push(name.clone());
-        if let Some(f) = filter {
-            if !name.to_lowercase().contains(&f.to_lowercase()) {
-                continue;
-            }
+        if let Some(f) = filter
+            && !name.to_lowercase().contains(&f.to_lowercase())
+        {
+            continue;
         }
         if props.api_version < vk::API_VERSION_1_3 {
             rejected.push(format!("{name}: Vulkan 1.3 required"));

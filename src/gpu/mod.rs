@@ -14,6 +14,9 @@ pub mod upload;
 
 pub use context::{Context, ContextDesc, HostHandles, Validation, ValidationLog};
 pub use error::{Error, Result};
-pub use offscreen::{FrameReport, Offscreen, Timings, UploadReport, render_to_image, save_png};
+pub use offscreen::{
+    FrameReport, Offscreen, OffscreenDesc, TargetFormat, Timings, UploadReport, render_to_image,
+    save_png,
+};
 pub use pipeline::RenderTarget;
 pub use renderer::{DrawView, GpuTimings, LayoutChange, Renderer, RendererDesc};

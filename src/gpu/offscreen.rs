@@ -1,5 +1,5 @@
-//! The first host of the renderer: an RGBA8 offscreen target, its own command buffer
-//! and fence, readback to an `image::RgbaImage` and PNG. The CLI and the tests use it.
+//! The first host of the renderer: an offscreen target (RGBA32F, RGBA16F or RGBA8), its own command buffer
+//! and fence, readback to an RGBA8 `image::RgbaImage` and PNG. The CLI and the tests use it.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -8,16 +8,101 @@ use std::time::Instant;
 use ash::vk;
 use gpu_allocator::MemoryLocation;
 
-use super::barrier::{Barriers, ImageState, to_color_attachment, to_transfer_src};
+use super::barrier::{Barriers, ImageState, to_color_attachment, to_shader_read, to_transfer_src};
 use super::buffer::{Buffer, BufferDesc};
 use super::context::Context;
 use super::error::{Error, Result, VkResultExt};
 use super::image::{COLOR_LAYERS, Image, ImageDesc};
 use super::renderer::{DrawView, LayoutChange, Renderer, RendererDesc};
+use super::upload::DEFAULT_STAGING_BYTES;
 use crate::core::{AtlasLayout, Brick, SliceGeometry, TransferFunction, Volume};
 
-/// Format of the offscreen target.
-pub const TARGET_FORMAT: vk::Format = vk::Format::R8G8B8A8_UNORM;
+/// The colour format blending accumulates in. Read back, both become RGBA8.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum TargetFormat {
+    /// `R32G32B32A32_SFLOAT`: the most exact; blending it is optional in Vulkan
+    /// (lavapipe and desktop GPUs have it). The default.
+    #[default]
+    Rgba32F,
+    /// `R16G16B16A16_SFLOAT`: hundreds of faint slices add up instead of rounding
+    /// away at 8 bits per blend; blendable everywhere.
+    Rgba16F,
+    /// `R8G8B8A8_UNORM`: what a typical swapchain blends in.
+    Rgba8,
+}
+
+impl TargetFormat {
+    /// The Vulkan format.
+    pub fn vk(self) -> vk::Format {
+        match self {
+            TargetFormat::Rgba32F => vk::Format::R32G32B32A32_SFLOAT,
+            TargetFormat::Rgba16F => vk::Format::R16G16B16A16_SFLOAT,
+            TargetFormat::Rgba8 => vk::Format::R8G8B8A8_UNORM,
+        }
+    }
+
+    /// The most exact format the device can blend into: RGBA32F, else RGBA16F.
+    pub fn best(ctx: &Context) -> TargetFormat {
+        let need = vk::FormatFeatureFlags::COLOR_ATTACHMENT
+            | vk::FormatFeatureFlags::COLOR_ATTACHMENT_BLEND
+            | vk::FormatFeatureFlags::TRANSFER_SRC;
+        // SAFETY: plain query on our physical device.
+        let p = unsafe {
+            ctx.instance.get_physical_device_format_properties(
+                ctx.physical_device,
+                vk::Format::R32G32B32A32_SFLOAT,
+            )
+        };
+        if p.optimal_tiling_features.contains(need) {
+            TargetFormat::Rgba32F
+        } else {
+            TargetFormat::Rgba16F
+        }
+    }
+
+    fn texel_bytes(self) -> u64 {
+        match self {
+            TargetFormat::Rgba32F => 16,
+            TargetFormat::Rgba16F => 8,
+            TargetFormat::Rgba8 => 4,
+        }
+    }
+}
+
+/// How to build an [`Offscreen`].
+#[derive(Clone, Copy, Debug)]
+pub struct OffscreenDesc {
+    pub width: u32,
+    pub height: u32,
+    pub format: TargetFormat,
+    /// Staging buffer bytes for uploads.
+    pub staging_bytes: u64,
+}
+
+impl OffscreenDesc {
+    /// `width × height`, RGBA32F, default staging size (see [`TargetFormat::best`]).
+    pub fn new(width: u32, height: u32) -> Self {
+        OffscreenDesc {
+            width,
+            height,
+            format: TargetFormat::default(),
+            staging_bytes: DEFAULT_STAGING_BYTES,
+        }
+    }
+}
+
+/// IEEE half to f32 (readback of RGBA16F targets).
+fn f16_to_f32(h: u16) -> f32 {
+    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
+    let exp = ((h >> 10) & 0x1f) as i32;
+    let mant = (h & 0x3ff) as f32;
+    sign * match exp {
+        0 => mant * 2f32.powi(-24),
+        31 if mant == 0.0 => f32::INFINITY,
+        31 => f32::NAN,
+        e => (1.0 + mant / 1024.0) * 2f32.powi(e - 15),
+    }
+}
 
 /// What an upload moved and how fast.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
@@ -76,6 +161,7 @@ pub struct Offscreen {
     fence: vk::Fence,
     width: u32,
     height: u32,
+    format: TargetFormat,
 }
 
 /// Checks an image size against the device.
@@ -93,14 +179,39 @@ pub fn check_size(ctx: &Context, width: u32, height: u32) -> Result<()> {
 impl Offscreen {
     /// A `width × height` RGBA8 target with a renderer for it.
     pub fn new(ctx: &Context, width: u32, height: u32) -> Result<Offscreen> {
+        let mut desc = OffscreenDesc::new(width, height);
+        desc.format = TargetFormat::best(ctx);
+        Self::with_desc(ctx, &desc)
+    }
+
+    /// A target as described. A format the device cannot blend into is
+    /// [`Error::Unsupported`].
+    pub fn with_desc(ctx: &Context, od: &OffscreenDesc) -> Result<Offscreen> {
+        let need = vk::FormatFeatureFlags::COLOR_ATTACHMENT
+            | vk::FormatFeatureFlags::COLOR_ATTACHMENT_BLEND
+            | vk::FormatFeatureFlags::TRANSFER_SRC;
+        // SAFETY: plain query on our physical device.
+        let p = unsafe {
+            ctx.instance
+                .get_physical_device_format_properties(ctx.physical_device, od.format.vk())
+        };
+        if !p.optimal_tiling_features.contains(need) {
+            return Err(Error::Unsupported(format!(
+                "blending into {:?} offscreen targets",
+                od.format.vk()
+            )));
+        }
+        let (width, height) = (od.width, od.height);
         check_size(ctx, width, height)?;
-        let renderer = Renderer::new(ctx, &RendererDesc::dynamic(TARGET_FORMAT))?;
+        let mut desc = RendererDesc::dynamic(od.format.vk());
+        desc.staging_bytes = od.staging_bytes;
+        let renderer = Renderer::new(ctx, &desc)?;
         let target = match Image::create(
             ctx,
             &ImageDesc {
                 name: "offscreen target",
                 image_type: vk::ImageType::TYPE_2D,
-                format: TARGET_FORMAT,
+                format: od.format.vk(),
                 extent: vk::Extent3D {
                     width,
                     height,
@@ -119,7 +230,7 @@ impl Offscreen {
             ctx,
             &BufferDesc {
                 name: "offscreen readback",
-                size: width as u64 * height as u64 * 4,
+                size: width as u64 * height as u64 * od.format.texel_bytes(),
                 usage: vk::BufferUsageFlags::TRANSFER_DST,
                 location: MemoryLocation::GpuToCpu,
             },
@@ -141,6 +252,7 @@ impl Offscreen {
             fence: vk::Fence::null(),
             width,
             height,
+            format: od.format,
         };
         match o.create_sync(ctx) {
             Ok(()) => Ok(o),
@@ -327,7 +439,7 @@ impl Offscreen {
         })
     }
 
-    /// Copies the target back and returns it (row 0 is the top row).
+    /// Copies the target back and returns it as RGBA8 (row 0 is the top row).
     pub fn read_image(&mut self, ctx: &Context) -> Result<image::RgbaImage> {
         if self.target_state == ImageState::Undefined {
             return Err(Error::invalid("read_image", "nothing drawn yet"));
@@ -353,9 +465,81 @@ impl Offscreen {
             s.target_state = ImageState::TransferSrc;
             Ok(())
         })?;
-        let bytes = self.readback.mapped()?.to_vec();
+        let raw = self.readback.mapped()?;
+        let bytes = match self.format {
+            TargetFormat::Rgba8 => raw.to_vec(),
+            TargetFormat::Rgba32F => raw
+                .chunks_exact(4)
+                .map(|f| {
+                    let x = f32::from_le_bytes([f[0], f[1], f[2], f[3]]);
+                    (x.clamp(0.0, 1.0) * 255.0).round() as u8
+                })
+                .collect(),
+            TargetFormat::Rgba16F => raw
+                .chunks_exact(2)
+                .map(|h| {
+                    let x = f16_to_f32(u16::from_le_bytes([h[0], h[1]]));
+                    (x.clamp(0.0, 1.0) * 255.0).round() as u8
+                })
+                .collect(),
+        };
         image::RgbaImage::from_raw(self.width, self.height, bytes)
             .ok_or_else(|| Error::invalid("readback", "buffer smaller than the image"))
+    }
+
+    /// Copies atlas `index` back (texels, x fastest, as uploaded). For tests and tools.
+    pub fn read_atlas(&mut self, ctx: &Context, index: usize) -> Result<Vec<u8>> {
+        if self.renderer.has_pending_uploads() {
+            return Err(Error::invalid("read_atlas", "uploads are still pending"));
+        }
+        let atlas = self
+            .renderer
+            .atlases()
+            .get(index)
+            .ok_or_else(|| Error::invalid("read_atlas", format!("no atlas {index}")))?;
+        let (raw, extent) = (atlas.raw, atlas.extent);
+        let texel = match atlas.format {
+            vk::Format::R8_UNORM => 1,
+            _ => 2,
+        };
+        let size = extent.width as u64 * extent.height as u64 * extent.depth as u64 * texel;
+        let mut buffer = Buffer::create(
+            ctx,
+            &BufferDesc {
+                name: "atlas readback",
+                size,
+                usage: vk::BufferUsageFlags::TRANSFER_DST,
+                location: MemoryLocation::GpuToCpu,
+            },
+        )?;
+        let dst = buffer.raw;
+        let result = self.submit(ctx, |_, cb| {
+            let region = vk::BufferImageCopy::default()
+                .image_subresource(COLOR_LAYERS)
+                .image_extent(extent);
+            let from = ImageState::FragmentShaderRead;
+            // SAFETY: outside a pass; the atlas was left in shader-read by the uploads.
+            unsafe {
+                Barriers::new()
+                    .image(to_transfer_src(raw, from))
+                    .record(&ctx.device, cb);
+                ctx.device.cmd_copy_image_to_buffer(
+                    cb,
+                    raw,
+                    vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
+                    dst,
+                    &[region],
+                );
+                Barriers::new()
+                    .image(to_shader_read(raw, ImageState::TransferSrc))
+                    .transfer_to_host()
+                    .record(&ctx.device, cb);
+            }
+            Ok(())
+        });
+        let bytes = result.and_then(|()| Ok(buffer.mapped_mut()?.to_vec()));
+        buffer.destroy(ctx);
+        bytes
     }
 
     /// Destroys fence, command pool, readback buffer, target and renderer. Waits for
@@ -427,4 +611,16 @@ pub fn render_to_image(
     })();
     off.destroy(ctx);
     result
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn half_floats() {
+        assert_eq!(super::f16_to_f32(0x3c00), 1.0);
+        assert_eq!(super::f16_to_f32(0x3800), 0.5);
+        assert_eq!(super::f16_to_f32(0x0000), 0.0);
+        assert_eq!(super::f16_to_f32(0xc000), -2.0);
+        assert!((super::f16_to_f32(0x0001) - 5.96e-8).abs() < 1e-9);
+    }
 }

@@ -250,13 +250,13 @@ impl Uploader {
             atlas_states[i] = ImageState::FragmentShaderRead;
         }
         let mut colormap_copy = None;
-        if let Some((image, state)) = colormap {
-            if colormap_region.is_some() || *state == ImageState::Undefined {
-                pre = pre.image(to_transfer_dst(image.raw, *state));
-                post = post.image(to_shader_read(image.raw, ImageState::TransferDst));
-                *state = ImageState::FragmentShaderRead;
-                colormap_copy = colormap_region.map(|r| (image.raw, r));
-            }
+        if let Some((image, state)) = colormap
+            && (colormap_region.is_some() || *state == ImageState::Undefined)
+        {
+            pre = pre.image(to_transfer_dst(image.raw, *state));
+            post = post.image(to_shader_read(image.raw, ImageState::TransferDst));
+            *state = ImageState::FragmentShaderRead;
+            colormap_copy = colormap_region.map(|r| (image.raw, r));
         }
         if colormap_copy.is_some() {
             self.colormap = None;

@@ -1,0 +1,153 @@
+//! Shared helpers of the lavapipe tests: a validated context that fails loudly when no
+//! device exists, small volumes, bricking and slicing shortcuts.
+#![allow(dead_code)]
+
+use std::sync::Arc;
+
+use sparsevol::core::pack::{PackOptions, pack};
+use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::{
+    AtlasLayout, Brick, BrickTree, Camera, ControlPoint, Orbit, SliceGeometry, TransferFunction,
+    Volume, VoxelData,
+};
+use sparsevol::gpu::{Context, ContextDesc, Validation};
+
+/// A context on the test device (env `SPARSEVOL_TEST_DEVICE` filters by name) with the
+/// validation layer required. No device is a test failure, never a skip.
+pub fn context() -> Context {
+    let desc = ContextDesc {
+        app_name: "sparsevol tests".into(),
+        device_filter: std::env::var("SPARSEVOL_TEST_DEVICE").ok(),
+        validation: Validation::Required,
+    };
+    match Context::new(&desc) {
+        Ok(ctx) => ctx,
+        Err(e) => panic!(
+            "GPU tests need a Vulkan 1.3 device and the validation layer \
+             (Debian: apt-get install libvulkan1 mesa-vulkan-drivers vulkan-validationlayers): {e}"
+        ),
+    }
+}
+
+/// Fails when the validation layer said anything so far.
+pub fn assert_clean(ctx: &Context) {
+    let m = ctx.validation_log().messages();
+    assert!(m.is_empty(), "validation messages:\n{}", m.join("\n"));
+}
+
+/// Destroys the context and fails on any validation message, leaks at device
+/// destruction included.
+pub fn finish(ctx: Context) {
+    let log = ctx.validation_log();
+    ctx.destroy();
+    let m = log.messages();
+    assert!(m.is_empty(), "validation messages:\n{}", m.join("\n"));
+}
+
+/// A smooth u8 volume: a wide Gaussian blob plus a gentle ramp.
+pub fn smooth_u8(n: [usize; 3]) -> Volume {
+    let mut v = Vec::with_capacity(n[0] * n[1] * n[2]);
+    for k in 0..n[2] {
+        for j in 0..n[1] {
+            for i in 0..n[0] {
+                let p = [i, j, k].map(|x| x as f32);
+                let c = [0, 1, 2].map(|a| (n[a] - 1) as f32 * 0.5);
+                let r2: f32 = (0..3)
+                    .map(|a| ((p[a] - c[a]) / (0.35 * n[a] as f32)).powi(2))
+                    .sum();
+                let f = 200.0 * (-r2).exp() + 40.0 * p[0] / n[0] as f32;
+                v.push(f.round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    Volume::new(n, [1.0; 3], VoxelData::U8(v)).expect("valid test volume")
+}
+
+/// A u16 volume with distinct values everywhere (for byte-exact round trips).
+pub fn hashed_u16(n: [usize; 3]) -> Volume {
+    let v: Vec<u16> = (0..n[0] * n[1] * n[2])
+        .map(|x| (x as u32).wrapping_mul(2654435761).rotate_left(7) as u16)
+        .collect();
+    Volume::new(n, [1.0, 1.5, 2.0], VoxelData::U16(v)).expect("valid test volume")
+}
+
+/// A smooth colormap over 0..255: transparent below 30, then a warm ramp.
+pub fn ramp_tf() -> TransferFunction {
+    let p = |value, rgba| ControlPoint { value, rgba };
+    TransferFunction::from_points(
+        &[
+            p(0.0, [0.0, 0.0, 0.0, 0.0]),
+            p(30.0, [0.1, 0.2, 0.8, 0.0]),
+            p(120.0, [0.9, 0.5, 0.1, 0.08]),
+            p(255.0, [1.0, 1.0, 0.9, 0.3]),
+        ],
+        256,
+    )
+    .expect("valid colormap")
+}
+
+/// The colormap with no opacity anywhere.
+pub fn transparent_tf() -> TransferFunction {
+    TransferFunction::from_points(
+        &[
+            ControlPoint {
+                value: 0.0,
+                rgba: [1.0, 0.0, 0.0, 0.0],
+            },
+            ControlPoint {
+                value: 255.0,
+                rgba: [0.0, 1.0, 0.0, 0.0],
+            },
+        ],
+        256,
+    )
+    .expect("valid colormap")
+}
+
+/// The whole volume as bricks of at most `max_samples` samples per axis, packed.
+pub fn full_bricks(volume: &Volume, max_samples: u32, atlas_max: u32) -> (BrickTree, AtlasLayout) {
+    let cells = volume.cell_dims().map(|n| n as u32);
+    let tb = volume.voxel_type().texel_size() as u32;
+    let tree = sparsevol::core::full::build(cells, max_samples, None, tb);
+    let layout = pack(
+        &tree.bricks,
+        PackOptions {
+            max_extent: atlas_max,
+            budget_bytes: None,
+            pow2: false,
+            texel_bytes: tb,
+        },
+    )
+    .expect("packing");
+    (tree, layout)
+}
+
+/// Camera and slices for `orbit` over the volume, `slices` slabs.
+pub fn view(
+    volume: &Volume,
+    tree: &BrickTree,
+    layout: &AtlasLayout,
+    orbit: Orbit,
+    aspect: f32,
+    slices: u32,
+) -> (Camera, SliceGeometry) {
+    let bounds = volume.world_bounds();
+    let cam = Camera::orbit(bounds, orbit, aspect);
+    let eye_cells = {
+        let s = volume.spacing();
+        [0, 1, 2].map(|a| cam.eye[a] / s[a])
+    };
+    let order = tree.back_to_front(eye_cells);
+    let delta = spacing_for_slices(bounds, cam.view_dir(), slices);
+    let g = slice_bricks(&tree.bricks, &order, layout, volume.spacing(), &cam, delta);
+    (cam, g)
+}
+
+/// Bricks of a tree.
+pub fn bricks(tree: &BrickTree) -> &[Brick] {
+    &tree.bricks
+}
+
+pub fn arc(v: Volume) -> Arc<Volume> {
+    Arc::new(v)
+}
