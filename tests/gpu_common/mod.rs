@@ -108,7 +108,14 @@ pub fn transparent_tf() -> TransferFunction {
 pub fn full_bricks(volume: &Volume, max_samples: u32, atlas_max: u32) -> (BrickTree, AtlasLayout) {
     let cells = volume.cell_dims().map(|n| n as u32);
     let tb = volume.voxel_type().texel_size() as u32;
-    let tree = sparsevol::core::full::build(cells, max_samples, None, tb);
+    let tree = sparsevol::core::full::build(
+        cells,
+        sparsevol::core::full::BrickLimit {
+            max_extent: max_samples,
+            budget_bytes: None,
+            texel_bytes: tb,
+        },
+    );
     let layout = pack(
         &tree.bricks,
         PackOptions {
