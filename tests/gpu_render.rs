@@ -311,3 +311,75 @@ fn gpu_matches_cpu_slice_compositing_psnr_40db() {
     }
     finish(ctx);
 }
+
+/// Sparse blobs: a few Gaussian spots of different sizes on a dark, faintly noisy floor.
+fn blobs_u8(n: [usize; 3]) -> sparsevol::core::Volume {
+    let spots = [
+        ([0.3, 0.35, 0.4], 0.10, 230.0),
+        ([0.7, 0.6, 0.55], 0.07, 200.0),
+        ([0.45, 0.75, 0.25], 0.05, 250.0),
+    ];
+    let mut v = Vec::with_capacity(n[0] * n[1] * n[2]);
+    for k in 0..n[2] {
+        for j in 0..n[1] {
+            for i in 0..n[0] {
+                let p = [i, j, k];
+                let mut f = ((i * 7 + j * 13 + k * 29) % 11) as f32;
+                for (c, r, amp) in spots {
+                    let d2: f32 = (0..3)
+                        .map(|a| (p[a] as f32 / (n[a] - 1) as f32 - c[a]).powi(2))
+                        .sum();
+                    f += amp * (-d2 / (r * r)).exp();
+                }
+                v.push(f.round().clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    sparsevol::core::Volume::new(n, [1.0, 1.0, 1.25], sparsevol::core::VoxelData::U8(v))
+        .expect("volume")
+}
+
+#[test]
+fn full_octree_and_amr_render_alike_psnr_45db() {
+    use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
+    use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+    let ctx = context();
+    let volume = blobs_u8([64, 56, 48]);
+    let tf = ramp_tf();
+    let pyramid = Pyramid::build(&volume, PyramidOptions::default(), &|_, _| {}).expect("pyramid");
+    let volume = arc(volume);
+    let aspect = W as f32 / H as f32;
+    let mut off = Offscreen::new(&ctx, W, H).expect("offscreen");
+    let mut images = Vec::new();
+    for method in [Method::Full, Method::Octree, Method::Amr] {
+        let mut opts = BrickingOptions {
+            method,
+            ..Default::default()
+        };
+        opts.octree.leaf_size = 8;
+        opts.pack.texel_bytes = 1;
+        let prepared = prepare(&volume, &pyramid, &tf, &opts).expect("bricking");
+        let (cam, geo) = view(&volume, &prepared.tree, &prepared.layout, orbit(), aspect, 128);
+        let (_, up) = off
+            .load(&ctx, volume.clone(), &tf, &prepared.tree.bricks, &prepared.layout)
+            .expect("upload");
+        off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3]).expect("draw");
+        images.push(off.read_image(&ctx).expect("readback"));
+        eprintln!(
+            "{method}: {} bricks, atlas bytes {}, uploaded {} bytes, {} polygons",
+            prepared.tree.bricks.len(),
+            prepared.layout.bytes(),
+            up.bytes,
+            geo.polygons
+        );
+    }
+    off.destroy(&ctx);
+    let lit = images[0].pixels().filter(|p| p.0[0] > 20).count();
+    assert!(lit > 200, "the full image is nearly empty ({lit} lit pixels)");
+    for (name, img) in ["octree", "amr"].iter().zip(&images[1..]) {
+        let p = psnr(&images[0], img);
+        eprintln!("full vs {name}: PSNR {p:.1} dB");
+        assert!(p >= 45.0, "full vs {name}: PSNR {p:.1} dB < 45 dB");
+    }
+    finish(ctx);
+}

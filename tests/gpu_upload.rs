@@ -128,3 +128,59 @@ fn colormap_change_uploads_only_the_colormap() {
     off.destroy(&ctx);
     finish(ctx);
 }
+
+#[test]
+fn layout_change_uploads_only_new_bricks() {
+    use sparsevol::core::pack::{PackOptions, repack};
+    let ctx = context();
+    let volume = hashed_u16([33, 33, 25]);
+    let (tree, layout) = full_bricks(&volume, 9, 4096);
+    let volume = arc(volume);
+    let mut off = Offscreen::new(&ctx, 8, 8).expect("offscreen");
+    off.load(&ctx, volume.clone(), &ramp_tf(), &tree.bricks, &layout)
+        .expect("upload");
+    // A "colormap change" that drops every third brick; repack keeps the survivors
+    // where they were, so nothing but the colormap should move.
+    let kept: Vec<_> = tree
+        .bricks
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i % 3 != 0)
+        .map(|(_, b)| *b)
+        .collect();
+    let opts = PackOptions {
+        texel_bytes: 2,
+        ..Default::default()
+    };
+    let re = repack(&tree.bricks, &layout, &kept, opts, 0.0).expect("repack");
+    let (change, report) = off
+        .load(&ctx, volume.clone(), &ramp_tf(), &kept, &re.layout)
+        .expect("re-upload");
+    if re.incremental {
+        assert!(!change.atlases_recreated);
+        assert_eq!(change.bricks_queued, re.upload.len());
+        assert_eq!(change.bricks_kept, kept.len() - re.upload.len());
+        // Only the colormap region moves when no brick is new.
+        assert_eq!(report.regions as usize, 1 + re.upload.len(), "{report:?}");
+    } else {
+        assert_eq!(change.bricks_queued, kept.len());
+    }
+    // Every brick of the new layout reads back right.
+    for (b, p) in kept.iter().zip(&re.layout.placements) {
+        let atlas = off.read_atlas(&ctx, p.atlas as usize).expect("readback");
+        let e = re.layout.atlases[p.atlas as usize].map(|n| n as usize);
+        let s = b.cells.sample_size().map(|n| n as usize);
+        let mut want = vec![0u8; s[0] * s[1] * s[2] * 2];
+        volume.write_texels(b.cells.lo.map(|n| n as usize), s, &mut want);
+        let o = p.offset.map(|n| n as usize);
+        for z in 0..s[2] {
+            for y in 0..s[1] {
+                let src = ((o[2] + z) * e[1] * e[0] + (o[1] + y) * e[0] + o[0]) * 2;
+                let w = (z * s[1] + y) * s[0] * 2;
+                assert_eq!(&atlas[src..src + s[0] * 2], &want[w..w + s[0] * 2]);
+            }
+        }
+    }
+    off.destroy(&ctx);
+    finish(ctx);
+}
