@@ -359,11 +359,25 @@ fn full_octree_and_amr_render_alike_psnr_45db() {
         opts.octree.leaf_size = 8;
         opts.pack.texel_bytes = 1;
         let prepared = prepare(&volume, &pyramid, &tf, &opts).expect("bricking");
-        let (cam, geo) = view(&volume, &prepared.tree, &prepared.layout, orbit(), aspect, 128);
+        let (cam, geo) = view(
+            &volume,
+            &prepared.tree,
+            &prepared.layout,
+            orbit(),
+            aspect,
+            128,
+        );
         let (_, up) = off
-            .load(&ctx, volume.clone(), &tf, &prepared.tree.bricks, &prepared.layout)
+            .load(
+                &ctx,
+                volume.clone(),
+                &tf,
+                &prepared.tree.bricks,
+                &prepared.layout,
+            )
             .expect("upload");
-        off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3]).expect("draw");
+        off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])
+            .expect("draw");
         images.push(off.read_image(&ctx).expect("readback"));
         eprintln!(
             "{method}: {} bricks, atlas bytes {}, uploaded {} bytes, {} polygons",
@@ -375,7 +389,10 @@ fn full_octree_and_amr_render_alike_psnr_45db() {
     }
     off.destroy(&ctx);
     let lit = images[0].pixels().filter(|p| p.0[0] > 20).count();
-    assert!(lit > 200, "the full image is nearly empty ({lit} lit pixels)");
+    assert!(
+        lit > 200,
+        "the full image is nearly empty ({lit} lit pixels)"
+    );
     for (name, img) in ["octree", "amr"].iter().zip(&images[1..]) {
         let p = psnr(&images[0], img);
         eprintln!("full vs {name}: PSNR {p:.1} dB");

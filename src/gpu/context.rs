@@ -102,7 +102,7 @@ pub struct Context {
     pub properties: vk::PhysicalDeviceProperties,
     /// Valid bits of timestamps on `queue_family` (0: no timestamps).
     pub timestamp_valid_bits: u32,
-    allocator: Option<Arc<Mutex<Allocator>>>,
+    allocator: Arc<Mutex<Allocator>>,
     debug_device: Option<ash::ext::debug_utils::Device>,
     messenger: Option<Messenger>,
     owned: bool,
@@ -354,7 +354,7 @@ impl Context {
             queue,
             properties,
             timestamp_valid_bits,
-            allocator: Some(Arc::new(Mutex::new(allocator))),
+            allocator: Arc::new(Mutex::new(allocator)),
             debug_device,
             messenger: partial.messenger.take(),
             owned: true,
@@ -396,7 +396,7 @@ impl Context {
             queue: host.queue,
             properties,
             timestamp_valid_bits: family.timestamp_valid_bits,
-            allocator: Some(host.allocator),
+            allocator: host.allocator,
             debug_device,
             messenger: None,
             owned: false,
@@ -426,9 +426,13 @@ impl Context {
 
     /// The shared allocator.
     pub fn allocator(&self) -> MutexGuard<'_, Allocator> {
-        // `allocator` is only `None` inside `destroy`, which consumes the context.
-        let arc = self.allocator.as_ref().unwrap_or_else(|| unreachable!());
-        arc.lock().unwrap_or_else(|e| e.into_inner())
+        self.allocator.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A handle on the shared allocator, to lend it on (for example to a
+    /// [`HostHandles`] of a nested renderer). Drop it before [`Context::destroy`].
+    pub fn shared_allocator(&self) -> Arc<Mutex<Allocator>> {
+        self.allocator.clone()
     }
 
     /// Gives `object` a debug name (no-op without debug-utils).
@@ -457,16 +461,24 @@ impl Context {
     /// that order); a host context destroys nothing. Live allocations are recorded in
     /// the validation log as leaks, and the device is then left alive rather than freed
     /// under them.
-    pub fn destroy(mut self) {
+    pub fn destroy(self) {
         if !self.owned {
             return;
         }
         if let Err(e) = self.wait_idle() {
             self.log.push(format!("[context] destroy: {e}"));
         }
-        let allocator = self.allocator.take().and_then(|a| Arc::try_unwrap(a).ok());
-        let Some(allocator) = allocator else {
-            self.log.push(
+        let Context {
+            entry,
+            instance,
+            device,
+            allocator,
+            messenger,
+            log,
+            ..
+        } = self;
+        let Ok(allocator) = Arc::try_unwrap(allocator) else {
+            log.push(
                 "[context] destroy: the allocator is still shared; device not destroyed".into(),
             );
             return;
@@ -476,7 +488,7 @@ impl Context {
         let leaked = !report.allocations.is_empty();
         if leaked {
             let names: Vec<_> = report.allocations.iter().map(|a| a.name.clone()).collect();
-            self.log.push(format!(
+            log.push(format!(
                 "[context] leak: {} allocations still live: {names:?}",
                 names.len()
             ));
@@ -485,15 +497,17 @@ impl Context {
         // SAFETY: we created device, messenger and instance; the device is idle, and all
         // allocator memory is released above. Reverse order of creation.
         unsafe {
-            self.device.destroy_device(None);
-            let log = self.messenger.take().map(|m| {
+            device.destroy_device(None);
+            let boxed_log = messenger.map(|m| {
                 m.loader.destroy_debug_utils_messenger(m.raw, None);
                 m.log
             });
-            self.instance.destroy_instance(None);
+            instance.destroy_instance(None);
             // See `Partial::undo`: the instance's chained messenger uses the log too.
-            drop(log);
+            drop(boxed_log);
         }
+        // The loader library goes last.
+        drop(entry);
     }
 }
 
