@@ -56,6 +56,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Host memcpy of the same bytes, for comparison.
     let src = vec![1u8; up.bytes as usize];
     let mut dst = vec![0u8; up.bytes as usize];
+    dst.copy_from_slice(std::hint::black_box(&src)); // first touch: page faults
     let t = Instant::now();
     dst.copy_from_slice(std::hint::black_box(&src));
     let memcpy_ms = t.elapsed().as_secs_f64() * 1e3;

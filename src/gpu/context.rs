@@ -111,6 +111,11 @@ pub struct Context {
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
+/// Records a debug-utils message in the [`ValidationLog`] given as user data.
+///
+/// # Safety
+/// Called by the Vulkan loader only: `data` is null or valid for the call, and `user`
+/// is null or points to the `ValidationLog` boxed in [`Messenger`].
 unsafe extern "system" fn debug_callback(
     severity: vk::DebugUtilsMessageSeverityFlagsEXT,
     types: vk::DebugUtilsMessageTypeFlagsEXT,

@@ -1,5 +1,56 @@
 //! The Vulkan side: context, memory, atlas uploads, the slice pipeline, the embeddable
 //! renderer and an offscreen host. Built on `ash` 0.38 and `gpu-allocator` 0.28.
+//!
+//! Layers, bottom up: [`context`] (instance/device/queue/allocator, owned or a host's),
+//! [`memory`], [`buffer`], [`image`] (a `…Desc`, a struct, one create function, an
+//! explicit `destroy`), [`barrier`] (named transitions), [`upload`] (staging → atlas),
+//! [`pipeline`], [`renderer`] (the embeddable API: `record_uploads` / `record_draw`)
+//! and [`offscreen`] (the first host: a target, a command buffer, readback, PNG).
+//!
+//! A still image, headless:
+//!
+//! ```no_run
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! use std::sync::Arc;
+//! use sparsevol::core::bricking::{prepare, BrickingOptions};
+//! use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+//! use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+//! use sparsevol::core::{datasets, Camera, Orbit};
+//! use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation};
+//!
+//! let ctx = Context::new(&ContextDesc {
+//!     app_name: "sparsevol".into(),
+//!     device_filter: None, // `--device NAME`
+//!     validation: Validation::IfAvailable,
+//! })?;
+//! let volume = datasets::generate("molecule", 0.5, 1, &|_, _| {})?;
+//! let tf = datasets::default_colormap("molecule", &volume)?;
+//! let pyramid = Pyramid::build(&volume, PyramidOptions::default(), &|_, _| {})?;
+//! let mut opts = BrickingOptions::default();
+//! opts.pack.texel_bytes = volume.voxel_type().texel_size() as u32;
+//! opts.pack.max_extent = ctx.properties.limits.max_image_dimension3_d;
+//! let prepared = prepare(&volume, &pyramid, &tf, &opts)?;
+//! let volume = Arc::new(volume);
+//!
+//! let (w, h) = (764, 793);
+//! let mut off = Offscreen::new(&ctx, w, h)?;
+//! let (_, upload) = off.load(&ctx, volume.clone(), &tf, &prepared.tree.bricks, &prepared.layout)?;
+//! // Per frame (`--frames N`: repeat with another camera; nothing is uploaded again).
+//! let bounds = volume.world_bounds();
+//! let cam = Camera::orbit(bounds, Orbit::default(), w as f32 / h as f32);
+//! let s = volume.spacing();
+//! let order = prepared.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
+//! let delta = spacing_for_slices(bounds, cam.view_dir(), 1200);
+//! let geo = slice_bricks(&prepared.tree.bricks, &order, &prepared.layout, s, &cam, delta);
+//! let frame = off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])?;
+//! let image = off.read_image(&ctx)?;
+//! sparsevol::gpu::save_png(&image, "molecule.png".as_ref())?;
+//! println!("{} bytes at {:.0} MB/s, draw {:.1} ms", upload.bytes, upload.wall_mb_per_s(), frame.draw_gpu_ms);
+//! off.destroy(&ctx);
+//! ctx.destroy();
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod barrier;
 pub mod buffer;

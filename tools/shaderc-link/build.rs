@@ -1,6 +1,9 @@
 //! Debian 12's `libshaderc_combined.a` is not combined: it leaves glslang and
 //! SPIRV-Tools symbols undefined. When the static archives that `libshaderc-dev`
-//! brings are present, tell the linker to pull them in (plus the C++ runtime).
+//! brings (through its dependencies glslang-dev and spirv-tools) are present, tell
+//! the linker to pull them in, plus the C++ runtime. (shaderc-sys's own dependency
+//! link-cplusplus compiles a C++ stub, so a C++ compiler — Debian: g++ — is needed in
+//! any case; it brings libstdc++'s link-time files.)
 //! Anywhere else (a Vulkan SDK, a source build) this emits nothing.
 
 use std::path::Path;
