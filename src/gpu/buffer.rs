@@ -95,3 +95,16 @@ impl Buffer {
         unsafe { ctx.device.destroy_buffer(self.raw, None) };
     }
 }
+
+impl Drop for Buffer {
+    /// Only warns: destruction needs the context, so it is explicit (`destroy`).
+    fn drop(&mut self) {
+        if let Some(a) = &self.allocation {
+            eprintln!(
+                "sparsevol: buffer {:?} dropped without destroy(); its memory ({} bytes) leaks",
+                self.raw,
+                a.size()
+            );
+        }
+    }
+}

@@ -134,3 +134,16 @@ impl Image {
         unsafe { ctx.device.destroy_image(self.raw, None) };
     }
 }
+
+impl Drop for Image {
+    /// Only warns: destruction needs the context, so it is explicit (`destroy`).
+    fn drop(&mut self) {
+        if let Some(a) = &self.allocation {
+            eprintln!(
+                "sparsevol: image {:?} dropped without destroy(); its memory ({} bytes) leaks",
+                self.raw,
+                a.size()
+            );
+        }
+    }
+}
