@@ -1,6 +1,6 @@
 //! Embedding: a host engine lends its instance, device, queue and allocator; the
 //! renderer is built against the host's render pass and records into the host's
-//! command buffer. The result equals the offscreen path's, the host's objects survive
+//! command buffers, two frames in flight. The results equal the offscreen path's, the host's objects survive
 //! the renderer's destruction, and validation stays silent.
 
 mod gpu_common;
@@ -44,7 +44,11 @@ fn host_render_pass(host: &Context) -> vk::RenderPass {
         vk::SubpassDependency::default()
             .src_subpass(vk::SUBPASS_EXTERNAL)
             .dst_subpass(0)
-            .src_stage_mask(vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT)
+            // The previous frame's clear/blend and its copy-out read.
+            .src_stage_mask(
+                vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT | vk::PipelineStageFlags::TRANSFER,
+            )
+            .src_access_mask(vk::AccessFlags::COLOR_ATTACHMENT_WRITE)
             .dst_stage_mask(vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT)
             .dst_access_mask(
                 vk::AccessFlags::COLOR_ATTACHMENT_READ | vk::AccessFlags::COLOR_ATTACHMENT_WRITE,
@@ -73,30 +77,40 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
     let owner = context();
     let volume = smooth_u8([49, 41, 37]);
     let (tree, layout) = full_bricks(&volume, 9, 4096);
-    let (cam, geo) = view(
-        &volume,
-        &tree,
-        &layout,
+    let aspect = W as f32 / H as f32;
+    let orbits = [
         sparsevol::core::Orbit::default(),
-        W as f32 / H as f32,
-        80,
-    );
+        sparsevol::core::Orbit {
+            azimuth_deg: 80.0,
+            elevation_deg: -30.0,
+            distance: 1.3,
+        },
+    ];
+    let views: Vec<_> = orbits
+        .iter()
+        .map(|o| view(&volume, &tree, &layout, *o, aspect, 80))
+        .collect();
     let tf = ramp_tf();
     let d0 = tf.unit_distance(volume.spacing());
     let volume = arc(volume);
 
-    // Reference: the offscreen host in the same format.
+    // References: the offscreen host in the same format.
     let mut desc = OffscreenDesc::new(W, H);
     desc.format = TargetFormat::Rgba8;
     let mut off = Offscreen::with_desc(&owner, &desc).expect("offscreen");
     off.load(&owner, volume.clone(), &tf, &tree.bricks, &layout)
         .expect("upload");
-    off.draw(&owner, &geo, cam.view_projection(), [0.0; 3])
-        .expect("draw");
-    let want = off.read_image(&owner).expect("readback");
+    let want: Vec<_> = views
+        .iter()
+        .map(|(cam, geo)| {
+            off.draw(&owner, geo, cam.view_projection(), [0.0; 3])
+                .expect("draw");
+            off.read_image(&owner).expect("readback")
+        })
+        .collect();
     off.destroy(&owner);
 
-    // The "engine": borrowed handles, its own render pass, framebuffer, command buffer.
+    // The "engine": borrowed handles, its own render pass, framebuffer, command buffers.
     let host = Context::from_host(HostHandles {
         entry: owner.entry.clone(),
         instance: owner.instance.clone(),
@@ -108,6 +122,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         debug_utils: true,
     })
     .expect("host context");
+    let d = &host.device;
     let render_pass = host_render_pass(&host);
     let target = Image::create(
         &host,
@@ -124,82 +139,95 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         },
     )
     .expect("target");
-    let views = [target.view];
+    let attachments = [target.view];
     let fb_info = vk::FramebufferCreateInfo::default()
         .render_pass(render_pass)
-        .attachments(&views)
+        .attachments(&attachments)
         .width(W)
         .height(H)
         .layers(1);
     // SAFETY: valid device; the view matches the render pass's attachment.
     let framebuffer = vkc(
-        unsafe { host.device.create_framebuffer(&fb_info, None) },
+        unsafe { d.create_framebuffer(&fb_info, None) },
         "vkCreateFramebuffer",
     );
-    let mut readback = Buffer::create(
-        &host,
-        &BufferDesc {
-            name: "host readback",
-            size: (W * H * 4) as u64,
-            usage: vk::BufferUsageFlags::TRANSFER_DST,
-            location: MemoryLocation::GpuToCpu,
-        },
-    )
-    .expect("readback");
+    let mut readbacks: Vec<Buffer> = (0..2)
+        .map(|i| {
+            Buffer::create(
+                &host,
+                &BufferDesc {
+                    name: &format!("host readback {i}"),
+                    size: (W * H * 4) as u64,
+                    usage: vk::BufferUsageFlags::TRANSFER_DST,
+                    location: MemoryLocation::GpuToCpu,
+                },
+            )
+            .expect("readback")
+        })
+        .collect();
     let pool_info = vk::CommandPoolCreateInfo::default()
         .queue_family_index(host.queue_family)
         .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
     // SAFETY: valid device.
     let pool = vkc(
-        unsafe { host.device.create_command_pool(&pool_info, None) },
+        unsafe { d.create_command_pool(&pool_info, None) },
         "vkCreateCommandPool",
     );
     let cb_info = vk::CommandBufferAllocateInfo::default()
         .command_pool(pool)
         .level(vk::CommandBufferLevel::PRIMARY)
-        .command_buffer_count(1);
+        .command_buffer_count(2);
     // SAFETY: the pool is ours.
-    let cb = vkc(
-        unsafe { host.device.allocate_command_buffers(&cb_info) },
+    let cbs = vkc(
+        unsafe { d.allocate_command_buffers(&cb_info) },
         "vkAllocateCommandBuffers",
-    )[0];
-    // SAFETY: valid device.
-    let fence = vkc(
-        unsafe {
-            host.device
-                .create_fence(&vk::FenceCreateInfo::default(), None)
-        },
-        "vkCreateFence",
     );
-    let run = |record: &mut dyn FnMut(vk::CommandBuffer)| {
-        // SAFETY: the command buffer is ours and idle (every run waits).
+    let fences: Vec<vk::Fence> = (0..2)
+        .map(|_| {
+            // SAFETY: valid device.
+            vkc(
+                unsafe { d.create_fence(&vk::FenceCreateInfo::default(), None) },
+                "vkCreateFence",
+            )
+        })
+        .collect();
+    let begin = |i: usize| {
+        // SAFETY: the command buffer is ours and idle.
         unsafe {
             vkc(
-                host.device
-                    .reset_command_buffer(cb, vk::CommandBufferResetFlags::empty()),
-                "reset",
+                d.reset_command_buffer(cbs[i], vk::CommandBufferResetFlags::empty()),
+                "vkResetCommandBuffer",
             );
             vkc(
-                host.device
-                    .begin_command_buffer(cb, &vk::CommandBufferBeginInfo::default()),
-                "begin",
+                d.begin_command_buffer(cbs[i], &vk::CommandBufferBeginInfo::default()),
+                "vkBeginCommandBuffer",
             );
-            record(cb);
-            vkc(host.device.end_command_buffer(cb), "end");
-            let cbs = [cb];
+        }
+        cbs[i]
+    };
+    let submit = |i: usize| {
+        let one = [cbs[i]];
+        // SAFETY: recorded; the fence is unsignalled.
+        unsafe {
+            vkc(d.end_command_buffer(cbs[i]), "vkEndCommandBuffer");
             vkc(
-                host.device.queue_submit(
+                d.queue_submit(
                     host.queue,
-                    &[vk::SubmitInfo::default().command_buffers(&cbs)],
-                    fence,
+                    &[vk::SubmitInfo::default().command_buffers(&one)],
+                    fences[i],
                 ),
-                "submit",
+                "vkQueueSubmit",
             );
+        }
+    };
+    let wait = |i: usize| {
+        // SAFETY: the fence belongs to a submission.
+        unsafe {
             vkc(
-                host.device.wait_for_fences(&[fence], true, u64::MAX),
-                "wait",
+                d.wait_for_fences(&[fences[i]], true, u64::MAX),
+                "vkWaitForFences",
             );
-            vkc(host.device.reset_fences(&[fence]), "reset fence");
+            vkc(d.reset_fences(&[fences[i]]), "vkResetFences");
         }
     };
 
@@ -212,6 +240,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 samples: vk::SampleCountFlags::TYPE_1,
             },
             staging_bytes: 64 << 10,
+            frames_in_flight: 2,
         },
     )
     .expect("renderer");
@@ -219,14 +248,15 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         .set_volume(&host, volume.clone(), &tree.bricks, &layout)
         .expect("volume");
     renderer.set_colormap(&host, &tf, d0).expect("colormap");
-    renderer.set_geometry(&host, &geo).expect("geometry");
-    // Uploads, chunk by chunk, as an engine would spread them over frames.
+    renderer.set_geometry(&host, &views[0].1).expect("geometry");
+    // Uploads chunk by chunk, as an engine would spread them over frames.
     let mut chunks = 0;
     while renderer.has_pending_uploads() {
-        run(&mut |cb| {
-            // SAFETY: outside a pass; the previous run completed.
-            unsafe { renderer.record_uploads(&host, cb) }.expect("record uploads");
-        });
+        let cb = begin(0);
+        // SAFETY: outside a pass; the previous chunk completed.
+        unsafe { renderer.record_uploads(&host, cb) }.expect("record uploads");
+        submit(0);
+        wait(0);
         chunks += 1;
     }
     assert!(
@@ -240,7 +270,14 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
             height: H,
         },
     };
-    run(&mut |cb| {
+    // Two frames in flight: frame 1's geometry is written while frame 0 may still run.
+    let mut slots = Vec::new();
+    for (i, (cam, geo)) in views.iter().enumerate() {
+        if i > 0 {
+            renderer.set_geometry(&host, geo).expect("geometry");
+        }
+        slots.push(renderer.current_slot());
+        let cb = begin(i);
         // SAFETY: recording outside, then inside the host's pass; all handles alive.
         unsafe {
             renderer.record_uploads(&host, cb).expect("record uploads");
@@ -249,38 +286,32 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                     float32: [0.0, 0.0, 0.0, 1.0],
                 },
             }];
-            let begin = vk::RenderPassBeginInfo::default()
+            let rp_begin = vk::RenderPassBeginInfo::default()
                 .render_pass(render_pass)
                 .framebuffer(framebuffer)
                 .render_area(area)
                 .clear_values(&clear);
-            host.device
-                .cmd_begin_render_pass(cb, &begin, vk::SubpassContents::INLINE);
-            renderer
-                .record_draw(
-                    &host,
-                    cb,
-                    &DrawView {
-                        view_proj: cam.view_projection(),
-                        area,
-                    },
-                )
-                .expect("record draw");
-            host.device.cmd_end_render_pass(cb);
+            d.cmd_begin_render_pass(cb, &rp_begin, vk::SubpassContents::INLINE);
+            let view = DrawView {
+                view_proj: cam.view_projection(),
+                area,
+            };
+            renderer.record_draw(&host, cb, &view).expect("record draw");
+            d.cmd_end_render_pass(cb);
             let region = vk::BufferImageCopy::default()
                 .image_subresource(COLOR_LAYERS)
                 .image_extent(target.extent);
-            host.device.cmd_copy_image_to_buffer(
+            d.cmd_copy_image_to_buffer(
                 cb,
                 target.raw,
                 vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
-                readback.raw,
+                readbacks[i].raw,
                 &[region],
             );
             let to_host = [vk::MemoryBarrier::default()
                 .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
                 .dst_access_mask(vk::AccessFlags::HOST_READ)];
-            host.device.cmd_pipeline_barrier(
+            d.cmd_pipeline_barrier(
                 cb,
                 vk::PipelineStageFlags::TRANSFER,
                 vk::PipelineStageFlags::HOST,
@@ -290,31 +321,43 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 &[],
             );
         }
-    });
-    let timings = renderer.read_timings(&host).expect("timings");
-    assert!(timings.draw_ms.is_some(), "{timings:?}");
-    let got = readback.mapped_mut().expect("mapped").to_vec();
-    let mut worst = 0;
-    for (a, b) in got.iter().zip(want.as_raw()) {
-        worst = worst.max((*a as i32 - *b as i32).abs());
+        submit(i);
     }
-    assert!(
-        worst <= 1,
-        "host render pass vs offscreen: max difference {worst}/255"
-    );
-    assert!(want.pixels().any(|p| p.0[0] > 20), "the image is empty");
+    assert_ne!(slots[0], slots[1], "frames in flight share a slot");
+    for (i, want) in want.iter().enumerate() {
+        wait(i);
+        let timings = renderer
+            .read_slot_timings(&host, slots[i])
+            .expect("timings");
+        assert!(timings.draw_ms.is_some(), "{timings:?}");
+        let got = readbacks[i].mapped_mut().expect("mapped").to_vec();
+        let mut worst = 0;
+        for (a, b) in got.iter().zip(want.as_raw()) {
+            worst = worst.max((*a as i32 - *b as i32).abs());
+        }
+        assert!(
+            worst <= 1,
+            "frame {i}: host render pass vs offscreen: max difference {worst}/255"
+        );
+        assert!(want.pixels().any(|p| p.0[0] > 20), "frame {i} is empty");
+    }
+    assert_ne!(want[0], want[1], "the two views should differ");
 
     renderer.destroy(&host);
     // The host's objects are still alive and usable after the renderer is gone.
     // SAFETY: ours, idle.
     unsafe {
-        vkc(host.device.device_wait_idle(), "vkDeviceWaitIdle");
-        host.device.destroy_fence(fence, None);
-        host.device.destroy_command_pool(pool, None);
-        host.device.destroy_framebuffer(framebuffer, None);
-        host.device.destroy_render_pass(render_pass, None);
+        vkc(d.device_wait_idle(), "vkDeviceWaitIdle");
+        for f in &fences {
+            d.destroy_fence(*f, None);
+        }
+        d.destroy_command_pool(pool, None);
+        d.destroy_framebuffer(framebuffer, None);
+        d.destroy_render_pass(render_pass, None);
     }
-    readback.destroy(&host);
+    for b in readbacks {
+        b.destroy(&host);
+    }
     target.destroy(&host);
     host.destroy(); // destroys nothing
     finish(owner);

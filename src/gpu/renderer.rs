@@ -9,10 +9,15 @@
 //!    given in [`RendererDesc::target`]); the colour attachment must be in
 //!    `COLOR_ATTACHMENT_OPTIMAL` and is blended onto (premultiplied, back to front).
 //!
+//! Before both, [`Renderer::set_geometry`] gives the frame's slice polygons; it moves to
+//! the next of [`RendererDesc::frames_in_flight`] vertex buffers, so the host only has
+//! to have finished the frame that used that buffer last.
+//!
 //! After `record_uploads` the atlases and the colormap are in
-//! `SHADER_READ_ONLY_OPTIMAL`. Calls that change data (`set_*`) must come when the GPU
-//! has finished every frame that used the previous data (we keep one copy, not one per
-//! frame in flight).
+//! `SHADER_READ_ONLY_OPTIMAL`. Calls that change the volume, bricks or colormap
+//! (`set_volume`, `set_colormap`) must come when the GPU has finished every frame that
+//! used the previous data (we keep one copy of those, not one per frame in flight),
+//! and a chunk of uploads needs the previous chunk finished (one staging buffer).
 
 use std::collections::HashSet;
 use std::sync::Arc;
@@ -40,6 +45,10 @@ pub struct RendererDesc {
     pub target: RenderTarget,
     /// Staging buffer bytes (bounded; uploads larger than this go in chunks).
     pub staging_bytes: u64,
+    /// Frames the host keeps in flight (≥ 1). Each has its own vertex buffer and
+    /// timestamps; [`Renderer::set_geometry`] moves to the next one, so it may be
+    /// called once the frame `frames_in_flight` frames back has finished.
+    pub frames_in_flight: u32,
 }
 
 impl RendererDesc {
@@ -51,6 +60,7 @@ impl RendererDesc {
                 samples: vk::SampleCountFlags::TYPE_1,
             },
             staging_bytes: DEFAULT_STAGING_BYTES,
+            frames_in_flight: 1,
         }
     }
 }
@@ -102,6 +112,16 @@ struct Colormap {
     corrected_for: f32,
 }
 
+/// What one frame in flight owns.
+#[derive(Default)]
+struct FrameSlot {
+    vertices: Option<Buffer>,
+    vertex_count: u64,
+    draws: Vec<DrawRange>,
+    upload_stamped: bool,
+    draw_stamped: bool,
+}
+
 /// Atlas, colormap, pipeline and per-frame geometry of one volume.
 pub struct Renderer {
     pipeline: SlicePipeline,
@@ -119,13 +139,11 @@ pub struct Renderer {
     placed: HashSet<(CellBox, [u32; 4])>,
     volume: Option<Arc<Volume>>,
     uploader: Uploader,
-    vertices: Option<Buffer>,
-    vertex_count: u64,
-    draws: Vec<DrawRange>,
+    slots: Vec<FrameSlot>,
+    slot: usize,
     slice_spacing: Option<f32>,
+    /// `QUERY_COUNT` timestamps per slot.
     query_pool: vk::QueryPool,
-    upload_stamped: bool,
-    draw_stamped: bool,
 }
 
 impl Renderer {
@@ -153,13 +171,12 @@ impl Renderer {
                     return Err(e);
                 }
             },
-            vertices: None,
-            vertex_count: 0,
-            draws: Vec::new(),
+            slots: (0..desc.frames_in_flight.max(1))
+                .map(|_| FrameSlot::default())
+                .collect(),
+            slot: 0,
             slice_spacing: None,
             query_pool: vk::QueryPool::null(),
-            upload_stamped: false,
-            draw_stamped: false,
         };
         match r.create_rest(ctx) {
             Ok(()) => Ok(r),
@@ -193,7 +210,7 @@ impl Renderer {
         if ctx.timestamp_period().is_some() {
             let info = vk::QueryPoolCreateInfo::default()
                 .query_type(vk::QueryType::TIMESTAMP)
-                .query_count(QUERY_COUNT);
+                .query_count(QUERY_COUNT * self.slots.len() as u32);
             // SAFETY: valid device and create info.
             self.query_pool =
                 unsafe { ctx.device.create_query_pool(&info, None) }.vk("vkCreateQueryPool")?;
@@ -533,31 +550,34 @@ impl Renderer {
                 format!("slice spacing {}", geometry.spacing),
             ));
         }
+        self.slot = (self.slot + 1) % self.slots.len();
+        let slot_index = self.slot;
+        let slot = &mut self.slots[slot_index];
         let bytes: &[u8] = bytemuck::cast_slice(&geometry.vertices);
         if !bytes.is_empty() {
-            let have = self.vertices.as_ref().map_or(0, |b| b.size);
+            let have = slot.vertices.as_ref().map_or(0, |b| b.size);
             if have < bytes.len() as u64 {
                 let size = (bytes.len() as u64).next_power_of_two();
                 let buffer = Buffer::create(
                     ctx,
                     &BufferDesc {
-                        name: "slice vertices",
+                        name: &format!("slice vertices {slot_index}"),
                         size,
                         usage: vk::BufferUsageFlags::VERTEX_BUFFER,
                         location: MemoryLocation::CpuToGpu,
                     },
                 )?;
-                if let Some(old) = self.vertices.replace(buffer) {
+                if let Some(old) = slot.vertices.replace(buffer) {
                     old.destroy(ctx);
                 }
             }
-            if let Some(vb) = self.vertices.as_mut() {
+            if let Some(vb) = slot.vertices.as_mut() {
                 // Host-coherent memory; the host's vkQueueSubmit makes the write visible.
                 vb.mapped_mut()?[..bytes.len()].copy_from_slice(bytes);
             }
         }
-        self.vertex_count = n_vertices;
-        self.draws = geometry.draws.clone();
+        slot.vertex_count = n_vertices;
+        slot.draws = geometry.draws.clone();
         let spacing = geometry.spacing;
         self.slice_spacing = Some(spacing);
         if self
@@ -592,12 +612,17 @@ impl Renderer {
         // SAFETY: the caller's contract (outside a pass, queries not in use).
         unsafe {
             if has_timestamps {
-                ctx.device
-                    .cmd_reset_query_pool(cb, self.query_pool, 0, QUERY_COUNT);
+                ctx.device.cmd_reset_query_pool(
+                    cb,
+                    self.query_pool,
+                    self.query_base(),
+                    QUERY_COUNT,
+                );
             }
         }
-        self.upload_stamped = false;
-        self.draw_stamped = false;
+        let slot = &mut self.slots[self.slot];
+        slot.upload_stamped = false;
+        slot.draw_stamped = false;
         let needs_transition = self.atlas_states.contains(&ImageState::Undefined)
             || self
                 .colormap
@@ -613,7 +638,7 @@ impl Renderer {
                     cb,
                     vk::PipelineStageFlags::TOP_OF_PIPE,
                     self.query_pool,
-                    QUERY_UPLOAD_BEGIN,
+                    self.query_base() + QUERY_UPLOAD_BEGIN,
                 );
             }
         }
@@ -630,9 +655,9 @@ impl Renderer {
                     cb,
                     vk::PipelineStageFlags::BOTTOM_OF_PIPE,
                     self.query_pool,
-                    QUERY_UPLOAD_END,
+                    self.query_base() + QUERY_UPLOAD_END,
                 );
-                self.upload_stamped = true;
+                self.slots[self.slot].upload_stamped = true;
             }
         }
         Ok(stats)
@@ -682,7 +707,7 @@ impl Renderer {
                     cb,
                     vk::PipelineStageFlags::TOP_OF_PIPE,
                     self.query_pool,
-                    QUERY_DRAW_BEGIN,
+                    self.query_base() + QUERY_DRAW_BEGIN,
                 );
             }
             d.cmd_set_viewport(
@@ -698,7 +723,8 @@ impl Renderer {
                 }],
             );
             d.cmd_set_scissor(cb, 0, &[a]);
-            if let (Some(vb), false) = (&self.vertices, self.draws.is_empty()) {
+            let slot = &self.slots[self.slot];
+            if let (Some(vb), false) = (&slot.vertices, slot.draws.is_empty()) {
                 d.cmd_bind_pipeline(cb, vk::PipelineBindPoint::GRAPHICS, self.pipeline.raw);
                 d.cmd_push_constants(
                     cb,
@@ -709,7 +735,7 @@ impl Renderer {
                 );
                 d.cmd_bind_vertex_buffers(cb, 0, &[vb.raw], &[0]);
                 let mut bound = None;
-                for r in &self.draws {
+                for r in &slot.draws {
                     if r.vertex_count == 0 {
                         continue;
                     }
@@ -732,17 +758,36 @@ impl Renderer {
                     cb,
                     vk::PipelineStageFlags::BOTTOM_OF_PIPE,
                     self.query_pool,
-                    QUERY_DRAW_END,
+                    self.query_base() + QUERY_DRAW_END,
                 );
-                self.draw_stamped = true;
+                self.slots[self.slot].draw_stamped = true;
             }
         }
         Ok(())
     }
 
-    /// Reads the timestamps of the last recorded frame. Call only after the GPU
+    fn query_base(&self) -> u32 {
+        self.slot as u32 * QUERY_COUNT
+    }
+
+    /// The frame slot the last `set_geometry` moved to (0 .. frames_in_flight).
+    pub fn current_slot(&self) -> usize {
+        self.slot
+    }
+
+    /// Reads the timestamps of the current slot's frame. Call only after the GPU
     /// finished it (waits otherwise).
     pub fn read_timings(&self, ctx: &Context) -> Result<GpuTimings> {
+        self.read_slot_timings(ctx, self.slot)
+    }
+
+    /// Reads the timestamps of the frame recorded in `slot`, valid until `set_geometry`
+    /// comes back to that slot. Call only after the GPU finished it.
+    pub fn read_slot_timings(&self, ctx: &Context, slot: usize) -> Result<GpuTimings> {
+        let Some(state) = self.slots.get(slot) else {
+            return Err(Error::invalid("frame slot", format!("{slot} out of range")));
+        };
+        let base = slot as u32 * QUERY_COUNT;
         let Some(period) = ctx.timestamp_period() else {
             return Ok(GpuTimings::default());
         };
@@ -768,13 +813,12 @@ impl Renderer {
             let ticks = (v[1] & mask).wrapping_sub(v[0] & mask) & mask;
             Ok(ticks as f64 * period * 1e-6)
         };
-        if self.upload_stamped {
-            t.upload_ms = Some(read(QUERY_UPLOAD_BEGIN)?);
+        if state.upload_stamped {
+            t.upload_ms = Some(read(base + QUERY_UPLOAD_BEGIN)?);
         }
-        if self.draw_stamped {
-            t.draw_ms = Some(read(QUERY_DRAW_BEGIN)?);
+        if state.draw_stamped {
+            t.draw_ms = Some(read(base + QUERY_DRAW_BEGIN)?);
         }
-        let _ = (QUERY_UPLOAD_END, QUERY_DRAW_END);
         Ok(t)
     }
 
@@ -783,14 +827,14 @@ impl Renderer {
         &self.atlases
     }
 
-    /// Vertices of the current geometry.
+    /// Vertices of the current slot's geometry.
     pub fn vertex_count(&self) -> u64 {
-        self.vertex_count
+        self.slots[self.slot].vertex_count
     }
 
     /// Destroys everything in reverse order of creation. The GPU must be done with it.
     pub fn destroy(self, ctx: &Context) {
-        if let Some(v) = self.vertices {
+        for v in self.slots.into_iter().filter_map(|s| s.vertices) {
             v.destroy(ctx);
         }
         if let Some(c) = self.colormap {
