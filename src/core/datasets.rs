@@ -12,7 +12,21 @@
 //! to evaluate in parallel). Shapes are combined with `max`, which is
 //! order-independent, so the parallel rasteriser gives identical bytes on every run.
 //!
-//! All data sets use spacing 1,1,1.
+//! All data sets use spacing 1,1,1 (neurons too: its trees lie mostly in the thin
+//! 200-sample slab, so no anisotropy is needed to look like an optical section).
+//!
+//! | name | dims | type | what | relevant cells, full size, seed 1 (target) |
+//! |---|---|---|---|---|
+//! | `neurons` | 654×993×200 | u8 | 5 somata with tapering branching neurites (r ≈ 0.8–2.3), boutons, noise floor ≤ 24 | 0.15 % (0.1–0.2 %) |
+//! | `vessels` | 528×574×700 | u8 | 3 trees, Murray's-law bifurcations from r = 16 down to capillaries r ≈ 0.8 | 1.15 % (1.2 %) |
+//! | `molecule` | 185×202×157 | u8 | 15 clusters of C/N/O/S atoms, one homogeneous value per type, sharp edges | 13.5 % (14 %) |
+//! | `brain` | 749×495×100 | u8 | three-lobed mask filled with fBm tissue and surface-parallel folds | 22.8 % (23 %) |
+//! | `peak` | 256³ | f32 | 1/(‖x‖² + 10⁻³) on [−1,1]³ | 0.2 % (—) |
+//! | `blackholes` | 512³ | f32 | Σ m/(r + ε)·(1 + ½ sin(ωr + φ)) over 7 potentials | 1.8 % (—) |
+//!
+//! Over seeds 1–5 the fractions vary by up to about ±15 % (neurons 0.14–0.19 %,
+//! vessels 1.10–1.33 %, molecule 13.5–17.5 %, brain 22.3–24.7 %). `examples/datasets.rs`
+//! measures them and writes preview images.
 
 use std::f32::consts::TAU;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -982,11 +996,11 @@ fn blackholes(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> V
 #[inline]
 fn fast_sin(x: f32) -> f32 {
     use std::f32::consts::{FRAC_PI_2, PI};
-    // Truncation instead of `round`, which is a libm call without SSE4.1.
-    let mut y = x - TAU * ((x * (1.0 / TAU)) as i32 as f32);
-    // Written as selects so that loops over it vectorise.
-    y = if y > PI { y - TAU } else { y };
-    y = if y < -PI { y + TAU } else { y };
+    // Round to nearest by adding and removing 1.5·2²³ (|x/2π| < 2²²): plain float
+    // adds, where `round` is a libm call without SSE4.1 and `as i32` does not
+    // vectorise. The selects below keep loops over it branch-free.
+    const MAGIC: f32 = 12_582_912.0;
+    let mut y = x - TAU * ((x * (1.0 / TAU) + MAGIC) - MAGIC);
     y = if y > FRAC_PI_2 { PI - y } else { y };
     y = if y < -FRAC_PI_2 { -PI - y } else { y };
     let y2 = y * y;
