@@ -400,3 +400,40 @@ fn full_octree_and_amr_render_alike_psnr_45db() {
     }
     finish(ctx);
 }
+
+#[test]
+fn nearest_colormap_lookup_is_a_sampler_choice() {
+    use sparsevol::core::{Interpolation, TransferFunction, Volume, VoxelData};
+    // Every sample is 100: table position 100/255·3 ≈ 1.18 between entry 1 (red) and
+    // entry 2 (blue). Nearest gives pure red; linear mixes in 18 % blue.
+    let ctx = context();
+    let n = [17, 17, 17];
+    let volume = Volume::new(n, [1.0; 3], VoxelData::U8(vec![100; 17 * 17 * 17])).expect("volume");
+    let table = vec![
+        [0.0, 0.0, 0.0, 0.0],
+        [1.0, 0.0, 0.0, 0.2],
+        [0.0, 0.0, 1.0, 0.2],
+        [0.0, 1.0, 0.0, 0.2],
+    ];
+    let (tree, layout) = full_bricks(&volume, 4096, 4096);
+    let (cam, geo) = view(&volume, &tree, &layout, orbit(), 1.0, 48);
+    let volume = arc(volume);
+    let mut off = Offscreen::new(&ctx, 64, 64).expect("offscreen");
+    let mut centre = Vec::new();
+    for interpolation in [Interpolation::Nearest, Interpolation::Linear] {
+        let tf = TransferFunction::from_table((0.0, 255.0), table.clone(), interpolation);
+        off.load(&ctx, volume.clone(), &tf, &tree.bricks, &layout)
+            .expect("upload");
+        off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])
+            .expect("draw");
+        centre.push(off.read_image(&ctx).expect("readback").get_pixel(32, 32).0);
+    }
+    off.destroy(&ctx);
+    let (nearest, linear) = (centre[0], centre[1]);
+    assert!(nearest[0] > 100 && nearest[2] == 0, "nearest: {nearest:?}");
+    assert!(
+        linear[2] > 10 && linear[0] > linear[2],
+        "linear: {linear:?}"
+    );
+    finish(ctx);
+}
