@@ -48,7 +48,7 @@ impl ValidationLog {
     }
 
     /// Appends a message.
-    pub fn push(&self, message: String) {
+    pub(crate) fn push(&self, message: String) {
         self.lock().push(message);
     }
 
