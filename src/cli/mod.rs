@@ -4,6 +4,7 @@
 mod bench;
 mod convert;
 mod prepare;
+mod render;
 mod source;
 mod stats;
 
@@ -26,6 +27,8 @@ struct Cli {
 enum Command {
     /// Print what a data source holds.
     Info(source::SourceArgs),
+    /// Render a data set on the GPU (headless) to a PNG.
+    Render(render::RenderArgs),
     /// Bricking statistics of a data set: the seed's tables.
     Stats(stats::StatsArgs),
     /// The seed's bricking tables for several data sets and strategies.
@@ -48,6 +51,7 @@ pub fn main() -> ExitCode {
                 v.range()
             );
         }),
+        Command::Render(args) => render::run(args),
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Convert(args) => convert::run(&args),

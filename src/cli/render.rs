@@ -1,0 +1,260 @@
+//! `sparsevol render`: the GPU path end to end, headless, to a PNG.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context as _, Result, bail};
+use clap::Args;
+use serde_json::json;
+
+use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::{Camera, Orbit};
+use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, save_png};
+
+use super::prepare::{BrickingArgs, median, prepare, spinner};
+use super::source::{SourceArgs, TfArgs};
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[command(flatten)]
+    pub tf: TfArgs,
+    #[command(flatten)]
+    pub bricking: BrickingArgs,
+    /// Image size WxH.
+    #[arg(long, default_value = "764x793")]
+    pub size: String,
+    /// View-aligned slices through the volume's depth.
+    #[arg(long, default_value_t = 1200, conflicts_with = "slice_spacing")]
+    pub slices: u32,
+    /// Slice distance in units of the smallest voxel spacing (instead of --slices).
+    #[arg(long = "slice-spacing")]
+    pub slice_spacing: Option<f32>,
+    /// Camera: azimuth, elevation (degrees), distance (bounds diagonals).
+    #[arg(long, default_value = "30,20,1.6")]
+    pub camera: String,
+    /// Background colour R,G,B in 0..1.
+    #[arg(long, default_value = "0,0,0")]
+    pub background: String,
+    /// Output PNG (top row is the camera's up).
+    #[arg(long, default_value = "sparsevol.png")]
+    pub out: PathBuf,
+    /// Render this many frames, turning the azimuth by 1° each, and report the median.
+    #[arg(long, default_value_t = 1)]
+    pub frames: u32,
+    /// Vulkan device: a substring of its name (default: the first usable one).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Turn on the Khronos validation layer (fails if it is not installed).
+    #[arg(long)]
+    pub validation: bool,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Parses `WxH`.
+pub fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let bad = || anyhow::anyhow!("--size `{s}`: expected WxH with positive integers, e.g. 764x793");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if w == 0 || h == 0 {
+        return Err(bad());
+    }
+    Ok((w, h))
+}
+
+/// Parses `R,G,B` in 0..1.
+pub fn parse_background(s: &str) -> Result<[f32; 3]> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("--background `{s}`: expected R,G,B numbers in 0..1"))?;
+    match v[..] {
+        [r, g, b] if [r, g, b].iter().all(|c| (0.0..=1.0).contains(c)) => Ok([r, g, b]),
+        _ => bail!("--background `{s}`: expected three numbers R,G,B in 0..1"),
+    }
+}
+
+pub fn run(args: RenderArgs) -> Result<()> {
+    let (width, height) = parse_size(&args.size)?;
+    anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
+    anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
+    if let Some(s) = args.slice_spacing {
+        anyhow::ensure!(
+            s.is_finite() && s > 0.0,
+            "--slice-spacing {s} must be positive"
+        );
+    }
+    let orbit = Orbit::parse(&args.camera)?;
+    let background = parse_background(&args.background)?;
+    let ctx = Context::new(&ContextDesc {
+        app_name: "sparsevol".into(),
+        device_filter: args.device.clone(),
+        validation: if args.validation {
+            Validation::Required
+        } else {
+            Validation::Off
+        },
+    })
+    .context("creating the Vulkan device")?;
+    let result = render_with(&ctx, &args, (width, height), orbit, background);
+    let messages = ctx.validation_log().take();
+    ctx.destroy();
+    for m in &messages {
+        eprintln!("validation: {m}");
+    }
+    let out = result?;
+    if args.validation && !messages.is_empty() {
+        bail!("{} validation messages", messages.len());
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    }
+    Ok(())
+}
+
+/// Everything that needs the device; the caller destroys the context afterwards, so
+/// every error path here must release what it made (the offscreen host) first.
+fn render_with(
+    ctx: &Context,
+    args: &RenderArgs,
+    (w, h): (u32, u32),
+    orbit: Orbit,
+    background: [f32; 3],
+) -> Result<serde_json::Value> {
+    sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
+    let loaded = args.source.load()?;
+    let tf = args.tf.resolve(&loaded)?;
+    let mut bricking = args.bricking.clone();
+    bricking.max_extent = bricking
+        .max_extent
+        .min(ctx.properties.limits.max_image_dimension3_d);
+    let t = Instant::now();
+    let scene = prepare(&loaded, tf, &bricking, 1)?;
+    let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
+    let volume = Arc::new(loaded.volume);
+    let p = &scene.prepared;
+
+    let mut off = Offscreen::new(ctx, w, h)?;
+    let frames = (|| -> Result<_> {
+        let pb = spinner("uploading bricks");
+        let (_, upload) = off.load(ctx, volume.clone(), &scene.tf, &p.tree.bricks, &p.layout)?;
+        pb.finish_and_clear();
+        let bounds = volume.world_bounds();
+        let s = volume.spacing();
+        let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
+        let mut frame_ms = Vec::new();
+        let (mut slice_ms, mut draw_ms, mut geo_stats) = (Vec::new(), Vec::new(), (0, 0, 0));
+        let pb = spinner("rendering");
+        for f in 0..args.frames {
+            let t = Instant::now();
+            let mut o = orbit;
+            o.azimuth_deg += f as f32;
+            let cam = Camera::orbit(bounds, o, w as f32 / h as f32);
+            let delta = match args.slice_spacing {
+                Some(sp) => sp * min_spacing,
+                None => spacing_for_slices(bounds, cam.view_dir(), args.slices),
+            };
+            let order = p.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
+            let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, s, &cam, delta);
+            slice_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            geo_stats = (geo.slices, geo.polygons, geo.vertices.len());
+            let fr = off.draw(ctx, &geo, cam.view_projection(), background)?;
+            draw_ms.push(fr.draw_gpu_ms);
+            frame_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        pb.finish_and_clear();
+        let t = Instant::now();
+        let image = off.read_image(ctx)?;
+        let readback_ms = t.elapsed().as_secs_f64() * 1e3;
+        save_png(&image, &args.out)?;
+        Ok((
+            upload,
+            median(&mut slice_ms),
+            median(&mut draw_ms),
+            median(&mut frame_ms),
+            readback_ms,
+            geo_stats,
+        ))
+    })();
+    off.destroy(ctx);
+    let (upload, slice_ms, draw_ms, frame_ms, readback_ms, (slices, polygons, vertices)) = frames?;
+
+    // A plain host copy of the same bytes, to put the upload throughput in scale.
+    let n = upload.bytes as usize;
+    let src = vec![1u8; n];
+    let mut dst = vec![0u8; n];
+    dst.copy_from_slice(std::hint::black_box(&src));
+    let t = Instant::now();
+    dst.copy_from_slice(std::hint::black_box(&src));
+    let memcpy_ms = t.elapsed().as_secs_f64() * 1e3;
+    std::hint::black_box(&dst);
+    let memcpy_mb_s = upload.bytes as f64 / 1e3 / memcpy_ms.max(1e-6);
+
+    let out = json!({
+        "image": args.out,
+        "width": w,
+        "height": h,
+        "dataset": loaded.name,
+        "dims": volume.dims(),
+        "method": scene.options.method,
+        "device": ctx.device_name(),
+        "bricks": p.tree.bricks.len(),
+        "levels": p.tree.levels,
+        "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks) },
+        "slices": slices,
+        "polygons": polygons,
+        "vertices": vertices,
+        "frames": args.frames,
+        "upload_bytes": upload.bytes,
+        "upload_regions": upload.regions,
+        "upload_mb_per_s": { "wall": upload.wall_mb_per_s(), "gpu": upload.gpu_mb_per_s(), "host_memcpy": memcpy_mb_s },
+        "timings_ms": {
+            "pyramid": scene.pyramid_ms,
+            "prepare": prepare_ms - scene.pyramid_ms,
+            "upload": upload.wall_ms,
+            "upload_gpu": upload.gpu_ms,
+            "slice": slice_ms,
+            "draw": draw_ms,
+            "readback": readback_ms,
+            "frame_median": frame_ms,
+        },
+    });
+    if !args.json {
+        println!(
+            "{} ({}x{}x{}) {} on {}: {} bricks in {} atlas(es), {:.1} MiB, occupancy {:.1} %",
+            loaded.name,
+            volume.dims()[0],
+            volume.dims()[1],
+            volume.dims()[2],
+            scene.options.method,
+            ctx.device_name(),
+            p.tree.bricks.len(),
+            p.layout.atlases.len(),
+            p.layout.bytes() as f64 / (1 << 20) as f64,
+            100.0 * p.layout.occupancy(&p.tree.bricks)
+        );
+        println!(
+            "prepare {:.1} ms (pyramid {:.1} ms); upload {} bytes in {:.1} ms ({:.0} MB/s wall, {:.0} MB/s GPU; host memcpy {memcpy_mb_s:.0} MB/s)",
+            prepare_ms,
+            scene.pyramid_ms,
+            upload.bytes,
+            upload.wall_ms,
+            upload.wall_mb_per_s(),
+            upload.gpu_mb_per_s()
+        );
+        println!(
+            "{slices} slices, {polygons} polygons: slicing {slice_ms:.1} ms, draw {draw_ms:.1} ms (GPU), frame {frame_ms:.1} ms (median of {}), readback {readback_ms:.1} ms",
+            args.frames
+        );
+        println!("wrote {}", args.out.display());
+    }
+    Ok(out)
+}
