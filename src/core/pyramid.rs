@@ -205,24 +205,36 @@ fn coarsen(fine: &Level, f: [u32; 3]) -> Level {
     let dims: [u32; 3] = [0, 1, 2].map(|a| fine.dims[a].div_ceil(f[a]));
     let layer = (dims[0] * dims[1]) as usize;
     let mut minmax = vec![[u16::MAX, 0u16]; layer * dims[2] as usize];
+    let nx = fine.dims[0] as usize;
     minmax
         .par_chunks_mut(layer)
         .enumerate()
         .for_each(|(k, out)| {
             let k = k as u32;
-            for fk in k * f[2]..((k + 1) * f[2]).min(fine.dims[2]) {
-                for fj in 0..fine.dims[1] {
-                    let j = fj / f[1];
-                    let src = &fine.minmax
-                        [fine.index(0, fj, fk)..fine.index(0, fj, fk) + fine.dims[0] as usize];
-                    let dst = &mut out[(j * dims[0]) as usize..((j + 1) * dims[0]) as usize];
-                    // Chunks of f_x fine cells per coarse cell: no division per cell.
-                    for (d, chunk) in dst.iter_mut().zip(src.chunks(f[0] as usize)) {
-                        for m in chunk {
-                            d[0] = d[0].min(m[0]);
-                            d[1] = d[1].max(m[1]);
+            // Per coarse row: merge the f_y·f_z fine rows element-wise into `lo`/`hi`
+            // (separate arrays so the loops vectorise), then f_x neighbours per coarse cell.
+            let mut lo = vec![0u16; nx];
+            let mut hi = vec![0u16; nx];
+            for j in 0..dims[1] {
+                lo.fill(u16::MAX);
+                hi.fill(0);
+                for fk in k * f[2]..((k + 1) * f[2]).min(fine.dims[2]) {
+                    for fj in j * f[1]..((j + 1) * f[1]).min(fine.dims[1]) {
+                        let start = fine.index(0, fj, fk);
+                        let src = &fine.minmax[start..start + nx];
+                        for ((l, h), m) in lo.iter_mut().zip(hi.iter_mut()).zip(src) {
+                            *l = (*l).min(m[0]);
+                            *h = (*h).max(m[1]);
                         }
                     }
+                }
+                let dst = &mut out[(j * dims[0]) as usize..((j + 1) * dims[0]) as usize];
+                let fx = f[0] as usize;
+                for ((d, l), h) in dst.iter_mut().zip(lo.chunks(fx)).zip(hi.chunks(fx)) {
+                    *d = [
+                        l.iter().copied().fold(u16::MAX, u16::min),
+                        h.iter().copied().fold(0, u16::max),
+                    ];
                 }
             }
         });
