@@ -1,0 +1,430 @@
+//! The image loop: one ray per pixel through the camera of the GPU path, clipped to the
+//! volume's bounds, integrated in either mode, parallel over 16×16 tiles with rayon.
+
+use std::time::Instant;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::integrate::{self, AdaptiveParams, Integral, Sample, StandardParams, Workspace};
+use super::skip::Occupancy;
+use crate::core::camera::Camera;
+use crate::core::error::{Error, Result};
+use crate::core::transfer::TransferFunction;
+use crate::core::volume::Volume;
+
+/// Tile edge in pixels.
+const TILE: u32 = 16;
+
+/// Largest opacity we turn into an absorption (keeps `κ` finite).
+const MAX_ALPHA: f32 = 1.0 - 1e-6;
+
+/// Step of [`reference_image`] in voxels.
+pub const REFERENCE_STEP: f32 = 0.1;
+
+/// How rays are integrated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Uniform steps, trapezoid rule, early ray termination.
+    Standard,
+    /// Error-controlled adaptive bisection (SPEC §9).
+    Adaptive,
+}
+
+impl Mode {
+    /// Parses `standard` or `adaptive`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "standard" => Ok(Mode::Standard),
+            "adaptive" => Ok(Mode::Adaptive),
+            other => Err(Error::invalid(
+                "mode",
+                format!("`{other}` is not one of standard, adaptive"),
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Mode::Standard => "standard",
+            Mode::Adaptive => "adaptive",
+        })
+    }
+}
+
+/// Parameters of a rendering. Lengths are in voxels: units of the smallest spacing.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct RenderOptions {
+    /// Integration mode.
+    pub mode: Mode,
+    /// Standard mode: step length.
+    pub step: f32,
+    /// Adaptive mode: interval length of the initial discretisation.
+    pub initial_step: f32,
+    /// Adaptive mode: relative tolerance of the global error.
+    pub ctol: f64,
+    /// Early ray termination below this accumulated transparency (0: off).
+    pub min_transparency: f64,
+    /// Adaptive mode: most bisections of an initial interval.
+    pub max_depth: u8,
+    /// Adaptive mode: most intervals per ray.
+    pub max_intervals: usize,
+    /// Background colour composited behind the remaining transparency.
+    pub background: [f32; 3],
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            mode: Mode::Standard,
+            step: 0.5,
+            initial_step: 4.0,
+            ctol: 1e-2,
+            min_transparency: 1e-2,
+            max_depth: 12,
+            max_intervals: 1 << 14,
+            background: [0.0; 3],
+        }
+    }
+}
+
+impl RenderOptions {
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |name: &str, x: f64| {
+            if x.is_finite() && x > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::invalid(name, format!("{x}; must be finite and > 0")))
+            }
+        };
+        pos("step", self.step as f64)?;
+        pos("initial step", self.initial_step as f64)?;
+        pos("ctol", self.ctol)?;
+        if !(0.0..1.0).contains(&self.min_transparency) {
+            return Err(Error::invalid(
+                "early termination threshold",
+                format!("{}; must lie in [0, 1)", self.min_transparency),
+            ));
+        }
+        if self.max_intervals < 1 {
+            return Err(Error::invalid("max intervals", "must be at least 1"));
+        }
+        if self.background.iter().any(|c| !c.is_finite()) {
+            return Err(Error::invalid("background", "must be finite"));
+        }
+        Ok(())
+    }
+}
+
+/// A rendered image: linear RGB with the background composited, and the volume's own
+/// coverage `1 − T` in the alpha channel. Row 0 is the top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    /// `width·height` pixels, row-major.
+    pub pixels: Vec<[f32; 4]>,
+}
+
+impl Image {
+    /// The pixel at `(x, y)`.
+    pub fn get(&self, x: u32, y: u32) -> [f32; 4] {
+        self.pixels[(y * self.width + x) as usize]
+    }
+
+    /// Eight-bit RGBA for a PNG; opaque, since the background is composited.
+    pub fn to_rgba8(&self) -> image::RgbaImage {
+        let mut out = image::RgbaImage::new(self.width, self.height);
+        for (o, p) in out.pixels_mut().zip(&self.pixels) {
+            let c = |x: f32| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
+            *o = image::Rgba([c(p[0]), c(p[1]), c(p[2]), 255]);
+        }
+        out
+    }
+}
+
+/// Counters of one rendering.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct RenderStats {
+    /// Rays cast (one per pixel).
+    pub rays: u64,
+    /// Rays that hit the volume's bounds.
+    pub rays_hit: u64,
+    /// Integrand evaluations (trilinear interpolation + colormap lookup).
+    pub evaluations: u64,
+    /// Most evaluations of one ray.
+    pub max_ray_evaluations: u32,
+    /// Adaptive refinement passes, summed over rays.
+    pub passes: u64,
+    /// Rays stopped by early termination.
+    pub terminated: u64,
+    /// Empty-space skipping: occupancy blocks visited, summed over rays.
+    pub skip_blocks: u64,
+    /// Empty-space skipping: ray length skipped, in voxels, summed over rays.
+    pub skipped_voxels: f64,
+    /// Ray length inside the volume's bounds, in voxels, summed over rays.
+    pub clipped_voxels: f64,
+    /// Wall time of the rendering in milliseconds.
+    pub ms: f64,
+}
+
+impl RenderStats {
+    fn add(&mut self, o: &RenderStats) {
+        self.rays += o.rays;
+        self.rays_hit += o.rays_hit;
+        self.evaluations += o.evaluations;
+        self.max_ray_evaluations = self.max_ray_evaluations.max(o.max_ray_evaluations);
+        self.passes += o.passes;
+        self.terminated += o.terminated;
+        self.skip_blocks += o.skip_blocks;
+        self.skipped_voxels += o.skipped_voxels;
+        self.clipped_voxels += o.clipped_voxels;
+    }
+
+    /// Evaluations per cast ray.
+    pub fn evaluations_per_ray(&self) -> f64 {
+        self.evaluations as f64 / self.rays.max(1) as f64
+    }
+}
+
+/// An image and how it was made.
+#[derive(Clone, Debug)]
+pub struct Rendered {
+    pub image: Image,
+    pub stats: RenderStats,
+}
+
+/// What a rendering looks at: a volume, its colormap, a camera and an image size, and
+/// optionally the occupancy grid for empty-space skipping.
+#[derive(Clone, Copy, Debug)]
+pub struct Scene<'a> {
+    pub volume: &'a Volume,
+    pub tf: &'a TransferFunction,
+    pub camera: Camera,
+    pub width: u32,
+    pub height: u32,
+    pub skip: Option<&'a Occupancy>,
+}
+
+/// Per-ray scratch space reused within a thread.
+#[derive(Default)]
+struct Scratch {
+    ws: Workspace,
+    spans: Vec<(f64, f64)>,
+}
+
+impl<'a> Scene<'a> {
+    /// A scene without empty-space skipping.
+    pub fn new(
+        volume: &'a Volume,
+        tf: &'a TransferFunction,
+        camera: Camera,
+        width: u32,
+        height: u32,
+    ) -> Self {
+        Scene {
+            volume,
+            tf,
+            camera,
+            width,
+            height,
+            skip: None,
+        }
+    }
+
+    /// The same scene, skipping the blocks `occupancy` marks empty.
+    pub fn with_skip(mut self, occupancy: &'a Occupancy) -> Self {
+        self.skip = Some(occupancy);
+        self
+    }
+
+    /// The integrand at world position `o + s·d`, given in sample coordinates
+    /// (`os = o / spacing`, `ds = d / spacing`).
+    #[inline]
+    fn sample(&self, inv_d0: f32, os: Vec3, ds: Vec3, s: f64) -> Sample {
+        let p = os + (s as f32) * ds;
+        let v = self.volume.trilinear(p.to_array());
+        let [r, g, b, a] = self.tf.lookup(v);
+        let kappa = -(-a.min(MAX_ALPHA)).ln_1p() * inv_d0;
+        Sample {
+            q: [(r * kappa) as f64, (g * kappa) as f64, (b * kappa) as f64],
+            kappa: kappa as f64,
+        }
+    }
+
+    /// Integrates the ray through pixel `(px, py)`; returns the pixel and adds to
+    /// `stats`.
+    fn trace(
+        &self,
+        px: u32,
+        py: u32,
+        opts: &RenderOptions,
+        scratch: &mut Scratch,
+        stats: &mut RenderStats,
+    ) -> [f32; 4] {
+        let spacing = Vec3::from(self.volume.spacing());
+        let voxel = spacing.min_element() as f64;
+        let d0 = self.tf.unit_distance(self.volume.spacing());
+        let inv_d0 = 1.0 / d0;
+        let (o, d) = self
+            .camera
+            .ray(px as f32, py as f32, self.width, self.height);
+        stats.rays += 1;
+        let bg = opts.background;
+        let background = [bg[0], bg[1], bg[2], 0.0];
+        let Some((t0, t1)) = clip(o, d, self.volume.world_bounds()) else {
+            return background;
+        };
+        stats.rays_hit += 1;
+        stats.clipped_voxels += (t1 - t0) / voxel;
+        let (os, ds) = (o / spacing, d / spacing);
+        scratch.spans.clear();
+        match self.skip {
+            Some(occ) => {
+                let c = occ.spans(os, ds, t0, t1, &mut scratch.spans);
+                stats.skip_blocks += c.blocks as u64;
+                stats.skipped_voxels += c.skipped / voxel;
+            }
+            None => scratch.spans.push((t0, t1)),
+        }
+        let f = |s: f64| self.sample(inv_d0, os, ds, s);
+        let r: Integral = match opts.mode {
+            Mode::Standard => integrate::standard(
+                &scratch.spans,
+                &StandardParams {
+                    step: opts.step as f64 * voxel,
+                    min_transparency: opts.min_transparency,
+                },
+                f,
+            ),
+            Mode::Adaptive => integrate::adaptive(
+                &mut scratch.ws,
+                &scratch.spans,
+                &AdaptiveParams {
+                    initial_step: opts.initial_step as f64 * voxel,
+                    ctol: opts.ctol,
+                    min_transparency: opts.min_transparency,
+                    max_depth: opts.max_depth,
+                    max_intervals: opts.max_intervals,
+                },
+                f,
+            ),
+        };
+        stats.evaluations += r.evaluations as u64;
+        stats.max_ray_evaluations = stats.max_ray_evaluations.max(r.evaluations);
+        stats.passes += r.passes as u64;
+        stats.terminated += r.terminated as u64;
+        let t = r.transparency as f32;
+        [
+            r.color[0] as f32 + t * bg[0],
+            r.color[1] as f32 + t * bg[1],
+            r.color[2] as f32 + t * bg[2],
+            1.0 - t,
+        ]
+    }
+
+    /// Renders the image, parallel over tiles. `progress` is called with the number of
+    /// pixels of each finished tile.
+    pub fn render(
+        &self,
+        opts: &RenderOptions,
+        progress: Option<&(dyn Fn(u64) + Sync)>,
+    ) -> Result<Rendered> {
+        opts.validate()?;
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::invalid(
+                "image size",
+                format!("{}x{}; both must be at least 1", self.width, self.height),
+            ));
+        }
+        let start = Instant::now();
+        let (tx, ty) = (self.width.div_ceil(TILE), self.height.div_ceil(TILE));
+        let tiles: Vec<(u32, Vec<[f32; 4]>, RenderStats)> = (0..tx * ty)
+            .into_par_iter()
+            .map_init(Scratch::default, |scratch, t| {
+                let (x0, y0) = ((t % tx) * TILE, (t / tx) * TILE);
+                let (x1, y1) = ((x0 + TILE).min(self.width), (y0 + TILE).min(self.height));
+                let mut stats = RenderStats::default();
+                let mut px = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        px.push(self.trace(x, y, opts, scratch, &mut stats));
+                    }
+                }
+                if let Some(p) = progress {
+                    p(px.len() as u64);
+                }
+                (t, px, stats)
+            })
+            .collect();
+        let mut pixels = vec![[0f32; 4]; (self.width * self.height) as usize];
+        let mut stats = RenderStats::default();
+        for (t, px, s) in &tiles {
+            stats.add(s);
+            let (x0, y0) = ((t % tx) * TILE, (t / tx) * TILE);
+            let w = (x0 + TILE).min(self.width) - x0;
+            for (i, p) in px.iter().enumerate() {
+                let (x, y) = (x0 + i as u32 % w, y0 + i as u32 / w);
+                pixels[(y * self.width + x) as usize] = *p;
+            }
+        }
+        stats.ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(Rendered {
+            image: Image {
+                width: self.width,
+                height: self.height,
+                pixels,
+            },
+            stats,
+        })
+    }
+}
+
+/// The parameter interval `[t0, t1]` (`t0 ≥ 0`) where the ray `o + t·d` lies inside the
+/// box, or `None` when it misses.
+pub fn clip(o: Vec3, d: Vec3, bounds: ([f32; 3], [f32; 3])) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for a in 0..3 {
+        let (lo, hi) = (bounds.0[a] as f64, bounds.1[a] as f64);
+        let (oa, da) = (o[a] as f64, d[a] as f64);
+        if da.abs() < 1e-30 {
+            if oa < lo || oa > hi {
+                return None;
+            }
+            continue;
+        }
+        let (mut ta, mut tb) = ((lo - oa) / da, (hi - oa) / da);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        t0 = t0.max(ta);
+        t1 = t1.min(tb);
+    }
+    (t1 > t0).then_some((t0, t1))
+}
+
+/// The reference image for tests of the GPU path: standard mode with a step of
+/// [`REFERENCE_STEP`] voxels, trapezoid rule, no early termination, no skipping.
+pub fn reference_image(
+    volume: &Volume,
+    tf: &TransferFunction,
+    camera: &Camera,
+    width: u32,
+    height: u32,
+    background: [f32; 3],
+) -> Result<Image> {
+    let opts = RenderOptions {
+        mode: Mode::Standard,
+        step: REFERENCE_STEP,
+        min_transparency: 0.0,
+        background,
+        ..RenderOptions::default()
+    };
+    Ok(Scene::new(volume, tf, *camera, width, height)
+        .render(&opts, None)?
+        .image)
+}
