@@ -1,6 +1,7 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod raycast;
 mod source;
 
 use std::process::ExitCode;
@@ -22,11 +23,14 @@ struct Cli {
 enum Command {
     /// Print what a data source holds.
     Info(source::SourceArgs),
+    /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
+    Raycast(Box<raycast::RaycastArgs>),
 }
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
+        Command::Raycast(args) => raycast::run(&args),
         Command::Info(src) => src.load().map(|l| {
             let v = &l.volume;
             println!(

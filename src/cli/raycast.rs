@@ -1,0 +1,317 @@
+//! `sparsevol raycast`: the software ray caster, in standard or adaptive mode, or both
+//! (`--compare`, the seed's Table 4.1 row).
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde_json::json;
+
+use sparsevol::core::bricking::{self, BrickingOptions, Method};
+use sparsevol::core::camera::{Camera, Orbit};
+use sparsevol::core::metrics;
+use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Rendered, Scene};
+use sparsevol::core::relevance::DEFAULT_ALPHA_THRES;
+
+use super::source::{SourceArgs, TfArgs};
+
+/// Flags of `sparsevol raycast`.
+#[derive(Args, Debug, Clone)]
+pub struct RaycastArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[command(flatten)]
+    pub tf: TfArgs,
+    /// Integration: standard (uniform trapezoid steps) or adaptive (error-controlled).
+    #[arg(long, default_value = "adaptive", value_parser = ["standard", "adaptive"])]
+    pub mode: String,
+    /// Adaptive mode: relative tolerance of the global error.
+    #[arg(long, default_value_t = 1e-2)]
+    pub ctol: f64,
+    /// Standard mode: step in voxels (units of the smallest spacing).
+    #[arg(long, default_value_t = 0.5)]
+    pub step: f32,
+    /// Adaptive mode: interval length of the initial discretisation, in voxels.
+    #[arg(long, default_value_t = 4.0)]
+    pub initial_step: f32,
+    /// Early ray termination below this accumulated transparency (0: off).
+    #[arg(long, default_value_t = 1e-2)]
+    pub early_termination: f64,
+    /// Adaptive mode: most bisections of one initial interval.
+    #[arg(long, default_value_t = 12)]
+    pub max_depth: u8,
+    /// Image size WxH.
+    #[arg(long, default_value = "400x400")]
+    pub size: String,
+    /// Orbit camera AZ,EL,DIST (degrees, degrees, multiples of the bounds' diagonal).
+    #[arg(long, default_value = "30,20,1.6")]
+    pub camera: String,
+    /// Background colour R,G,B in 0..1.
+    #[arg(long, default_value = "0,0,0")]
+    pub background: String,
+    /// Write the image as PNG (with --compare: the adaptive image here and the standard
+    /// one next to it as NAME-standard.png).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Render in both modes and print fps, reduction of evaluations and PSNR.
+    #[arg(long)]
+    pub compare: bool,
+    /// Skip empty space through the AMR bricks of the colormap.
+    #[arg(long)]
+    pub skip: bool,
+    /// With --skip: the relevance threshold the bricks are built with (the GPU path's
+    /// default; 0 keeps every cell of non-zero opacity, so skipping changes nothing).
+    #[arg(long, default_value_t = DEFAULT_ALPHA_THRES)]
+    pub skip_alpha: f32,
+    /// With --skip: edge of the occupancy blocks in cells.
+    #[arg(long, default_value_t = 4)]
+    pub skip_block: u32,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let parsed = s.split_once(['x', 'X']).and_then(|(w, h)| {
+        let (w, h) = (w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?);
+        (w > 0 && h > 0 && w <= 16384 && h <= 16384).then_some((w, h))
+    });
+    parsed.with_context(|| format!("--size `{s}`: expected WxH with 1 ≤ W, H ≤ 16384"))
+}
+
+fn parse_rgb(s: &str) -> Result<[f32; 3]> {
+    let parts: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("--background `{s}`: expected R,G,B"))?;
+    match parts[..] {
+        [r, g, b] if parts.iter().all(|c| (0.0..=1.0).contains(c)) => Ok([r, g, b]),
+        _ => bail!("--background `{s}`: expected three numbers R,G,B in 0..1"),
+    }
+}
+
+fn progress_bar(total: u64, label: &str) -> ProgressBar {
+    let pb = ProgressBar::new(total);
+    if std::io::stderr().is_terminal() {
+        if let Ok(style) =
+            ProgressStyle::with_template("{prefix:>9} [{bar:40}] {percent:>3}% {elapsed}")
+        {
+            pb.set_style(style.progress_chars("=> "));
+        }
+        pb.set_prefix(label.to_string());
+    } else {
+        pb.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    pb
+}
+
+fn render(scene: &Scene, opts: &RenderOptions) -> Result<Rendered> {
+    let pb = progress_bar(
+        scene.width as u64 * scene.height as u64,
+        &opts.mode.to_string(),
+    );
+    let tick = |n: u64| pb.inc(n);
+    let r = scene.render(opts, Some(&tick))?;
+    pb.finish_and_clear();
+    Ok(r)
+}
+
+fn save(r: &Rendered, path: &Path) -> Result<()> {
+    r.image
+        .to_rgba8()
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn summary(r: &Rendered, opts: &RenderOptions, image: Option<&Path>) -> serde_json::Value {
+    let s = &r.stats;
+    json!({
+        "mode": opts.mode,
+        "width": r.image.width,
+        "height": r.image.height,
+        "evaluations": s.evaluations,
+        "evaluations_per_ray": s.evaluations_per_ray(),
+        "ms": s.ms,
+        "fps": 1e3 / s.ms.max(1e-9),
+        "image": image.map(|p| p.display().to_string()),
+        "options": opts,
+        "stats": s,
+    })
+}
+
+/// Runs `sparsevol raycast`.
+pub fn run(args: &RaycastArgs) -> Result<()> {
+    let (width, height) = parse_size(&args.size)?;
+    let orbit = Orbit::parse(&args.camera)?;
+    let background = parse_rgb(&args.background)?;
+    let t = Instant::now();
+    let loaded = args.source.load()?;
+    let load_ms = t.elapsed().as_secs_f64() * 1e3;
+    let tf = args.tf.resolve(&loaded)?;
+    let volume = &loaded.volume;
+    let camera = Camera::orbit(volume.world_bounds(), orbit, width as f32 / height as f32);
+
+    let mut skip_info = serde_json::Value::Null;
+    let occupancy = if args.skip {
+        let t = Instant::now();
+        let pyramid = Pyramid::build(volume, PyramidOptions::default(), &|_, _| {})?;
+        let prepared = bricking::prepare(
+            volume,
+            &pyramid,
+            &tf,
+            &BrickingOptions {
+                method: Method::Amr,
+                alpha_thres: args.skip_alpha,
+                ..BrickingOptions::default()
+            },
+        )?;
+        let occ =
+            Occupancy::from_bricks(&prepared.tree.bricks, volume.cell_dims(), args.skip_block);
+        skip_info = json!({
+            "bricks": occ.brick_count(),
+            "block": occ.block(),
+            "occupied_fraction": occ.occupied_fraction(),
+            "alpha_thres": args.skip_alpha,
+            "prepare_ms": t.elapsed().as_secs_f64() * 1e3,
+        });
+        Some(occ)
+    } else {
+        None
+    };
+    let mut scene = Scene::new(volume, &tf, camera, width, height);
+    if let Some(occ) = &occupancy {
+        scene = scene.with_skip(occ);
+    }
+    let base = RenderOptions {
+        mode: Mode::parse(&args.mode)?,
+        step: args.step,
+        initial_step: args.initial_step,
+        ctol: args.ctol,
+        min_transparency: args.early_termination,
+        max_depth: args.max_depth,
+        background,
+        ..RenderOptions::default()
+    };
+    base.validate()?;
+
+    if !args.compare {
+        let r = render(&scene, &base)?;
+        if let Some(path) = &args.out {
+            save(&r, path)?;
+        }
+        if args.json {
+            let mut v = summary(&r, &base, args.out.as_deref());
+            v["dataset"] = json!(loaded.name);
+            v["dims"] = json!(volume.dims());
+            v["load_ms"] = json!(load_ms);
+            v["skip"] = skip_info;
+            println!("{v}");
+        } else {
+            let s = &r.stats;
+            println!(
+                "{} {}x{} {}: {:.1} ms ({:.3} fps), {} evaluations ({:.1} per ray)",
+                loaded.name,
+                width,
+                height,
+                base.mode,
+                s.ms,
+                1e3 / s.ms.max(1e-9),
+                s.evaluations,
+                s.evaluations_per_ray()
+            );
+        }
+        return Ok(());
+    }
+
+    let std_opts = RenderOptions {
+        mode: Mode::Standard,
+        ..base
+    };
+    let ada_opts = RenderOptions {
+        mode: Mode::Adaptive,
+        ..base
+    };
+    let standard = render(&scene, &std_opts)?;
+    let adaptive = render(&scene, &ada_opts)?;
+    let (a8, s8) = (adaptive.image.to_rgba8(), standard.image.to_rgba8());
+    let psnr = metrics::psnr(&a8, &s8)?;
+    let ssim = metrics::ssim(&a8, &s8)?;
+    let reduction =
+        1.0 - adaptive.stats.evaluations as f64 / standard.stats.evaluations.max(1) as f64;
+    let (fps_s, fps_a) = (1e3 / standard.stats.ms, 1e3 / adaptive.stats.ms);
+    let std_path = args.out.as_ref().map(|p| {
+        let stem = p
+            .file_stem()
+            .map_or("raycast".into(), |s| s.to_string_lossy());
+        p.with_file_name(format!("{stem}-standard.png"))
+    });
+    if let (Some(a), Some(s)) = (&args.out, &std_path) {
+        save(&adaptive, a)?;
+        save(&standard, s)?;
+    }
+    if args.json {
+        let v = json!({
+            "dataset": loaded.name,
+            "dims": volume.dims(),
+            "width": width,
+            "height": height,
+            "load_ms": load_ms,
+            "standard": summary(&standard, &std_opts, std_path.as_deref()),
+            "adaptive": summary(&adaptive, &ada_opts, args.out.as_deref()),
+            "fps_standard": fps_s,
+            "fps_adaptive": fps_a,
+            "speedup": fps_a / fps_s,
+            "reduction_of_evaluations": reduction,
+            "psnr_db": psnr,
+            "ssim": ssim,
+            "skip": skip_info,
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "| data set | dims | fps standard | fps adaptive | reduction of evaluations | PSNR |"
+        );
+        println!("|---|---|---|---|---|---|");
+        let d = volume.dims();
+        println!(
+            "| {} | {}×{}×{} | {:.3} | {:.3} | {:.1} % | {:.1} dB |",
+            loaded.name,
+            d[0],
+            d[1],
+            d[2],
+            fps_s,
+            fps_a,
+            100.0 * reduction,
+            psnr
+        );
+        println!(
+            "evaluations per ray: standard {:.1}, adaptive {:.1}; speed-up {:.2}×; SSIM {:.4}",
+            standard.stats.evaluations_per_ray(),
+            adaptive.stats.evaluations_per_ray(),
+            fps_a / fps_s,
+            ssim
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn size_and_background_parse_or_explain() {
+        assert_eq!(parse_size("400x300").unwrap(), (400, 300));
+        assert!(parse_size("400").is_err());
+        assert!(parse_size("0x10").is_err());
+        assert!(parse_size("axb").is_err());
+        assert_eq!(parse_rgb("0, 0.5,1").unwrap(), [0.0, 0.5, 1.0]);
+        assert!(parse_rgb("0,2,0").is_err());
+        assert!(parse_rgb("0,0").is_err());
+    }
+}
