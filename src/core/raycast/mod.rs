@@ -34,6 +34,7 @@
 //! Empty-space skipping ([`skip::Occupancy`], built from bricks) restricts both to the
 //! spans of the ray inside occupied blocks.
 
+pub mod field;
 pub mod integrate;
 pub mod render;
 pub mod skip;

@@ -6,18 +6,16 @@ use std::time::Instant;
 use glam::Vec3;
 use rayon::prelude::*;
 
+use super::field::{Field, Voxels};
 use super::integrate::{self, AdaptiveParams, Integral, Sample, StandardParams, Workspace};
 use super::skip::Occupancy;
 use crate::core::camera::Camera;
 use crate::core::error::{Error, Result};
 use crate::core::transfer::TransferFunction;
-use crate::core::volume::Volume;
+use crate::core::volume::{Volume, VoxelData};
 
 /// Tile edge in pixels.
 const TILE: u32 = 16;
-
-/// Largest opacity we turn into an absorption (keeps `κ` finite).
-const MAX_ALPHA: f32 = 1.0 - 1e-6;
 
 /// Step of [`reference_image`] in voxels.
 pub const REFERENCE_STEP: f32 = 0.1;
@@ -242,24 +240,11 @@ impl<'a> Scene<'a> {
         self
     }
 
-    /// The integrand at world position `o + s·d`, given in sample coordinates
-    /// (`os = o / spacing`, `ds = d / spacing`).
-    #[inline]
-    fn sample(&self, inv_d0: f32, os: Vec3, ds: Vec3, s: f64) -> Sample {
-        let p = os + (s as f32) * ds;
-        let v = self.volume.trilinear(p.to_array());
-        let [r, g, b, a] = self.tf.lookup(v);
-        let kappa = -(-a.min(MAX_ALPHA)).ln_1p() * inv_d0;
-        Sample {
-            q: [(r * kappa) as f64, (g * kappa) as f64, (b * kappa) as f64],
-            kappa: kappa as f64,
-        }
-    }
-
     /// Integrates the ray through pixel `(px, py)`; returns the pixel and adds to
     /// `stats`.
-    fn trace(
+    fn trace<V: Voxels + ?Sized>(
         &self,
+        field: &Field<V>,
         px: u32,
         py: u32,
         opts: &RenderOptions,
@@ -268,8 +253,6 @@ impl<'a> Scene<'a> {
     ) -> [f32; 4] {
         let spacing = Vec3::from(self.volume.spacing());
         let voxel = spacing.min_element() as f64;
-        let d0 = self.tf.unit_distance(self.volume.spacing());
-        let inv_d0 = 1.0 / d0;
         let (o, d) = self
             .camera
             .ray(px as f32, py as f32, self.width, self.height);
@@ -291,7 +274,7 @@ impl<'a> Scene<'a> {
             }
             None => scratch.spans.push((t0, t1)),
         }
-        let f = |s: f64| self.sample(inv_d0, os, ds, s);
+        let f = |s: f64| field.sample((os + (s as f32) * ds).to_array());
         let r: Integral = match opts.mode {
             Mode::Standard => integrate::standard(
                 &scratch.spans,
@@ -342,6 +325,41 @@ impl<'a> Scene<'a> {
             ));
         }
         let start = Instant::now();
+        let (pixels, mut stats) = match self.volume.data() {
+            VoxelData::U8(d) => self.render_tiles(
+                &Field::new(self.volume, d.as_slice(), self.tf),
+                opts,
+                progress,
+            ),
+            VoxelData::U16(d) => self.render_tiles(
+                &Field::new(self.volume, d.as_slice(), self.tf),
+                opts,
+                progress,
+            ),
+            VoxelData::F32(d) => self.render_tiles(
+                &Field::new(self.volume, d.as_slice(), self.tf),
+                opts,
+                progress,
+            ),
+        };
+        stats.ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(Rendered {
+            image: Image {
+                width: self.width,
+                height: self.height,
+                pixels,
+            },
+            stats,
+        })
+    }
+
+    /// The tile loop for one voxel type.
+    fn render_tiles<V: Voxels + ?Sized>(
+        &self,
+        field: &Field<V>,
+        opts: &RenderOptions,
+        progress: Option<&(dyn Fn(u64) + Sync)>,
+    ) -> (Vec<[f32; 4]>, RenderStats) {
         let (tx, ty) = (self.width.div_ceil(TILE), self.height.div_ceil(TILE));
         let tiles: Vec<(u32, Vec<[f32; 4]>, RenderStats)> = (0..tx * ty)
             .into_par_iter()
@@ -352,7 +370,7 @@ impl<'a> Scene<'a> {
                 let mut px = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
                 for y in y0..y1 {
                     for x in x0..x1 {
-                        px.push(self.trace(x, y, opts, scratch, &mut stats));
+                        px.push(self.trace(field, x, y, opts, scratch, &mut stats));
                     }
                 }
                 if let Some(p) = progress {
@@ -372,15 +390,7 @@ impl<'a> Scene<'a> {
                 pixels[(y * self.width + x) as usize] = *p;
             }
         }
-        stats.ms = start.elapsed().as_secs_f64() * 1e3;
-        Ok(Rendered {
-            image: Image {
-                width: self.width,
-                height: self.height,
-                pixels,
-            },
-            stats,
-        })
+        (pixels, stats)
     }
 }
 

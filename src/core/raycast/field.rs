@@ -1,0 +1,178 @@
+//! The integrand over a volume: trilinear interpolation specialised per voxel type (one
+//! type dispatch per image, not per fetch) and the colormap turned into emission and
+//! absorption per unit length. Same numbers as [`Volume::trilinear`] and
+//! [`TransferFunction::lookup`], up to rounding.
+
+use super::integrate::Sample;
+use crate::core::transfer::{Interpolation, TransferFunction};
+use crate::core::volume::Volume;
+
+/// Largest opacity we turn into an absorption (keeps `κ` finite).
+pub const MAX_ALPHA: f32 = 1.0 - 1e-6;
+
+/// Stored samples of one voxel type.
+pub trait Voxels: Sync {
+    /// Sample `i` in data units.
+    fn get(&self, i: usize) -> f32;
+}
+
+impl Voxels for [u8] {
+    #[inline]
+    fn get(&self, i: usize) -> f32 {
+        self[i] as f32
+    }
+}
+
+impl Voxels for [u16] {
+    #[inline]
+    fn get(&self, i: usize) -> f32 {
+        self[i] as f32
+    }
+}
+
+impl Voxels for [f32] {
+    #[inline]
+    fn get(&self, i: usize) -> f32 {
+        self[i]
+    }
+}
+
+/// Emission and absorption at any point of a volume under a colormap.
+pub struct Field<'a, V: ?Sized> {
+    data: &'a V,
+    dims: [usize; 3],
+    table: &'a [[f32; 4]],
+    lo: f32,
+    /// Table positions per data unit.
+    scale: f32,
+    last: f32,
+    nearest: bool,
+    inv_d0: f32,
+}
+
+impl<'a, V: Voxels + ?Sized> Field<'a, V> {
+    /// The field of `volume` (whose samples are `data`) under `tf`.
+    pub fn new(volume: &Volume, data: &'a V, tf: &'a TransferFunction) -> Self {
+        let (lo, hi) = tf.domain();
+        let table = tf.table();
+        let last = (table.len() - 1) as f32;
+        Field {
+            data,
+            dims: volume.dims(),
+            table,
+            lo,
+            scale: last / (hi - lo),
+            last,
+            nearest: tf.interpolation() == Interpolation::Nearest,
+            inv_d0: 1.0 / tf.unit_distance(volume.spacing()),
+        }
+    }
+
+    /// Trilinear interpolation at `p` in sample coordinates, clamped to the grid.
+    #[inline]
+    pub fn trilinear(&self, p: [f32; 3]) -> f32 {
+        let [nx, ny, nz] = self.dims;
+        let axis = |x: f32, n: usize| {
+            let x = x.clamp(0.0, (n - 1) as f32);
+            let i = (x as usize).min(n - 2);
+            (i, x - i as f32)
+        };
+        let (i, fx) = axis(p[0], nx);
+        let (j, fy) = axis(p[1], ny);
+        let (k, fz) = axis(p[2], nz);
+        let b = i + nx * (j + ny * k);
+        let (sy, sz) = (nx, nx * ny);
+        let d = self.data;
+        let c000 = d.get(b);
+        let c100 = d.get(b + 1);
+        let c010 = d.get(b + sy);
+        let c110 = d.get(b + sy + 1);
+        let c001 = d.get(b + sz);
+        let c101 = d.get(b + sz + 1);
+        let c011 = d.get(b + sz + sy);
+        let c111 = d.get(b + sz + sy + 1);
+        let x00 = c000 + fx * (c100 - c000);
+        let x10 = c010 + fx * (c110 - c010);
+        let x01 = c001 + fx * (c101 - c001);
+        let x11 = c011 + fx * (c111 - c011);
+        let y0 = x00 + fy * (x10 - x00);
+        let y1 = x01 + fy * (x11 - x01);
+        y0 + fz * (y1 - y0)
+    }
+
+    /// Straight RGBA of the colormap at data value `v`.
+    #[inline]
+    pub fn lookup(&self, v: f32) -> [f32; 4] {
+        let x = ((v - self.lo) * self.scale).clamp(0.0, self.last);
+        if self.nearest {
+            return self.table[x.round() as usize];
+        }
+        let i = (x as usize).min(self.table.len() - 2);
+        let f = x - i as f32;
+        let (a, b) = (self.table[i], self.table[i + 1]);
+        [0, 1, 2, 3].map(|c| a[c] + f * (b[c] - a[c]))
+    }
+
+    /// Emission `rgb·κ` and absorption `κ = −ln(1 − α)/d0` at `p` (sample coordinates).
+    #[inline]
+    pub fn sample(&self, p: [f32; 3]) -> Sample {
+        let [r, g, b, a] = self.lookup(self.trilinear(p));
+        let kappa = -(-a.min(MAX_ALPHA)).ln_1p() * self.inv_d0;
+        Sample {
+            q: [(r * kappa) as f64, (g * kappa) as f64, (b * kappa) as f64],
+            kappa: kappa as f64,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::transfer::ControlPoint;
+    use crate::core::volume::VoxelData;
+
+    #[test]
+    fn matches_volume_trilinear_and_colormap_lookup() {
+        let data: Vec<u16> = (0..5 * 4 * 3).map(|i| (i * 7919 % 1000) as u16).collect();
+        let v = Volume::new([5, 4, 3], [1.0, 0.5, 2.0], VoxelData::U16(data.clone())).unwrap();
+        let tf = TransferFunction::from_points(
+            &[
+                ControlPoint {
+                    value: 100.0,
+                    rgba: [0.0, 0.2, 0.4, 0.0],
+                },
+                ControlPoint {
+                    value: 900.0,
+                    rgba: [1.0, 0.5, 0.0, 0.8],
+                },
+            ],
+            64,
+        )
+        .unwrap();
+        let field = Field::new(&v, data.as_slice(), &tf);
+        let mut x = 0.123f32;
+        for _ in 0..500 {
+            // Points inside and outside the grid (clamped).
+            x = (x * 997.0 + 0.31).fract();
+            let p = [
+                x * 6.0 - 0.5,
+                (x * 13.0).fract() * 5.0 - 0.5,
+                (x * 29.0).fract() * 4.0 - 0.5,
+            ];
+            let (a, b) = (field.trilinear(p), v.trilinear(p));
+            assert!(
+                (a - b).abs() <= 1e-3 * b.abs().max(1.0),
+                "{p:?}: {a} vs {b}"
+            );
+            let (ca, cb) = (field.lookup(a), tf.lookup(a));
+            for c in 0..4 {
+                assert!((ca[c] - cb[c]).abs() < 1e-4, "{ca:?} vs {cb:?}");
+            }
+        }
+        // κ reproduces the opacity over d0: 1 − e^{−κ d0} = α.
+        let s = field.sample([2.5, 1.5, 1.0]);
+        let alpha = tf.lookup(v.trilinear([2.5, 1.5, 1.0]))[3] as f64;
+        let d0 = tf.unit_distance(v.spacing()) as f64;
+        assert!((1.0 - (-s.kappa * d0).exp() - alpha).abs() < 1e-5);
+    }
+}
