@@ -110,15 +110,29 @@ fn progress_bar(total: u64, label: &str) -> ProgressBar {
     pb
 }
 
-fn render(scene: &Scene, opts: &RenderOptions) -> Result<Rendered> {
+/// CPU time of this process (all threads) in milliseconds, from `/proc/self/stat`
+/// (Linux; `USER_HZ` is 100 there by ABI); `None` elsewhere.
+fn cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14, 15.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks as f64 * 10.0)
+}
+
+/// A rendering and the CPU time it took (all threads; contention-free cost).
+fn render(scene: &Scene, opts: &RenderOptions) -> Result<(Rendered, Option<f64>)> {
     let pb = progress_bar(
         scene.width as u64 * scene.height as u64,
         &opts.mode.to_string(),
     );
     let tick = |n: u64| pb.inc(n);
+    let cpu0 = cpu_ms();
     let r = scene.render(opts, Some(&tick))?;
+    let cpu = cpu_ms().zip(cpu0).map(|(b, a)| b - a);
     pb.finish_and_clear();
-    Ok(r)
+    Ok((r, cpu))
 }
 
 fn save(r: &Rendered, path: &Path) -> Result<()> {
@@ -128,7 +142,11 @@ fn save(r: &Rendered, path: &Path) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn summary(r: &Rendered, opts: &RenderOptions, image: Option<&Path>) -> serde_json::Value {
+fn summary(
+    (r, cpu): &(Rendered, Option<f64>),
+    opts: &RenderOptions,
+    image: Option<&Path>,
+) -> serde_json::Value {
     let s = &r.stats;
     json!({
         "mode": opts.mode,
@@ -138,6 +156,7 @@ fn summary(r: &Rendered, opts: &RenderOptions, image: Option<&Path>) -> serde_js
         "evaluations_per_ray": s.evaluations_per_ray(),
         "ms": s.ms,
         "fps": 1e3 / s.ms.max(1e-9),
+        "cpu_ms": cpu,
         "image": image.map(|p| p.display().to_string()),
         "options": opts,
         "stats": s,
@@ -200,12 +219,13 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     base.validate()?;
 
     if !args.compare {
-        let r = render(&scene, &base)?;
+        let rc = render(&scene, &base)?;
+        let r = &rc.0;
         if let Some(path) = &args.out {
-            save(&r, path)?;
+            save(r, path)?;
         }
         if args.json {
-            let mut v = summary(&r, &base, args.out.as_deref());
+            let mut v = summary(&rc, &base, args.out.as_deref());
             v["dataset"] = json!(loaded.name);
             v["dims"] = json!(volume.dims());
             v["load_ms"] = json!(load_ms);
@@ -236,8 +256,9 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         mode: Mode::Adaptive,
         ..base
     };
-    let standard = render(&scene, &std_opts)?;
-    let adaptive = render(&scene, &ada_opts)?;
+    let standard_c = render(&scene, &std_opts)?;
+    let adaptive_c = render(&scene, &ada_opts)?;
+    let (standard, adaptive) = (&standard_c.0, &adaptive_c.0);
     let (a8, s8) = (adaptive.image.to_rgba8(), standard.image.to_rgba8());
     let psnr = metrics::psnr(&a8, &s8)?;
     let ssim = metrics::ssim(&a8, &s8)?;
@@ -251,8 +272,8 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         p.with_file_name(format!("{stem}-standard.png"))
     });
     if let (Some(a), Some(s)) = (&args.out, &std_path) {
-        save(&adaptive, a)?;
-        save(&standard, s)?;
+        save(adaptive, a)?;
+        save(standard, s)?;
     }
     if args.json {
         let v = json!({
@@ -261,11 +282,12 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             "width": width,
             "height": height,
             "load_ms": load_ms,
-            "standard": summary(&standard, &std_opts, std_path.as_deref()),
-            "adaptive": summary(&adaptive, &ada_opts, args.out.as_deref()),
+            "standard": summary(&standard_c, &std_opts, std_path.as_deref()),
+            "adaptive": summary(&adaptive_c, &ada_opts, args.out.as_deref()),
             "fps_standard": fps_s,
             "fps_adaptive": fps_a,
             "speedup": fps_a / fps_s,
+            "cpu_speedup": standard_c.1.zip(adaptive_c.1).map(|(s, a)| s / a.max(1e-9)),
             "reduction_of_evaluations": reduction,
             "psnr_db": psnr,
             "ssim": ssim,
@@ -296,6 +318,14 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             fps_a / fps_s,
             ssim
         );
+        if let (Some(cs), Some(ca)) = (standard_c.1, adaptive_c.1) {
+            println!(
+                "CPU time: standard {cs:.0} ms, adaptive {ca:.0} ms ({:.2}× less); wall: standard {:.0} ms, adaptive {:.0} ms",
+                cs / ca.max(1e-9),
+                standard.stats.ms,
+                adaptive.stats.ms
+            );
+        }
     }
     Ok(())
 }

@@ -7,7 +7,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::field::{Field, Voxels};
-use super::integrate::{self, AdaptiveParams, Integral, Sample, StandardParams, Workspace};
+use super::integrate::{self, AdaptiveParams, Integral, StandardParams, Workspace};
 use super::skip::Occupancy;
 use crate::core::camera::Camera;
 use crate::core::error::{Error, Result};

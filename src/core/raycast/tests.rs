@@ -222,15 +222,15 @@ fn refinement_evaluates_only_new_nodes() {
 
 #[test]
 fn segment_behind_an_opaque_wall_is_not_refined() {
-    let (peak, _) = gaussian();
-    let peak = &peak;
-    let wall = |kappa: f64| {
+    // A bright narrow peak at s = 0.5 whose unweighted error dwarfs everything else, and
+    // in front of it either nothing or an opaque wall (κ = 300 on [0.1, 0.2]: T = e^{−30}).
+    let scene = |kappa: f64| {
         move |s: f64| {
-            let mut x = peak(s + 0.2); // the peak moves to s ≈ 0.32 .. behind the wall
             if (0.1..0.2).contains(&s) {
-                x = Sample::new([kappa; 3], kappa);
+                return Sample::new([0.1 * kappa; 3], kappa);
             }
-            x
+            let g = 5000.0 * (-(s - 0.5) * (s - 0.5) / (2.0 * 0.01 * 0.01)).exp();
+            Sample::new([g; 3], 0.1)
         }
     };
     let depth_behind = |kappa: f64| {
@@ -239,16 +239,15 @@ fn segment_behind_an_opaque_wall_is_not_refined() {
             &mut ws,
             &[(0.0, 1.0)],
             &adaptive_params(0.05, 1e-2),
-            wall(kappa),
+            scene(kappa),
         );
         ws.intervals()
-            .filter(|&(l, _, _)| l >= 0.2)
+            .filter(|&(l, _, _)| l >= 0.3)
             .map(|i| i.2)
             .max()
             .unwrap_or(0)
     };
-    // Without the wall the peak is refined; behind an opaque wall (T ≈ e^{−30}) not.
-    assert!(depth_behind(0.0) >= 2);
+    assert!(depth_behind(0.0) >= 3, "{}", depth_behind(0.0));
     assert_eq!(depth_behind(300.0), 0);
 }
 
