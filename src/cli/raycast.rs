@@ -63,6 +63,10 @@ pub struct RaycastArgs {
     /// Render in both modes and print fps, reduction of evaluations and PSNR.
     #[arg(long)]
     pub compare: bool,
+    /// With --compare: also render a standard reference with this step (voxels) and no
+    /// early termination, and report each mode's PSNR against it.
+    #[arg(long)]
+    pub reference_step: Option<f32>,
     /// Skip empty space through the AMR bricks of the colormap.
     #[arg(long)]
     pub skip: bool,
@@ -265,6 +269,24 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let reduction =
         1.0 - adaptive.stats.evaluations as f64 / standard.stats.evaluations.max(1) as f64;
     let (fps_s, fps_a) = (1e3 / standard.stats.ms, 1e3 / adaptive.stats.ms);
+    let mut vs_reference = serde_json::Value::Null;
+    if let Some(step) = args.reference_step {
+        let ref_opts = RenderOptions {
+            mode: Mode::Standard,
+            step,
+            min_transparency: 0.0,
+            ..base
+        };
+        let (reference, _) = render(&scene, &ref_opts)?;
+        let r8 = reference.image.to_rgba8();
+        vs_reference = json!({
+            "step": step,
+            "ms": reference.stats.ms,
+            "evaluations": reference.stats.evaluations,
+            "psnr_standard_db": metrics::psnr(&s8, &r8)?,
+            "psnr_adaptive_db": metrics::psnr(&a8, &r8)?,
+        });
+    }
     let std_path = args.out.as_ref().map(|p| {
         let stem = p
             .file_stem()
@@ -291,6 +313,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             "reduction_of_evaluations": reduction,
             "psnr_db": psnr,
             "ssim": ssim,
+            "reference": vs_reference,
             "skip": skip_info,
         });
         println!("{v}");
@@ -318,6 +341,17 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             fps_a / fps_s,
             ssim
         );
+        if !vs_reference.is_null() {
+            println!(
+                "against a standard reference at step {}: standard {:.1} dB, adaptive {:.1} dB",
+                vs_reference["step"],
+                vs_reference["psnr_standard_db"],
+                vs_reference["psnr_adaptive_db"]
+            );
+        }
+        if !skip_info.is_null() {
+            println!("skip: {skip_info}");
+        }
         if let (Some(cs), Some(ca)) = (standard_c.1, adaptive_c.1) {
             println!(
                 "CPU time: standard {cs:.0} ms, adaptive {ca:.0} ms ({:.2}× less); wall: standard {:.0} ms, adaptive {:.0} ms",
