@@ -343,10 +343,14 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         );
         if !vs_reference.is_null() {
             println!(
-                "against a standard reference at step {}: standard {:.1} dB, adaptive {:.1} dB",
-                vs_reference["step"],
-                vs_reference["psnr_standard_db"],
+                "against a standard reference at step {:.3}: standard {:.1} dB, adaptive {:.1} dB",
+                vs_reference["step"].as_f64().unwrap_or(f64::NAN),
+                vs_reference["psnr_standard_db"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
                 vs_reference["psnr_adaptive_db"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN)
             );
         }
         if !skip_info.is_null() {
