@@ -67,6 +67,10 @@ pub struct RaycastArgs {
     /// early termination, and report each mode's PSNR against it.
     #[arg(long)]
     pub reference_step: Option<f32>,
+    /// Compare the rendered image (the adaptive one with --compare) with this PNG and
+    /// report PSNR and SSIM (e.g. a GPU rendering, or a rendering without --skip).
+    #[arg(long)]
+    pub against: Option<PathBuf>,
     /// Skip empty space through the AMR bricks of the colormap.
     #[arg(long)]
     pub skip: bool,
@@ -167,6 +171,18 @@ fn summary(
     })
 }
 
+/// PSNR and SSIM of `image` against the PNG at `path`.
+fn against(image: &image::RgbaImage, path: &Path) -> Result<serde_json::Value> {
+    let other = image::open(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .to_rgba8();
+    Ok(json!({
+        "file": path.display().to_string(),
+        "psnr_db": metrics::psnr(image, &other)?,
+        "ssim": metrics::ssim(image, &other)?,
+    }))
+}
+
 /// Runs `sparsevol raycast`.
 pub fn run(args: &RaycastArgs) -> Result<()> {
     let (width, height) = parse_size(&args.size)?;
@@ -228,8 +244,13 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         if let Some(path) = &args.out {
             save(r, path)?;
         }
+        let vs = match &args.against {
+            Some(p) => against(&r.image.to_rgba8(), p)?,
+            None => serde_json::Value::Null,
+        };
         if args.json {
             let mut v = summary(&rc, &base, args.out.as_deref());
+            v["against"] = vs;
             v["dataset"] = json!(loaded.name);
             v["dims"] = json!(volume.dims());
             v["load_ms"] = json!(load_ms);
@@ -248,6 +269,9 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
                 s.evaluations,
                 s.evaluations_per_ray()
             );
+            if !vs.is_null() {
+                println!("against {vs}");
+            }
         }
         return Ok(());
     }
@@ -269,6 +293,10 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let reduction =
         1.0 - adaptive.stats.evaluations as f64 / standard.stats.evaluations.max(1) as f64;
     let (fps_s, fps_a) = (1e3 / standard.stats.ms, 1e3 / adaptive.stats.ms);
+    let vs = match &args.against {
+        Some(p) => against(&a8, p)?,
+        None => serde_json::Value::Null,
+    };
     let mut vs_reference = serde_json::Value::Null;
     if let Some(step) = args.reference_step {
         let ref_opts = RenderOptions {
@@ -314,6 +342,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             "psnr_db": psnr,
             "ssim": ssim,
             "reference": vs_reference,
+            "against": vs,
             "skip": skip_info,
         });
         println!("{v}");
@@ -355,6 +384,9 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         }
         if !skip_info.is_null() {
             println!("skip: {skip_info}");
+        }
+        if !vs.is_null() {
+            println!("adaptive against {vs}");
         }
         if let (Some(cs), Some(ca)) = (standard_c.1, adaptive_c.1) {
             println!(
