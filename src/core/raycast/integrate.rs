@@ -337,7 +337,12 @@ impl<'a> Generator<'a> {
 /// `S(G) = Σ (∏_{k<i} T_k) S(I_i)` and the weighted local errors
 /// `e_loc(I_i) = (∏_{k<i} T_k)·|T(I_i) − S(I_i)|` (largest over the channels), with
 /// `e_extr(I) = e_loc(I)²/e_loc(P(I))` (`= e_loc(I)` for initial intervals) and
-/// `m_extr = max e_extr`. It stops when `e_glob = |S(P(G)) − S(G)| ≤ ctol·|S(G)|`
+/// `m_extr = max e_extr`. One deviation from the letter of SPEC §9: where bisection made
+/// the error grow (`e_loc(I) > e_loc(P(I))`, typical when a coarse interval straddled a
+/// narrow peak its nodes barely saw) we use `e_extr = e_loc`; the plain formula would
+/// give `e_extr > e_loc`, so the interval that most needs refinement would exclude
+/// itself, and a pass could refine only harmless intervals and then stop on a small
+/// `e_glob` (a narrow Gaussian came out 36 % wrong at `ctol = 10⁻²` before this). It stops when `e_glob = |S(P(G)) − S(G)| ≤ ctol·|S(G)|`
 /// (channel-wise largest; never after the initial pass alone), when no interval has
 /// `e_loc ≥ m_extr` (and `e_loc > 0`, so that error-free empty intervals are left
 /// alone), when every such interval is at `max_depth`, or when the bisections would
