@@ -1,8 +1,10 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod prepare;
 mod raycast;
 mod source;
+mod stats;
 
 use std::process::ExitCode;
 
@@ -23,6 +25,8 @@ struct Cli {
 enum Command {
     /// Print what a data source holds.
     Info(source::SourceArgs),
+    /// Bricking statistics of a data set: the seed's tables.
+    Stats(stats::StatsArgs),
     /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
     Raycast(Box<raycast::RaycastArgs>),
 }
@@ -42,6 +46,7 @@ pub fn main() -> ExitCode {
                 v.range()
             );
         }),
+        Command::Stats(args) => stats::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -10,13 +10,11 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::json;
 
-use sparsevol::core::bricking::{self, BrickingOptions, Method};
 use sparsevol::core::camera::{Camera, Orbit};
 use sparsevol::core::metrics;
-use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Rendered, Scene};
-use sparsevol::core::relevance::DEFAULT_ALPHA_THRES;
 
+use super::prepare::{self, BrickingArgs};
 use super::source::{SourceArgs, TfArgs};
 
 /// Flags of `sparsevol raycast`.
@@ -26,6 +24,9 @@ pub struct RaycastArgs {
     pub source: SourceArgs,
     #[command(flatten)]
     pub tf: TfArgs,
+    /// Bricking for --skip (the GPU path's flags and defaults).
+    #[command(flatten)]
+    pub bricking: BrickingArgs,
     /// Integration: standard (uniform trapezoid steps) or adaptive (error-controlled).
     #[arg(long, default_value = "adaptive", value_parser = ["standard", "adaptive"])]
     pub mode: String,
@@ -71,13 +72,11 @@ pub struct RaycastArgs {
     /// report PSNR and SSIM (e.g. a GPU rendering, or a rendering without --skip).
     #[arg(long)]
     pub against: Option<PathBuf>,
-    /// Skip empty space through the AMR bricks of the colormap.
+    /// Skip empty space through the bricks of the colormap (AMR by default; see
+    /// --method, --alpha-thres: cells below the relevance threshold are skipped too, as
+    /// the GPU path drops them; --alpha-thres 0 makes skipping exact).
     #[arg(long)]
     pub skip: bool,
-    /// With --skip: the relevance threshold the bricks are built with (the GPU path's
-    /// default; 0 keeps every cell of non-zero opacity, so skipping changes nothing).
-    #[arg(long, default_value_t = DEFAULT_ALPHA_THRES)]
-    pub skip_alpha: f32,
     /// With --skip: edge of the occupancy blocks in cells.
     #[arg(long, default_value_t = 4)]
     pub skip_block: u32,
@@ -198,24 +197,15 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let mut skip_info = serde_json::Value::Null;
     let occupancy = if args.skip {
         let t = Instant::now();
-        let pyramid = Pyramid::build(volume, PyramidOptions::default(), &|_, _| {})?;
-        let prepared = bricking::prepare(
-            volume,
-            &pyramid,
-            &tf,
-            &BrickingOptions {
-                method: Method::Amr,
-                alpha_thres: args.skip_alpha,
-                ..BrickingOptions::default()
-            },
-        )?;
-        let occ =
-            Occupancy::from_bricks(&prepared.tree.bricks, volume.cell_dims(), args.skip_block);
+        let prepared = prepare::prepare(&loaded, tf.clone(), &args.bricking)?;
+        let bricks = &prepared.prepared.tree.bricks;
+        let occ = Occupancy::from_bricks(bricks, volume.cell_dims(), args.skip_block);
         skip_info = json!({
+            "method": args.bricking.method,
+            "alpha_thres": args.bricking.alpha_thres,
             "bricks": occ.brick_count(),
             "block": occ.block(),
             "occupied_fraction": occ.occupied_fraction(),
-            "alpha_thres": args.skip_alpha,
             "prepare_ms": t.elapsed().as_secs_f64() * 1e3,
         });
         Some(occ)
