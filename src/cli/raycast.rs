@@ -317,6 +317,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     }
     if args.json {
         let v = json!({
+            "mode": "compare",
             "dataset": loaded.name,
             "dims": volume.dims(),
             "width": width,
