@@ -419,6 +419,12 @@ pub fn clip(o: Vec3, d: Vec3, bounds: ([f32; 3], [f32; 3])) -> Option<(f64, f64)
 
 /// The reference image for tests of the GPU path: standard mode with a step of
 /// [`REFERENCE_STEP`] voxels, trapezoid rule, no early termination, no skipping.
+///
+/// It integrates every cell. The GPU path draws only the bricks, so cells below the
+/// relevance threshold are missing there; to compare at a threshold well above 0, render
+/// the reference over exactly those cells with
+/// `Scene::new(..).with_skip(&Occupancy::from_bricks(bricks, volume.cell_dims(), 1))`
+/// and the options of this function.
 pub fn reference_image(
     volume: &Volume,
     tf: &TransferFunction,
