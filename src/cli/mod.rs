@@ -1,6 +1,7 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod bench;
 mod prepare;
 mod raycast;
 mod source;
@@ -27,6 +28,8 @@ enum Command {
     Info(source::SourceArgs),
     /// Bricking statistics of a data set: the seed's tables.
     Stats(stats::StatsArgs),
+    /// The seed's bricking tables for several data sets and strategies.
+    Bench(bench::BenchArgs),
     /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
     Raycast(Box<raycast::RaycastArgs>),
 }
@@ -47,6 +50,7 @@ pub fn main() -> ExitCode {
             );
         }),
         Command::Stats(args) => stats::run(args),
+        Command::Bench(args) => bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -197,7 +197,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let mut skip_info = serde_json::Value::Null;
     let occupancy = if args.skip {
         let t = Instant::now();
-        let prepared = prepare::prepare(&loaded, tf.clone(), &args.bricking)?;
+        let prepared = prepare::prepare(&loaded, tf.clone(), &args.bricking, 1)?;
         let bricks = &prepared.prepared.tree.bricks;
         let occ = Occupancy::from_bricks(bricks, volume.cell_dims(), args.skip_block);
         skip_info = json!({
