@@ -64,6 +64,9 @@ pub struct RaycastArgs {
     /// Render in both modes and print fps, reduction of evaluations and PSNR.
     #[arg(long)]
     pub compare: bool,
+    /// Render each mode this many times and report the median times.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: u32,
     /// With --compare: also render a standard reference with this step (voxels) and no
     /// early termination, and report each mode's PSNR against it.
     #[arg(long)]
@@ -128,17 +131,36 @@ fn cpu_ms() -> Option<f64> {
     Some(ticks as f64 * 10.0)
 }
 
-/// A rendering and the CPU time it took (all threads; contention-free cost).
-fn render(scene: &Scene, opts: &RenderOptions) -> Result<(Rendered, Option<f64>)> {
+/// A rendering and the CPU time it took (all threads; contention-free cost). With
+/// `repeat > 1` it renders that many times and keeps the median wall and CPU times
+/// (benchmarks on a shared machine); the image is the same every time.
+fn render(scene: &Scene, opts: &RenderOptions, repeat: u32) -> Result<(Rendered, Option<f64>)> {
+    let repeat = repeat.max(1);
     let pb = progress_bar(
-        scene.width as u64 * scene.height as u64,
+        repeat as u64 * scene.width as u64 * scene.height as u64,
         &opts.mode.to_string(),
     );
     let tick = |n: u64| pb.inc(n);
-    let cpu0 = cpu_ms();
-    let r = scene.render(opts, Some(&tick))?;
-    let cpu = cpu_ms().zip(cpu0).map(|(b, a)| b - a);
+    let mut walls = Vec::new();
+    let mut cpus = Vec::new();
+    let mut last = None;
+    for _ in 0..repeat {
+        let cpu0 = cpu_ms();
+        let r = scene.render(opts, Some(&tick))?;
+        if let Some(c) = cpu_ms().zip(cpu0).map(|(b, a)| b - a) {
+            cpus.push(c);
+        }
+        walls.push(r.stats.ms);
+        last = Some(r);
+    }
     pb.finish_and_clear();
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut r = last.context("no rendering")?;
+    r.stats.ms = median(&mut walls);
+    let cpu = (cpus.len() == repeat as usize).then(|| median(&mut cpus));
     Ok((r, cpu))
 }
 
@@ -229,7 +251,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     base.validate()?;
 
     if !args.compare {
-        let rc = render(&scene, &base)?;
+        let rc = render(&scene, &base, args.repeat)?;
         let r = &rc.0;
         if let Some(path) = &args.out {
             save(r, path)?;
@@ -274,8 +296,8 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         mode: Mode::Adaptive,
         ..base
     };
-    let standard_c = render(&scene, &std_opts)?;
-    let adaptive_c = render(&scene, &ada_opts)?;
+    let standard_c = render(&scene, &std_opts, args.repeat)?;
+    let adaptive_c = render(&scene, &ada_opts, args.repeat)?;
     let (standard, adaptive) = (&standard_c.0, &adaptive_c.0);
     let (a8, s8) = (adaptive.image.to_rgba8(), standard.image.to_rgba8());
     let psnr = metrics::psnr(&a8, &s8)?;
@@ -295,7 +317,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             min_transparency: 0.0,
             ..base
         };
-        let (reference, _) = render(&scene, &ref_opts)?;
+        let (reference, _) = render(&scene, &ref_opts, 1)?;
         let r8 = reference.image.to_rgba8();
         vs_reference = json!({
             "step": step,
