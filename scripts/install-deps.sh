@@ -2,7 +2,7 @@
 # Installs the Debian/Ubuntu packages sparsevol needs, if any are missing:
 #   runtime   libvulkan1 mesa-vulkan-drivers (lavapipe) vulkan-validationlayers
 #   build     libshaderc-dev (static glslang / SPIRV-Tools archives for shaderc)
-#   tests     mricron-data insighttoolkit5-examples (real files for the readers)
+#   tests     mricron-data insighttoolkit5-examples python3-pip (real files for the readers)
 # Usage: scripts/install-deps.sh [run|test]
 # As root it runs apt-get; with password-less sudo it uses sudo; otherwise it prints
 # the command to run and fails.
@@ -10,7 +10,7 @@ set -eu
 what=${1:-run}
 pkgs="libvulkan1 mesa-vulkan-drivers vulkan-validationlayers libshaderc-dev pkg-config"
 if [ "$what" = test ]; then
-    pkgs="$pkgs mricron-data insighttoolkit5-examples"
+    pkgs="$pkgs mricron-data insighttoolkit5-examples python3-pip"
 fi
 missing=""
 for p in $pkgs; do

@@ -2,6 +2,7 @@
 //! `source`.
 
 mod bench;
+mod convert;
 mod prepare;
 mod raycast;
 mod source;
@@ -26,12 +27,14 @@ struct Cli {
 enum Command {
     /// Print what a data source holds.
     Info(source::SourceArgs),
+    /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
+    Raycast(Box<raycast::RaycastArgs>),
     /// Bricking statistics of a data set: the seed's tables.
     Stats(stats::StatsArgs),
     /// The seed's bricking tables for several data sets and strategies.
     Bench(bench::BenchArgs),
-    /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
-    Raycast(Box<raycast::RaycastArgs>),
+    /// Write a data source to a file (.nrrd, or .mha MetaImage).
+    Convert(convert::ConvertArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -51,6 +54,7 @@ pub fn main() -> ExitCode {
         }),
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Convert(args) => convert::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
