@@ -241,8 +241,13 @@ pub struct PassInfo {
 /// not allocate per ray. After a call it holds the final discretisation of that ray.
 #[derive(Clone, Debug, Default)]
 pub struct Workspace {
+    /// Every interval of the current discretisation, in no particular order: a bisected
+    /// interval's slot is reused for its left half, the right half is appended.
     segs: Vec<Seg>,
-    next: Vec<Seg>,
+    /// Indices into `segs`, front to back (moving 4-byte indices per pass, not
+    /// intervals).
+    order: Vec<u32>,
+    next: Vec<u32>,
     passes: Vec<PassInfo>,
 }
 
@@ -254,7 +259,10 @@ impl Workspace {
 
     /// The final intervals `(s_l, s_r, depth)` of the last integrated ray, front to back.
     pub fn intervals(&self) -> impl Iterator<Item = (f64, f64, u8)> + '_ {
-        self.segs.iter().map(|s| (s.sl, s.sl + s.h, s.depth))
+        self.order.iter().map(|&i| {
+            let s = &self.segs[i as usize];
+            (s.sl, s.sl + s.h, s.depth)
+        })
     }
 
     /// Per-pass statistics of the last integrated ray (pass 0 is the initial
@@ -355,6 +363,7 @@ pub fn adaptive(
     mut f: impl FnMut(f64) -> Sample,
 ) -> Integral {
     ws.segs.clear();
+    ws.order.clear();
     ws.passes.clear();
     let mut evaluations = 0u32;
     let mut eval = |s: f64, count: &mut u32| {
@@ -388,8 +397,13 @@ pub fn adaptive(
             }
             *acc_t *= seg.rules.transparency;
         };
-        for seg in ws.segs.iter_mut() {
-            visit(seg, &mut acc_t, &mut total, &mut m_extr);
+        for &i in &ws.order {
+            visit(
+                &mut ws.segs[i as usize],
+                &mut acc_t,
+                &mut total,
+                &mut m_extr,
+            );
         }
         // Generate initial intervals while the ray is still transparent enough.
         while acc_t >= params.min_transparency {
@@ -406,10 +420,11 @@ pub fn adaptive(
             last_right = Some(r);
             let mut seg = Seg::new(sl, h, l, m, r, None);
             visit(&mut seg, &mut acc_t, &mut total, &mut m_extr);
+            ws.order.push(ws.segs.len() as u32);
             ws.segs.push(seg);
             pass_info.generated += 1;
         }
-        pass_info.intervals = ws.segs.len() as u32;
+        pass_info.intervals = ws.order.len() as u32;
         evaluations += pass_info.evaluations;
         ws.passes.push(pass_info);
         pass_info = PassInfo::default();
@@ -428,7 +443,7 @@ pub fn adaptive(
         } else {
             ws.segs.iter().filter(|s| tagged(s)).count()
         };
-        if refine == 0 || ws.segs.len() + refine > params.max_intervals {
+        if refine == 0 || ws.order.len() + refine > params.max_intervals {
             let terminated = acc_t < params.min_transparency && !generator.done();
             return Integral {
                 color: [total[0], total[1], total[2]],
@@ -442,21 +457,22 @@ pub fn adaptive(
         passes += 1;
         // Bisect the tagged intervals; only the quarter points are new.
         ws.next.clear();
-        for seg in &ws.segs {
-            if !tagged(seg) {
-                ws.next.push(*seg);
+        for &i in &ws.order {
+            ws.next.push(i);
+            if !tagged(&ws.segs[i as usize]) {
                 continue;
             }
+            let seg = ws.segs[i as usize];
             let half = 0.5 * seg.h;
             let parent = Some((seg.e_loc, seg.depth + 1));
             let ql = eval(seg.sl + 0.25 * seg.h, &mut pass_info.evaluations);
             let qr = eval(seg.sl + 0.75 * seg.h, &mut pass_info.evaluations);
-            ws.next
-                .push(Seg::new(seg.sl, half, seg.l, ql, seg.m, parent));
-            ws.next
+            ws.segs[i as usize] = Seg::new(seg.sl, half, seg.l, ql, seg.m, parent);
+            ws.next.push(ws.segs.len() as u32);
+            ws.segs
                 .push(Seg::new(seg.sl + half, half, seg.m, qr, seg.r, parent));
         }
         pass_info.refined = refine as u32;
-        std::mem::swap(&mut ws.segs, &mut ws.next);
+        std::mem::swap(&mut ws.order, &mut ws.next);
     }
 }
