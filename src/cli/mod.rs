@@ -4,6 +4,7 @@
 mod bench;
 mod convert;
 mod prepare;
+mod raycast;
 mod render;
 mod source;
 mod stats;
@@ -29,6 +30,8 @@ enum Command {
     Info(source::SourceArgs),
     /// Render a data set on the GPU (headless) to a PNG.
     Render(render::RenderArgs),
+    /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
+    Raycast(Box<raycast::RaycastArgs>),
     /// Bricking statistics of a data set: the seed's tables.
     Stats(stats::StatsArgs),
     /// The seed's bricking tables for several data sets and strategies.
@@ -40,6 +43,7 @@ enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
+        Command::Raycast(args) => raycast::run(&args),
         Command::Info(src) => src.load().map(|l| {
             let v = &l.volume;
             println!(

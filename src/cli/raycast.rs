@@ -1,0 +1,430 @@
+//! `sparsevol raycast`: the software ray caster, in standard or adaptive mode, or both
+//! (`--compare`, the seed's Table 4.1 row).
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde_json::json;
+
+use sparsevol::core::camera::{Camera, Orbit};
+use sparsevol::core::metrics;
+use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Rendered, Scene};
+
+use super::prepare::{self, BrickingArgs};
+use super::source::{SourceArgs, TfArgs};
+
+/// Flags of `sparsevol raycast`.
+#[derive(Args, Debug, Clone)]
+pub struct RaycastArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[command(flatten)]
+    pub tf: TfArgs,
+    /// Bricking for --skip (the GPU path's flags and defaults).
+    #[command(flatten)]
+    pub bricking: BrickingArgs,
+    /// Integration: standard (uniform trapezoid steps) or adaptive (error-controlled).
+    #[arg(long, default_value = "adaptive", value_parser = ["standard", "adaptive"])]
+    pub mode: String,
+    /// Adaptive mode: relative tolerance of the global error.
+    #[arg(long, default_value_t = 1e-2)]
+    pub ctol: f64,
+    /// Standard mode: step in voxels (units of the smallest spacing).
+    #[arg(long, default_value_t = 0.5)]
+    pub step: f32,
+    /// Adaptive mode: interval length of the initial discretisation, in voxels.
+    #[arg(long, default_value_t = 4.0)]
+    pub initial_step: f32,
+    /// Early ray termination below this accumulated transparency (0: off).
+    #[arg(long, default_value_t = 1e-2)]
+    pub early_termination: f64,
+    /// Adaptive mode: most bisections of one initial interval.
+    #[arg(long, default_value_t = 12)]
+    pub max_depth: u8,
+    /// Image size WxH.
+    #[arg(long, default_value = "400x400")]
+    pub size: String,
+    /// Orbit camera AZ,EL,DIST (degrees, degrees, multiples of the bounds' diagonal).
+    #[arg(long, default_value = "30,20,1.6")]
+    pub camera: String,
+    /// Background colour R,G,B in 0..1.
+    #[arg(long, default_value = "0,0,0")]
+    pub background: String,
+    /// Write the image as PNG (with --compare: the adaptive image here and the standard
+    /// one next to it as NAME-standard.png).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Render in both modes and print fps, reduction of evaluations and PSNR.
+    #[arg(long)]
+    pub compare: bool,
+    /// Render each mode this many times and report the median times.
+    #[arg(long, default_value_t = 1)]
+    pub repeat: u32,
+    /// With --compare: also render a standard reference with this step (voxels) and no
+    /// early termination, and report each mode's PSNR against it.
+    #[arg(long)]
+    pub reference_step: Option<f32>,
+    /// Compare the rendered image (the adaptive one with --compare) with this PNG and
+    /// report PSNR and SSIM (e.g. a GPU rendering, or a rendering without --skip).
+    #[arg(long)]
+    pub against: Option<PathBuf>,
+    /// Skip empty space through the bricks of the colormap (AMR by default; see
+    /// --method, --alpha-thres: cells below the relevance threshold are skipped too, as
+    /// the GPU path drops them; --alpha-thres 0 makes skipping exact).
+    #[arg(long)]
+    pub skip: bool,
+    /// With --skip: edge of the occupancy blocks in cells.
+    #[arg(long, default_value_t = 4)]
+    pub skip_block: u32,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let parsed = s.split_once(['x', 'X']).and_then(|(w, h)| {
+        let (w, h) = (w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?);
+        (w > 0 && h > 0 && w <= 16384 && h <= 16384).then_some((w, h))
+    });
+    parsed.with_context(|| format!("--size `{s}`: expected WxH with 1 ≤ W, H ≤ 16384"))
+}
+
+fn parse_rgb(s: &str) -> Result<[f32; 3]> {
+    let parts: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("--background `{s}`: expected R,G,B"))?;
+    match parts[..] {
+        [r, g, b] if parts.iter().all(|c| (0.0..=1.0).contains(c)) => Ok([r, g, b]),
+        _ => bail!("--background `{s}`: expected three numbers R,G,B in 0..1"),
+    }
+}
+
+fn progress_bar(total: u64, label: &str) -> ProgressBar {
+    let pb = ProgressBar::new(total);
+    if std::io::stderr().is_terminal() {
+        if let Ok(style) =
+            ProgressStyle::with_template("{prefix:>9} [{bar:40}] {percent:>3}% {elapsed}")
+        {
+            pb.set_style(style.progress_chars("=> "));
+        }
+        pb.set_prefix(label.to_string());
+    } else {
+        pb.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    pb
+}
+
+/// CPU time of this process (all threads) in milliseconds, from `/proc/self/stat`
+/// (Linux; `USER_HZ` is 100 there by ABI); `None` elsewhere.
+fn cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14, 15.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    Some(ticks as f64 * 10.0)
+}
+
+/// A rendering and the CPU time it took (all threads; contention-free cost). With
+/// `repeat > 1` it renders that many times and keeps the median wall and CPU times
+/// (benchmarks on a shared machine); the image is the same every time.
+fn render(scene: &Scene, opts: &RenderOptions, repeat: u32) -> Result<(Rendered, Option<f64>)> {
+    let repeat = repeat.max(1);
+    let pb = progress_bar(
+        repeat as u64 * scene.width as u64 * scene.height as u64,
+        &opts.mode.to_string(),
+    );
+    let tick = |n: u64| pb.inc(n);
+    let mut walls = Vec::new();
+    let mut cpus = Vec::new();
+    let mut last = None;
+    for _ in 0..repeat {
+        let cpu0 = cpu_ms();
+        let r = scene.render(opts, Some(&tick))?;
+        if let Some(c) = cpu_ms().zip(cpu0).map(|(b, a)| b - a) {
+            cpus.push(c);
+        }
+        walls.push(r.stats.ms);
+        last = Some(r);
+    }
+    pb.finish_and_clear();
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut r = last.context("no rendering")?;
+    r.stats.ms = median(&mut walls);
+    let cpu = (cpus.len() == repeat as usize).then(|| median(&mut cpus));
+    Ok((r, cpu))
+}
+
+fn save(r: &Rendered, path: &Path) -> Result<()> {
+    r.image
+        .to_rgba8()
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn summary(
+    (r, cpu): &(Rendered, Option<f64>),
+    opts: &RenderOptions,
+    image: Option<&Path>,
+) -> serde_json::Value {
+    let s = &r.stats;
+    json!({
+        "mode": opts.mode,
+        "width": r.image.width,
+        "height": r.image.height,
+        "evaluations": s.evaluations,
+        "evaluations_per_ray": s.evaluations_per_ray(),
+        "ms": s.ms,
+        "fps": 1e3 / s.ms.max(1e-9),
+        "cpu_ms": cpu,
+        "image": image.map(|p| p.display().to_string()),
+        "options": opts,
+        "stats": s,
+    })
+}
+
+/// PSNR and SSIM of `image` against the PNG at `path`.
+fn against(image: &image::RgbaImage, path: &Path) -> Result<serde_json::Value> {
+    let other = image::open(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .to_rgba8();
+    Ok(json!({
+        "file": path.display().to_string(),
+        "psnr_db": metrics::psnr(image, &other)?,
+        "ssim": metrics::ssim(image, &other)?,
+    }))
+}
+
+/// Runs `sparsevol raycast`.
+pub fn run(args: &RaycastArgs) -> Result<()> {
+    let (width, height) = parse_size(&args.size)?;
+    let orbit = Orbit::parse(&args.camera)?;
+    let background = parse_rgb(&args.background)?;
+    let t = Instant::now();
+    let loaded = args.source.load()?;
+    let load_ms = t.elapsed().as_secs_f64() * 1e3;
+    let tf = args.tf.resolve(&loaded)?;
+    let volume = &loaded.volume;
+    let camera = Camera::orbit(volume.world_bounds(), orbit, width as f32 / height as f32);
+
+    let mut skip_info = serde_json::Value::Null;
+    let occupancy = if args.skip {
+        let t = Instant::now();
+        let prepared = prepare::prepare(&loaded, tf.clone(), &args.bricking, 1)?;
+        let bricks = &prepared.prepared.tree.bricks;
+        let occ = Occupancy::from_bricks(bricks, volume.cell_dims(), args.skip_block);
+        skip_info = json!({
+            "method": args.bricking.method,
+            "alpha_thres": args.bricking.alpha_thres,
+            "bricks": occ.brick_count(),
+            "block": occ.block(),
+            "occupied_fraction": occ.occupied_fraction(),
+            "prepare_ms": t.elapsed().as_secs_f64() * 1e3,
+        });
+        Some(occ)
+    } else {
+        None
+    };
+    let mut scene = Scene::new(volume, &tf, camera, width, height);
+    if let Some(occ) = &occupancy {
+        scene = scene.with_skip(occ);
+    }
+    let base = RenderOptions {
+        mode: Mode::parse(&args.mode)?,
+        step: args.step,
+        initial_step: args.initial_step,
+        ctol: args.ctol,
+        min_transparency: args.early_termination,
+        max_depth: args.max_depth,
+        background,
+        ..RenderOptions::default()
+    };
+    base.validate()?;
+
+    if !args.compare {
+        let rc = render(&scene, &base, args.repeat)?;
+        let r = &rc.0;
+        if let Some(path) = &args.out {
+            save(r, path)?;
+        }
+        let vs = match &args.against {
+            Some(p) => against(&r.image.to_rgba8(), p)?,
+            None => serde_json::Value::Null,
+        };
+        if args.json {
+            let mut v = summary(&rc, &base, args.out.as_deref());
+            v["against"] = vs;
+            v["dataset"] = json!(loaded.name);
+            v["dims"] = json!(volume.dims());
+            v["load_ms"] = json!(load_ms);
+            v["skip"] = skip_info;
+            println!("{v}");
+        } else {
+            let s = &r.stats;
+            println!(
+                "{} {}x{} {}: {:.1} ms ({:.3} fps), {} evaluations ({:.1} per ray)",
+                loaded.name,
+                width,
+                height,
+                base.mode,
+                s.ms,
+                1e3 / s.ms.max(1e-9),
+                s.evaluations,
+                s.evaluations_per_ray()
+            );
+            if !vs.is_null() {
+                println!("against {vs}");
+            }
+        }
+        return Ok(());
+    }
+
+    let std_opts = RenderOptions {
+        mode: Mode::Standard,
+        ..base
+    };
+    let ada_opts = RenderOptions {
+        mode: Mode::Adaptive,
+        ..base
+    };
+    let standard_c = render(&scene, &std_opts, args.repeat)?;
+    let adaptive_c = render(&scene, &ada_opts, args.repeat)?;
+    let (standard, adaptive) = (&standard_c.0, &adaptive_c.0);
+    let (a8, s8) = (adaptive.image.to_rgba8(), standard.image.to_rgba8());
+    let psnr = metrics::psnr(&a8, &s8)?;
+    let ssim = metrics::ssim(&a8, &s8)?;
+    let reduction =
+        1.0 - adaptive.stats.evaluations as f64 / standard.stats.evaluations.max(1) as f64;
+    let (fps_s, fps_a) = (1e3 / standard.stats.ms, 1e3 / adaptive.stats.ms);
+    let vs = match &args.against {
+        Some(p) => against(&a8, p)?,
+        None => serde_json::Value::Null,
+    };
+    let mut vs_reference = serde_json::Value::Null;
+    if let Some(step) = args.reference_step {
+        let ref_opts = RenderOptions {
+            mode: Mode::Standard,
+            step,
+            min_transparency: 0.0,
+            ..base
+        };
+        let (reference, _) = render(&scene, &ref_opts, 1)?;
+        let r8 = reference.image.to_rgba8();
+        vs_reference = json!({
+            "step": step,
+            "ms": reference.stats.ms,
+            "evaluations": reference.stats.evaluations,
+            "psnr_standard_db": metrics::psnr(&s8, &r8)?,
+            "psnr_adaptive_db": metrics::psnr(&a8, &r8)?,
+        });
+    }
+    let std_path = args.out.as_ref().map(|p| {
+        let stem = p
+            .file_stem()
+            .map_or("raycast".into(), |s| s.to_string_lossy());
+        p.with_file_name(format!("{stem}-standard.png"))
+    });
+    if let (Some(a), Some(s)) = (&args.out, &std_path) {
+        save(adaptive, a)?;
+        save(standard, s)?;
+    }
+    if args.json {
+        let v = json!({
+            "mode": "compare",
+            "dataset": loaded.name,
+            "dims": volume.dims(),
+            "width": width,
+            "height": height,
+            "load_ms": load_ms,
+            "standard": summary(&standard_c, &std_opts, std_path.as_deref()),
+            "adaptive": summary(&adaptive_c, &ada_opts, args.out.as_deref()),
+            "fps_standard": fps_s,
+            "fps_adaptive": fps_a,
+            "speedup": fps_a / fps_s,
+            "cpu_speedup": standard_c.1.zip(adaptive_c.1).map(|(s, a)| s / a.max(1e-9)),
+            "reduction_of_evaluations": reduction,
+            "psnr_db": psnr,
+            "ssim": ssim,
+            "reference": vs_reference,
+            "against": vs,
+            "skip": skip_info,
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "| data set | dims | fps standard | fps adaptive | reduction of evaluations | PSNR |"
+        );
+        println!("|---|---|---|---|---|---|");
+        let d = volume.dims();
+        println!(
+            "| {} | {}×{}×{} | {:.3} | {:.3} | {:.1} % | {:.1} dB |",
+            loaded.name,
+            d[0],
+            d[1],
+            d[2],
+            fps_s,
+            fps_a,
+            100.0 * reduction,
+            psnr
+        );
+        println!(
+            "evaluations per ray: standard {:.1}, adaptive {:.1}; speed-up {:.2}×; SSIM {:.4}",
+            standard.stats.evaluations_per_ray(),
+            adaptive.stats.evaluations_per_ray(),
+            fps_a / fps_s,
+            ssim
+        );
+        if !vs_reference.is_null() {
+            println!(
+                "against a standard reference at step {:.3}: standard {:.1} dB, adaptive {:.1} dB",
+                vs_reference["step"].as_f64().unwrap_or(f64::NAN),
+                vs_reference["psnr_standard_db"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                vs_reference["psnr_adaptive_db"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN)
+            );
+        }
+        if !skip_info.is_null() {
+            println!("skip: {skip_info}");
+        }
+        if !vs.is_null() {
+            println!("adaptive against {vs}");
+        }
+        if let (Some(cs), Some(ca)) = (standard_c.1, adaptive_c.1) {
+            println!(
+                "CPU time: standard {cs:.0} ms, adaptive {ca:.0} ms ({:.2}× less); wall: standard {:.0} ms, adaptive {:.0} ms",
+                cs / ca.max(1e-9),
+                standard.stats.ms,
+                adaptive.stats.ms
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn size_and_background_parse_or_explain() {
+        assert_eq!(parse_size("400x300").unwrap(), (400, 300));
+        assert!(parse_size("400").is_err());
+        assert!(parse_size("0x10").is_err());
+        assert!(parse_size("axb").is_err());
+        assert_eq!(parse_rgb("0, 0.5,1").unwrap(), [0.0, 0.5, 1.0]);
+        assert!(parse_rgb("0,2,0").is_err());
+        assert!(parse_rgb("0,0").is_err());
+    }
+}
