@@ -42,6 +42,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         std::hint::black_box(p);
     }
     let pm = median(pyr_ms);
+    // Memory-bandwidth yardsticks on this machine: a parallel read of the samples, and a
+    // parallel write of as many bytes as the finest level holds.
+    use rayon::prelude::*;
+    let (mut read_ms, mut write_ms) = (Vec::new(), Vec::new());
+    let level_bytes = pyramid.finest().minmax.len() * 4;
+    let mut sink = vec![0u8; level_bytes];
+    for _ in 0..repeat {
+        let t = Instant::now();
+        let sum: u64 = match volume.data() {
+            sparsevol::core::VoxelData::U8(v) => v
+                .par_chunks(1 << 16)
+                .map(|c| c.iter().map(|&x| x as u64).sum::<u64>())
+                .sum(),
+            _ => 0,
+        };
+        std::hint::black_box(sum);
+        read_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        sink.par_chunks_mut(1 << 16).for_each(|c| c.fill(7));
+        std::hint::black_box(&sink);
+        write_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let (rm, wm) = (median(read_ms), median(write_ms));
+    println!(
+        "yardsticks: parallel read of the samples {rm:.1} ms ({:.2} GB/s); parallel write of {} MB (finest level size) {wm:.1} ms ({:.2} GB/s)",
+        bytes / (rm * 1e-3) / 1e9,
+        level_bytes / 1_000_000,
+        level_bytes as f64 / (wm * 1e-3) / 1e9
+    );
     println!(
         "{name} {:?}: pyramid {pm:.1} ms ({:.2} GB/s of samples), colormap change {:.2} ms (median of {repeat})",
         volume.dims(),

@@ -137,7 +137,7 @@ fn finest_level(volume: &Volume) -> (Level, Codec) {
     let [nx, ny, nz] = volume.dims();
     let cdims = [nx - 1, ny - 1, nz - 1];
     let cells_per_layer = cdims[0] * cdims[1];
-    let mut minmax = vec![[0u16; 2]; cells_per_layer * cdims[2]];
+    let mut minmax = huge_vec(cells_per_layer * cdims[2]);
     let (lo, hi) = volume.range();
     let codec = match volume.data() {
         VoxelData::F32(_) => Codec {
@@ -201,10 +201,31 @@ fn finest_level(volume: &Volume) -> (Level, Codec) {
     (level, codec)
 }
 
+/// A zeroed vector of `n` entries. Large levels are hundreds of MB: on Linux the
+/// kernel is asked for transparent huge pages before the first touch, which cuts the
+/// page faults of the first write 512-fold.
+fn huge_vec(n: usize) -> Vec<[u16; 2]> {
+    // `vec!` of zeros is calloc: large blocks come straight from mmap, untouched.
+    let mut v: Vec<[u16; 2]> = vec![[0, 0]; n];
+    #[cfg(target_os = "linux")]
+    if n * 4 >= 1 << 22 {
+        let page = 4096usize;
+        let start = v.as_mut_ptr() as usize;
+        let aligned = start.next_multiple_of(page);
+        let len = (n * 4).saturating_sub(aligned - start) / page * page;
+        // SAFETY: the range lies inside the vector's own allocation; MADV_HUGEPAGE only
+        // changes how the kernel backs it, never its contents.
+        unsafe {
+            libc::madvise(aligned as *mut libc::c_void, len, libc::MADV_HUGEPAGE);
+        }
+    }
+    v
+}
+
 fn coarsen(fine: &Level, f: [u32; 3]) -> Level {
     let dims: [u32; 3] = [0, 1, 2].map(|a| fine.dims[a].div_ceil(f[a]));
     let layer = (dims[0] * dims[1]) as usize;
-    let mut minmax = vec![[u16::MAX, 0u16]; layer * dims[2] as usize];
+    let mut minmax = huge_vec(layer * dims[2] as usize);
     let nx = fine.dims[0] as usize;
     minmax
         .par_chunks_mut(layer)
