@@ -15,12 +15,12 @@ use sparsevol::gpu::Offscreen;
 const W: u32 = 120;
 const H: u32 = 100;
 
+/// The GPU image of `volume` drawn with `tree`'s bricks packed as `layout`.
 fn gpu_image(
     ctx: &sparsevol::gpu::Context,
     volume: &sparsevol::core::Volume,
     tf: &sparsevol::core::TransferFunction,
-    tree: &sparsevol::core::BrickTree,
-    layout: &sparsevol::core::AtlasLayout,
+    (tree, layout): (&sparsevol::core::BrickTree, &sparsevol::core::AtlasLayout),
     orbit: Orbit,
     slices: u32,
     bg: [f32; 3],
@@ -55,7 +55,7 @@ fn gpu_matches_the_ray_cast_reference() {
             distance: 1.3,
         },
     ] {
-        let (gpu, cam) = gpu_image(&ctx, &volume, &tf, &tree, &layout, orbit, 500, bg);
+        let (gpu, cam) = gpu_image(&ctx, &volume, &tf, (&tree, &layout), orbit, 500, bg);
         let reference = reference_image(&volume, &tf, &cam, W, H, bg)
             .expect("reference")
             .to_rgba8();
@@ -70,7 +70,7 @@ fn gpu_matches_the_ray_cast_reference() {
             azimuth_deg: orbit.azimuth_deg + 90.0,
             ..orbit
         };
-        let (moved, _) = gpu_image(&ctx, &volume, &tf, &tree, &layout, other, 500, bg);
+        let (moved, _) = gpu_image(&ctx, &volume, &tf, (&tree, &layout), other, 500, bg);
         assert!(psnr(&moved, &reference).expect("same size") < 30.0);
     }
     finish(ctx);
@@ -104,8 +104,7 @@ fn amr_bricks_of_a_built_in_data_set_match_the_reference() {
         &ctx,
         &volume,
         &tf,
-        &p.tree,
-        &p.layout,
+        (&p.tree, &p.layout),
         Orbit::default(),
         600,
         bg,
