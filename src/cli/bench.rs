@@ -37,6 +37,9 @@ pub struct BenchArgs {
     /// Write the rows as JSON to this file.
     #[arg(long)]
     pub json: Option<std::path::PathBuf>,
+    /// Write SVG bar charts (texture bytes, bricks, colormap change) into this folder.
+    #[arg(long)]
+    pub plots: Option<std::path::PathBuf>,
 }
 
 /// The seed's slice counts per data set.
@@ -178,8 +181,48 @@ pub fn run(args: BenchArgs) -> Result<()> {
             rows.push(row);
         }
     }
+    if let Some(dir) = &args.plots {
+        write_plots(dir, &rows)?;
+    }
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&rows)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// File name, title, unit, and the value of a row.
+type Figure = (&'static str, &'static str, &'static str, fn(&Value) -> f64);
+
+/// Bar charts of the rows: one file per figure.
+fn write_plots(dir: &std::path::Path, rows: &[Value]) -> Result<()> {
+    use super::plot::{Bar, bar_chart};
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let figures: [Figure; 3] = [
+        ("texture.svg", "Atlas texture after packing", "MiB", |r| {
+            r["atlas"]["bytes"].as_f64().unwrap_or(0.0) / (1u64 << 20) as f64
+        }),
+        ("bricks.svg", "Bricks", "bricks", |r| {
+            r["bricks"].as_f64().unwrap_or(0.0)
+        }),
+        (
+            "colormap_change.svg",
+            "Relevance + clustering + packing after a colormap change",
+            "ms",
+            |r| r["timings_ms"]["prepare"].as_f64().unwrap_or(0.0),
+        ),
+    ];
+    for (file, title, unit, value) in figures {
+        let bars: Vec<Bar> = rows
+            .iter()
+            .map(|r| Bar {
+                group: r["dataset"].as_str().unwrap_or("?").to_string(),
+                series: r["strategy"].as_str().unwrap_or("?").to_string(),
+                value: value(r),
+            })
+            .collect();
+        let path = dir.join(file);
+        std::fs::write(&path, bar_chart(title, unit, &bars))
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())

@@ -3,6 +3,7 @@
 
 mod bench;
 mod convert;
+mod plot;
 mod prepare;
 mod raycast;
 mod render;
