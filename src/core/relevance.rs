@@ -71,11 +71,10 @@ impl<'a> Relevance<'a> {
     #[inline]
     pub fn test(&self, minmax: [u16; 2]) -> bool {
         let [lo, hi] = minmax.map(|c| c as usize);
-        if lo == hi {
-            self.relevant_point[lo]
-        } else {
-            self.relevant_units[hi] > self.relevant_units[lo]
-        }
+        // Branch-free: a relevant value at `lo` makes the unit interval above it
+        // relevant too, so for `lo < hi` the point test adds nothing, and for `lo == hi`
+        // the unit count difference is 0.
+        (self.relevant_units[hi] > self.relevant_units[lo]) | self.relevant_point[lo]
     }
 
     /// Tags of the cells of `region` (level coordinates) at `level`, x fastest.
