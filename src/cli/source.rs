@@ -58,10 +58,7 @@ impl SourceArgs {
             for n in notes {
                 eprintln!("note: {}: {n}", path.display());
             }
-            let name = path.file_name().map_or_else(
-                || path.display().to_string(),
-                |n| n.to_string_lossy().into(),
-            );
+            let name = file_label(path);
             return Ok(Loaded {
                 name,
                 volume,
@@ -83,10 +80,7 @@ impl SourceArgs {
                 },
             };
             let volume = read_raw(path, desc)?;
-            let name = path.file_name().map_or_else(
-                || path.display().to_string(),
-                |n| n.to_string_lossy().into(),
-            );
+            let name = file_label(path);
             return Ok(Loaded {
                 name,
                 volume,
@@ -105,6 +99,14 @@ impl SourceArgs {
             dataset: Some(name.clone()),
         })
     }
+}
+
+/// A file's name for reports (the whole path when it has none).
+fn file_label(path: &std::path::Path) -> String {
+    path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into(),
+    )
 }
 
 /// Generates a built-in data set, with a progress bar on a terminal and none when

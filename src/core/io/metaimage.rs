@@ -8,16 +8,16 @@
 //! be fuzzed.
 
 use std::fs::File;
-use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, BufWriter, Write};
 use std::path::Path;
 
 use super::decode::{Endian, SampleType};
-use super::{Compression, DataDesc, Loaded, Start, load_described, parse_list, sibling};
+use super::{
+    Compression, DataDesc, Loaded, MAX_HEADER, Start, header_line, load_described, parse_list,
+    sibling,
+};
 use crate::core::error::{Error, Result};
 use crate::core::volume::{Volume, VoxelData};
-
-/// Longest header we read.
-const MAX_HEADER: usize = 1 << 20;
 
 /// What a MetaImage header says (the fields we use).
 #[derive(Clone, Debug, PartialEq)]
@@ -235,17 +235,11 @@ pub fn read(path: &Path) -> Result<Loaded> {
     let mut text = String::new();
     let mut offset = 0u64;
     loop {
-        let mut line = Vec::new();
-        // A line may not exceed the header limit (a binary file has no newlines).
-        let n = (&mut r)
-            .take(MAX_HEADER as u64 + 1)
-            .read_until(b'\n', &mut line)
-            .map_err(|e| Error::io(path, e))?;
+        let (n, s) = header_line(&mut r, path)?;
         if n == 0 {
             break;
         }
         offset += n as u64;
-        let s = String::from_utf8_lossy(&line);
         text.push_str(&s);
         if s.trim_start().starts_with("ElementDataFile") {
             break;

@@ -363,3 +363,21 @@ pub(crate) fn sibling(header: &Path, name: &str) -> PathBuf {
         header.parent().unwrap_or(Path::new(".")).join(p)
     }
 }
+
+/// Longest text header we read before deciding a file is not what it claims.
+pub(crate) const MAX_HEADER: usize = 1 << 20;
+
+/// The next line of a text header, at most [`MAX_HEADER`] bytes (a binary file has no
+/// newlines), decoded lossily; `(0, "")` at the end of the file.
+pub(crate) fn header_line(
+    r: &mut impl std::io::BufRead,
+    path: &std::path::Path,
+) -> crate::core::error::Result<(usize, String)> {
+    use std::io::Read;
+    let mut line = Vec::new();
+    let n = r
+        .take(MAX_HEADER as u64 + 1)
+        .read_until(b'\n', &mut line)
+        .map_err(|e| crate::core::error::Error::io(path, e))?;
+    Ok((n, String::from_utf8_lossy(&line).into_owned()))
+}
