@@ -426,7 +426,7 @@ pub fn to_finest(level: &Level, finest: &Level, b: &CellBox) -> CellBox {
 mod tests {
     use super::*;
 
-    fn grid(dims: [u32; 3], tagged: impl Fn(u32, u32, u32) -> bool) -> TagGrid {
+    fn grid(dims: [u32; 3], mut tagged: impl FnMut(u32, u32, u32) -> bool) -> TagGrid {
         let mut tags = Vec::new();
         for k in 0..dims[2] {
             for j in 0..dims[1] {
@@ -555,6 +555,68 @@ mod tests {
         let boxes = c.boxes();
         for t in 0..32 {
             assert_eq!(boxes.iter().filter(|b| b.contains([t, t, t])).count(), 1);
+        }
+    }
+
+    proptest::proptest! {
+        /// Any tag pattern: the accepted boxes are disjoint, cover every tag, hold no
+        /// empty plane at their ends (they were shrunk), and every cut respects m.
+        #[test]
+        fn clustering_covers_every_tag_once(
+            dims in (1u32..24, 1u32..24, 1u32..12),
+            density in 0.0f64..0.6,
+            seed in 0u64..1_000_000,
+            m in 1u32..6,
+            eff in 0.3f32..1.0,
+        ) {
+            let mut st = seed;
+            let g = grid([dims.0, dims.1, dims.2], |_, _, _| {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((st >> 33) as f64 / (1u64 << 31) as f64) < density
+            });
+            let opts = AmrOptions { efficiency: eff, min_extent: m };
+            let Some(c) = run(&g, opts) else {
+                proptest::prop_assert!(g.tags.iter().all(|t| !t));
+                return Ok(());
+            };
+            let boxes = c.boxes();
+            for (i, a) in boxes.iter().enumerate() {
+                for b in &boxes[i + 1..] {
+                    proptest::prop_assert!(!a.intersects(b), "{:?} overlaps {:?}", a, b);
+                }
+                let sig = g.signatures(a);
+                for s in &sig {
+                    proptest::prop_assert!(s[0] > 0 && s[s.len() - 1] > 0, "box {:?} not shrunk", a);
+                }
+            }
+            let mut n = 0;
+            for k in 0..dims.2 {
+                for j in 0..dims.1 {
+                    for i in 0..dims.0 {
+                        let t = g.tags[(i + dims.0 * (j + dims.1 * k)) as usize];
+                        let hits = boxes.iter().filter(|b| b.contains([i, j, k])).count();
+                        if t {
+                            proptest::prop_assert_eq!(hits, 1);
+                            n += 1;
+                        }
+                    }
+                }
+            }
+            proptest::prop_assert!(n > 0);
+            fn cuts_respect_m(c: &Cluster, m: u32, lo: [u32; 3], hi: [u32; 3]) -> bool {
+                match c {
+                    Cluster::Box(_) => true,
+                    Cluster::Cut { axis, pos, low, high, .. } => {
+                        let a = *axis as usize;
+                        let ok = *pos >= lo[a] + m && *pos + m <= hi[a];
+                        let (mut lh, mut hl) = (hi, lo);
+                        lh[a] = *pos;
+                        hl[a] = *pos;
+                        ok && cuts_respect_m(low, m, lo, lh) && cuts_respect_m(high, m, hl, hi)
+                    }
+                }
+            }
+            proptest::prop_assert!(cuts_respect_m(&c, m, [0; 3], [dims.0, dims.1, dims.2]));
         }
     }
 }
