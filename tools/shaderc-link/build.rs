@@ -28,7 +28,11 @@ fn main() {
     if os != "linux" {
         return;
     }
-    let arch = if arch == "x86" { "i386".to_owned() } else { arch };
+    let arch = if arch == "x86" {
+        "i386".to_owned()
+    } else {
+        arch
+    };
     let dir = std::env::var("SHADERC_LIB_DIR").unwrap_or(format!("/usr/lib/{arch}-linux-gnu"));
     let dir = Path::new(&dir);
     // Only the Debian layout: the shaderc archive next to glslang's own archives.
