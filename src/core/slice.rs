@@ -162,21 +162,23 @@ pub fn plane_box_polygon(lo: Vec3, hi: Vec3, n: Vec3, t: f32) -> Vec<(u8, f32)> 
         )
     };
     let d: [f32; 8] = std::array::from_fn(|c| n.dot(pos(c)));
-    polygon_from_distances(&d, t)
+    polygon_from_distances(&d, t).collect()
 }
 
+/// The cut edges of the plane at `t` for corner distances `d`, in polygon order, with
+/// each vertex's parameter along its edge. An iterator, so slicing allocates nothing
+/// per slice.
 #[inline]
-fn polygon_from_distances(d: &[f32; 8], t: f32) -> Vec<(u8, f32)> {
+fn polygon_from_distances(d: &[f32; 8], t: f32) -> impl Iterator<Item = (u8, f32)> + '_ {
     let mask = (0..8).fold(0usize, |m, c| m | (((d[c] > t) as usize) << c));
     let table = &*EDGE_TABLE;
-    (0..table.len[mask] as usize)
-        .map(|k| {
-            let e = table.edges[mask][k];
+    table.edges[mask][..table.len[mask] as usize]
+        .iter()
+        .map(move |&e| {
             let (a, b) = EDGES[e as usize];
             let (da, db) = (d[a as usize], d[b as usize]);
             (e, if db != da { (t - da) / (db - da) } else { 0.0 })
         })
-        .collect()
 }
 
 /// One brick's triangles, polygon count and slice-index range (if any).
