@@ -19,18 +19,17 @@ pub const DEFAULT_ALPHA_THRES: f32 = 0.03;
 /// intervals `[c, c + 1]` inside it. A prefix count of relevant unit intervals (built
 /// once per colormap, one O(1) range-max per code) turns each cell's test into two loads.
 #[derive(Clone, Debug)]
-pub struct Relevance<'a> {
-    tf: &'a TransferFunction,
+pub struct Relevance {
     /// `relevant_units[c]`: relevant unit intervals among `[0,1] .. [c−1, c]`.
     relevant_units: Vec<u32>,
     /// `relevant_point[c]`: the value of code `c` alone is relevant.
     relevant_point: Vec<bool>,
 }
 
-impl<'a> Relevance<'a> {
+impl Relevance {
     /// The test for `tf` on a pyramid of a volume with `spacing`.
     pub fn new(
-        tf: &'a TransferFunction,
+        tf: &TransferFunction,
         pyramid: &Pyramid,
         spacing: [f32; 3],
         alpha_thres: f32,
@@ -56,15 +55,9 @@ impl<'a> Relevance<'a> {
             relevant_units.push(n);
         }
         Relevance {
-            tf,
             relevant_units,
             relevant_point,
         }
-    }
-
-    /// The colormap this test reads.
-    pub fn transfer_function(&self) -> &TransferFunction {
-        self.tf
     }
 
     /// True when a cell with `[min, max]` codes is relevant.
