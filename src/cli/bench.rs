@@ -1,8 +1,6 @@
 //! `sparsevol bench`: the seed's tables 4.2–4.6 (bricking per data set and strategy),
 //! reproduced on this machine as a Markdown table and JSON.
 
-use std::time::Instant;
-
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::{Value, json};
@@ -10,12 +8,12 @@ use serde_json::{Value, json};
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method};
 use sparsevol::core::octree::OctreeOptions;
-use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+use sparsevol::core::pyramid::PyramidOptions;
 use sparsevol::core::relevance::Relevance;
-use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{Camera, Orbit, PackOptions, datasets};
 
-use super::prepare::{median, spinner};
+use super::prepare::{median_prepare, spinner, timed_pyramid, timed_slicing};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -104,24 +102,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let tf = datasets::default_colormap(name, &volume)?;
         pb.finish_and_clear();
         let pb = spinner(&format!("{name}: pyramid"));
-        let mut times = Vec::new();
-        let mut pyramid = None;
-        for _ in 0..args.repeat {
-            let t = Instant::now();
-            pyramid = Some(Pyramid::build(
-                &volume,
-                PyramidOptions::default(),
-                &|_, _| {},
-            )?);
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-        let pyramid = pyramid.context("no pyramid")?;
-        let pyramid_ms = median(&mut times);
+        let (pyramid, pyramid_ms) = timed_pyramid(&volume, PyramidOptions::default(), args.repeat)?;
         pb.finish_and_clear();
         let slices = default_slices(name);
         let cam = Camera::orbit(volume.world_bounds(), Orbit::default(), 764.0 / 793.0);
         let delta = spacing_for_slices(volume.world_bounds(), cam.view_dir(), slices);
-        let eye = [0, 1, 2].map(|a| cam.eye[a] / volume.spacing()[a]);
         for (label, opts) in &methods {
             let pb = spinner(&format!("{name}: {label}"));
             let mut o = *opts;
@@ -129,28 +114,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 texel_bytes: volume.voxel_type().texel_size() as u32,
                 ..o.pack
             };
-            let mut runs = Vec::new();
-            for _ in 0..args.repeat {
-                runs.push(bricking::prepare(&volume, &pyramid, &tf, &o)?);
-            }
-            runs.sort_by(|a, b| a.timings.total().total_cmp(&b.timings.total()));
-            let p = runs.swap_remove(runs.len() / 2);
-            let mut slice_times = Vec::new();
-            let mut geo = Default::default();
-            for _ in 0..args.repeat {
-                let t = Instant::now();
-                let order = p.tree.back_to_front(eye);
-                geo = slice_bricks(
-                    &p.tree.bricks,
-                    &order,
-                    &p.layout,
-                    volume.spacing(),
-                    &cam,
-                    delta,
-                );
-                slice_times.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-            let geo: sparsevol::core::SliceGeometry = geo;
+            let p = median_prepare(&volume, &pyramid, &tf, &o, args.repeat)?;
+            let (geo, slice_ms) = timed_slicing(&p, &volume, &cam, delta, args.repeat);
             let rel = Relevance::new(&tf, &pyramid, volume.spacing(), o.alpha_thres);
             let cov = bricking::coverage(&pyramid, &rel, &p.tree);
             pb.finish_and_clear();
@@ -162,7 +127,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 "uncovered_relevant_cells": cov.uncovered_relevant_cells,
                 "irrelevant_covered_cells": cov.irrelevant_covered_cells,
                 "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks) },
-                "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "slice": median(&mut slice_times) },
+                "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "slice": slice_ms },
                 "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len() },
                 "repeat": args.repeat,
             });
@@ -173,7 +138,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 p.layout.bytes() as f64 / (1 << 20) as f64,
                 100.0 * p.layout.occupancy(&p.tree.bricks),
                 p.timings.total(),
-                row["timings_ms"]["slice"].as_f64().unwrap_or(0.0),
+                slice_ms,
                 geo.polygons,
                 cov.uncovered_relevant_cells,
                 cov.irrelevant_covered_cells as f64 / bricks.max(1) as f64,

@@ -12,7 +12,8 @@ use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method, Prepared};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
-use sparsevol::core::{PackOptions, TransferFunction};
+use sparsevol::core::slice::slice_bricks;
+use sparsevol::core::{Camera, PackOptions, SliceGeometry, TransferFunction, Volume};
 
 use super::source::Loaded;
 
@@ -124,25 +125,11 @@ pub fn prepare(
         min_extent: args.min_extent,
         ..Default::default()
     };
-    let mut pyramid_times = Vec::new();
-    let mut pyramid = None;
-    for _ in 0..repeat.max(1) {
-        let t = Instant::now();
-        pyramid = Some(Pyramid::build(volume, pyr_opts, &|_, _| {})?);
-        pyramid_times.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let pyramid = pyramid.ok_or_else(|| anyhow::anyhow!("no pyramid built"))?;
-    let pyramid_ms = median(&mut pyramid_times);
+    let (pyramid, pyramid_ms) = timed_pyramid(volume, pyr_opts, repeat)?;
     pb.finish_and_clear();
     let pb = spinner("relevance, clustering, packing");
-    let mut runs = Vec::new();
-    for _ in 0..repeat.max(1) {
-        runs.push(bricking::prepare(volume, &pyramid, &tf, &options)?);
-    }
+    let prepared = median_prepare(volume, &pyramid, &tf, &options, repeat)?;
     pb.finish_and_clear();
-    // Keep the run whose total is the median.
-    runs.sort_by(|a, b| a.timings.total().total_cmp(&b.timings.total()));
-    let prepared = runs.swap_remove(runs.len() / 2);
     Ok(Scene {
         pyramid,
         pyramid_ms,
@@ -150,6 +137,66 @@ pub fn prepare(
         options,
         prepared,
     })
+}
+
+/// Builds the pyramid `repeat` times (at least once); the pyramid and the median ms.
+pub fn timed_pyramid(volume: &Volume, opts: PyramidOptions, repeat: u32) -> Result<(Pyramid, f64)> {
+    let mut times = Vec::new();
+    let mut pyramid = None;
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        pyramid = Some(Pyramid::build(volume, opts, &|_, _| {})?);
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let pyramid = pyramid.ok_or_else(|| anyhow::anyhow!("no pyramid built"))?;
+    Ok((pyramid, median(&mut times)))
+}
+
+/// Runs the colormap-change path `repeat` times (at least once) and keeps the run whose
+/// total time is the median.
+pub fn median_prepare(
+    volume: &Volume,
+    pyramid: &Pyramid,
+    tf: &TransferFunction,
+    options: &BrickingOptions,
+    repeat: u32,
+) -> Result<Prepared> {
+    let mut runs = Vec::new();
+    for _ in 0..repeat.max(1) {
+        runs.push(bricking::prepare(volume, pyramid, tf, options)?);
+    }
+    runs.sort_by(|a, b| a.timings.total().total_cmp(&b.timings.total()));
+    Ok(runs.swap_remove(runs.len() / 2))
+}
+
+/// Orders and slices `prepared` for `cam` `repeat` times (at least once); the geometry
+/// and the median ms of order + slicing.
+pub fn timed_slicing(
+    prepared: &Prepared,
+    volume: &Volume,
+    cam: &Camera,
+    delta: f32,
+    repeat: u32,
+) -> (SliceGeometry, f64) {
+    let s = volume.spacing();
+    let mut times = Vec::new();
+    let mut geo = SliceGeometry::default();
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        let order = prepared
+            .tree
+            .back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
+        geo = slice_bricks(
+            &prepared.tree.bricks,
+            &order,
+            &prepared.layout,
+            s,
+            cam,
+            delta,
+        );
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    (geo, median(&mut times))
 }
 
 /// Median of a non-empty sample (sorted in place).

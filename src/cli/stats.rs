@@ -1,17 +1,15 @@
 //! `sparsevol stats`: what a bricking strategy makes of a data set — the seed's tables.
 
-use std::time::Instant;
-
 use anyhow::Result;
 use clap::Args;
 use serde_json::json;
 
 use sparsevol::core::bricking;
 use sparsevol::core::relevance::Relevance;
-use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{Camera, Orbit};
 
-use super::prepare::{BrickingArgs, median, prepare, spinner};
+use super::prepare::{BrickingArgs, prepare, spinner, timed_slicing};
 use super::source::{SourceArgs, TfArgs};
 
 #[derive(Args, Debug)]
@@ -56,18 +54,8 @@ pub fn run(args: StatsArgs) -> Result<()> {
     pb.finish_and_clear();
 
     let cam = Camera::orbit(v.world_bounds(), orbit, 764.0 / 793.0);
-    let mut slice_times = Vec::new();
-    let mut geo = Default::default();
     let delta = spacing_for_slices(v.world_bounds(), cam.view_dir(), args.slices);
-    for _ in 0..args.repeat.max(1) {
-        let t = Instant::now();
-        let eye = (cam.eye / glam::Vec3::from(v.spacing())).into();
-        let order = p.tree.back_to_front(eye);
-        geo = slice_bricks(&p.tree.bricks, &order, &p.layout, v.spacing(), &cam, delta);
-        slice_times.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let geo: sparsevol::core::SliceGeometry = geo;
-    let slice_ms = median(&mut slice_times);
+    let (geo, slice_ms) = timed_slicing(p, v, &cam, delta, args.repeat);
 
     let bricks = p.tree.bricks.len();
     let prep_ms = p.timings.relevance + p.timings.cluster + p.timings.pack;
