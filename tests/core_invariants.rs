@@ -57,6 +57,19 @@ fn blob_volume(dims: [usize; 3], blobs: usize, seed: u64) -> Volume {
     Volume::new(dims, [1.0, 1.5, 0.8], VoxelData::U8(data)).unwrap()
 }
 
+/// The min/max pyramid of `v`, stopping before levels shorter than `min_extent`.
+fn pyramid(v: &Volume, min_extent: u32) -> Pyramid {
+    Pyramid::build(
+        v,
+        PyramidOptions {
+            min_extent,
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap()
+}
+
 fn step_tf(threshold: f32) -> TransferFunction {
     let pts = [
         ControlPoint {
@@ -129,15 +142,7 @@ fn assert_bricks_disjoint_and_inside(tree: &BrickTree, cells: [u32; 3]) {
 fn every_relevant_cell_in_exactly_one_brick() {
     for seed in 0..6 {
         let v = blob_volume([41, 33, 29], 6, seed);
-        let pyr = Pyramid::build(
-            &v,
-            PyramidOptions {
-                min_extent: 2,
-                ..Default::default()
-            },
-            &|_, _| {},
-        )
-        .unwrap();
+        let pyr = pyramid(&v, 2);
         let tf = step_tf(60.0 + 20.0 * seed as f32);
         let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
         for opts in strategies() {
@@ -195,15 +200,7 @@ fn back_to_front_matches_brute_force_occlusion() {
     let mut checked = 0;
     for seed in 0..4 {
         let v = blob_volume([40, 30, 36], 8, 100 + seed);
-        let pyr = Pyramid::build(
-            &v,
-            PyramidOptions {
-                min_extent: 2,
-                ..Default::default()
-            },
-            &|_, _| {},
-        )
-        .unwrap();
+        let pyr = pyramid(&v, 2);
         let tf = step_tf(70.0);
         let s = Vec3::from(v.spacing());
         let (_, hi) = v.world_bounds();
@@ -264,15 +261,7 @@ fn back_to_front_matches_brute_force_occlusion() {
 #[test]
 fn orthographic_order_is_back_to_front() {
     let v = blob_volume([40, 30, 36], 8, 7);
-    let pyr = Pyramid::build(
-        &v,
-        PyramidOptions {
-            min_extent: 2,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+    let pyr = pyramid(&v, 2);
     let p = bricking::prepare(
         &v,
         &pyr,
@@ -357,15 +346,7 @@ proptest! {
 #[test]
 fn oversized_bricks_are_split_to_the_device_limit() {
     let v = blob_volume([60, 20, 20], 30, 3);
-    let pyr = Pyramid::build(
-        &v,
-        PyramidOptions {
-            min_extent: 2,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+    let pyr = pyramid(&v, 2);
     let tf = step_tf(1.0);
     let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
     for method in [Method::Amr, Method::Octree, Method::Full] {
@@ -416,15 +397,7 @@ fn builtin_data_sets_are_covered_exactly_once() {
         let scale = if name == "blackholes" { 0.08 } else { 0.15 };
         let v = datasets::generate(name, scale, 1, &|_, _| {}).unwrap();
         let tf = datasets::default_colormap(name, &v).unwrap();
-        let pyr = Pyramid::build(
-            &v,
-            PyramidOptions {
-                min_extent: 4,
-                ..Default::default()
-            },
-            &|_, _| {},
-        )
-        .unwrap();
+        let pyr = pyramid(&v, 4);
         let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
         // The pyramid-based relevance agrees with the brute-force per-cell definition.
         let brute = datasets::relevant_cells(&v, &tf, 0.03);
