@@ -9,10 +9,11 @@ use std::time::Instant;
 
 use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
 use sparsevol::core::datasets;
+use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
-use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
 use sparsevol::core::{Camera, Orbit};
-use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, save_png};
+use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation};
+use sparsevol::headless::save_png;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -39,7 +40,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     opts.pack.texel_bytes = volume.voxel_type().texel_size() as u32;
-    opts.pack.max_extent = ctx.properties.limits.max_image_dimension3_d;
+    opts.pack.max_extent = ctx.properties().limits.max_image_dimension3_d;
     let t = Instant::now();
     let prepared = prepare(&volume, &pyramid, &tf, &opts)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -62,27 +63,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let memcpy_ms = t.elapsed().as_secs_f64() * 1e3;
     std::hint::black_box(&dst);
 
-    let bounds = volume.world_bounds();
-    let s = volume.spacing();
+    let scene = FrameScene {
+        tree: &prepared.tree,
+        layout: &prepared.layout,
+        voxel_spacing: volume.spacing(),
+        bounds: volume.world_bounds(),
+        drawable: None,
+    };
     let mut frame_ms = Vec::new();
     let (mut slice_ms, mut draw_ms, mut polygons) = (0.0, 0.0, 0);
     for f in 0..frames.max(1) {
         let t = Instant::now();
         let mut orbit = Orbit::default();
         orbit.azimuth_deg += f as f32;
-        let cam = Camera::orbit(bounds, orbit, w as f32 / h as f32);
-        let eye = [0, 1, 2].map(|a| cam.eye[a] / s[a]);
-        let order = prepared.tree.back_to_front(eye);
-        let delta = spacing_for_slices(bounds, cam.view_dir(), slices);
+        let cam = Camera::orbit(scene.bounds, orbit, w as f32 / h as f32);
         let t_slice = Instant::now();
-        let geo = slice_bricks(
-            &prepared.tree.bricks,
-            &order,
-            &prepared.layout,
-            s,
-            &cam,
-            delta,
-        );
+        let geo = slice_frame(&scene, &cam, Slicing::Count(slices));
         slice_ms = t_slice.elapsed().as_secs_f64() * 1e3;
         polygons = geo.polygons;
         let fr = off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])?;
@@ -105,7 +101,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         prepared.layout.atlases.len(),
     );
     println!(
-        "upload {} bytes, {} regions, {} chunks: GPU {:.1} ms ({:.0} MB/s), wall {:.1} ms ({:.0} MB/s), staging writes {:.1} ms; memcpy {memcpy_ms:.1} ms ({:.0} MB/s)",
+        "upload {} bytes, {} regions, {} chunks: GPU {:.1} ms ({:.0} MB/s), wall {:.1} ms ({:.0} MB/s), gather {:.1} ms; memcpy {memcpy_ms:.1} ms ({:.0} MB/s)",
         up.bytes,
         up.regions,
         up.chunks,
@@ -113,7 +109,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         up.gpu_mb_per_s(),
         up.wall_ms,
         up.wall_mb_per_s(),
-        up.staging_write_ms,
+        up.gather_ms,
         up.bytes as f64 / 1e3 / memcpy_ms.max(1e-6),
     );
     println!(
@@ -122,6 +118,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         frame_ms.len()
     );
     off.destroy(&ctx);
-    ctx.destroy();
+    // SAFETY: the offscreen host, the only thing made with it, is destroyed.
+    unsafe { ctx.destroy() };
     Ok(())
 }

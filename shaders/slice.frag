@@ -1,7 +1,9 @@
 #version 450
 // One slice sample: atlas texel -> data value -> colormap entry, premultiplied out.
-// The colormap's opacity is already corrected for the slice spacing on the CPU
-// (alpha' = 1 - (1 - alpha)^(spacing / d0)); blending is ONE, ONE_MINUS_SRC_ALPHA.
+// The colormap holds the table as given; its opacity is corrected here for the slice
+// spacing (alpha' = 1 - (1 - alpha)^(spacing / d0), exponent in pc.colormap.y), so a
+// new view direction changes a push constant, not the colormap. Blending is
+// ONE, ONE_MINUS_SRC_ALPHA.
 
 #include "slice_common.glsl"
 
@@ -20,5 +22,6 @@ void main() {
     // neighbouring entries and nearest filtering picks round(x * (N - 1)).
     float n = pc.colormap.x;
     vec4 c = texture(colormap, (x * (n - 1.0) + 0.5) / n);
-    out_color = vec4(c.rgb * c.a, c.a);
+    float a = 1.0 - pow(1.0 - clamp(c.a, 0.0, 1.0), pc.colormap.y);
+    out_color = vec4(c.rgb * a, a);
 }

@@ -10,6 +10,7 @@
 
 pub mod core;
 pub mod gpu;
+pub mod headless;
 
 /// The Vulkan bindings our GPU API is expressed in.
 pub use ash;

@@ -11,7 +11,7 @@ use sparsevol::gpu::buffer::{Buffer, BufferDesc};
 use sparsevol::gpu::image::{COLOR_LAYERS, Image, ImageDesc};
 use sparsevol::gpu::{
     Context, DrawView, HostHandles, Offscreen, OffscreenDesc, RenderTarget, Renderer, RendererDesc,
-    TargetFormat,
+    StreamDesc, SubmitSignal, TargetFormat,
 };
 use sparsevol::gpu_allocator::MemoryLocation;
 
@@ -67,7 +67,7 @@ fn host_render_pass(host: &Context) -> vk::RenderPass {
         .dependencies(&deps);
     // SAFETY: valid device and create info.
     vkc(
-        unsafe { host.device.create_render_pass(&info, None) },
+        unsafe { host.device().create_render_pass(&info, None) },
         "vkCreateRenderPass",
     )
 }
@@ -111,18 +111,21 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
     off.destroy(&owner);
 
     // The "engine": borrowed handles, its own render pass, framebuffer, command buffers.
-    let host = Context::from_host(HostHandles {
-        entry: owner.entry.clone(),
-        instance: owner.instance.clone(),
-        physical_device: owner.physical_device,
-        device: owner.device.clone(),
-        queue_family: owner.queue_family,
-        queue: owner.queue,
-        allocator: owner.shared_allocator(),
-        debug_utils: true,
-    })
+    // SAFETY: the owner's handles belong together, have the features, and outlive `host`.
+    let host = unsafe {
+        Context::from_host(HostHandles {
+            entry: owner.entry().clone(),
+            instance: owner.instance().clone(),
+            physical_device: owner.physical_device(),
+            device: owner.device().clone(),
+            queue_family: owner.queue_family(),
+            queue: owner.queue(),
+            allocator: owner.shared_allocator(),
+            debug_utils: true,
+        })
+    }
     .expect("host context");
-    let d = &host.device;
+    let d = host.device();
     let render_pass = host_render_pass(&host);
     let target = Image::create(
         &host,
@@ -166,7 +169,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         })
         .collect();
     let pool_info = vk::CommandPoolCreateInfo::default()
-        .queue_family_index(host.queue_family)
+        .queue_family_index(host.queue_family())
         .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
     // SAFETY: valid device.
     let pool = vkc(
@@ -205,18 +208,22 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         }
         cbs[i]
     };
-    let submit = |i: usize| {
-        let one = [cbs[i]];
-        // SAFETY: recorded; the fence is unsignalled.
+    // Every submission carrying renderer commands signals the renderer's timeline.
+    let submit = |i: usize, signal: SubmitSignal| {
+        let one = [vk::CommandBufferSubmitInfo::default().command_buffer(cbs[i])];
+        let signals = [signal.submit_info()];
+        // SAFETY: recorded; the fence is unsignalled; the timeline value is new.
         unsafe {
             vkc(d.end_command_buffer(cbs[i]), "vkEndCommandBuffer");
             vkc(
-                d.queue_submit(
-                    host.queue,
-                    &[vk::SubmitInfo::default().command_buffers(&one)],
+                d.queue_submit2(
+                    host.queue(),
+                    &[vk::SubmitInfo2::default()
+                        .command_buffer_infos(&one)
+                        .signal_semaphore_infos(&signals)],
                     fences[i],
                 ),
-                "vkQueueSubmit",
+                "vkQueueSubmit2",
             );
         }
     };
@@ -238,8 +245,13 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 render_pass,
                 subpass: 0,
                 samples: vk::SampleCountFlags::TYPE_1,
+                depth: false,
             },
-            staging_bytes: 64 << 10,
+            stream: StreamDesc {
+                chunk_bytes: 64 << 10,
+                chunk_count: 2,
+                parallel_gather: true,
+            },
             frames_in_flight: 2,
         },
     )
@@ -255,7 +267,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         let cb = begin(0);
         // SAFETY: outside a pass; the previous chunk completed.
         unsafe { renderer.record_uploads(&host, cb) }.expect("record uploads");
-        submit(0);
+        submit(0, renderer.end_submission());
         wait(0);
         chunks += 1;
     }
@@ -321,7 +333,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 &[],
             );
         }
-        submit(i);
+        submit(i, renderer.end_submission());
     }
     assert_ne!(slots[0], slots[1], "frames in flight share a slot");
     for (i, want) in want.iter().enumerate() {
@@ -343,7 +355,8 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
     }
     assert_ne!(want[0], want[1], "the two views should differ");
 
-    renderer.destroy(&host);
+    // SAFETY: every submission was waited for.
+    unsafe { renderer.destroy(&host) };
     // The host's objects are still alive and usable after the renderer is gone.
     // SAFETY: ours, idle.
     unsafe {
@@ -359,6 +372,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         b.destroy(&host);
     }
     target.destroy(&host);
-    host.destroy(); // destroys nothing
+    // SAFETY: a host context destroys nothing.
+    unsafe { host.destroy() };
     finish(owner);
 }

@@ -8,8 +8,8 @@ use gpu_common::*;
 use sparsevol::core::Orbit;
 use sparsevol::gpu::{
     Context, ContextDesc, Error, Offscreen, OffscreenDesc, TargetFormat, Validation,
-    render_to_image,
 };
+use sparsevol::headless::{StillDesc, render_to_image};
 
 const W: u32 = 128;
 const H: u32 = 112;
@@ -32,15 +32,17 @@ fn transparent_colormap_gives_the_background_exactly() {
     let bg = [0.2, 0.4, 0.6];
     let (img, _) = render_to_image(
         &ctx,
-        arc(volume),
-        &transparent_tf(),
-        &tree.bricks,
-        &layout,
-        &geo,
-        cam.view_projection(),
-        W,
-        H,
-        bg,
+        &StillDesc {
+            volume: &arc(volume),
+            tf: &transparent_tf(),
+            bricks: &tree.bricks,
+            layout: &layout,
+            geometry: &geo,
+            view_proj: cam.view_projection(),
+            width: W,
+            height: H,
+            background: bg,
+        },
     )
     .expect("render");
     let want = [51u8, 102, 153, 255];
@@ -132,15 +134,17 @@ fn camera_up_is_the_top_row() {
     let (cam, geo) = view(&volume, &tree, &layout, o, 1.0, 64);
     let (img, _) = render_to_image(
         &ctx,
-        arc(volume),
-        &ramp_tf(),
-        &tree.bricks,
-        &layout,
-        &geo,
-        cam.view_projection(),
-        64,
-        64,
-        [0.0; 3],
+        &StillDesc {
+            volume: &arc(volume),
+            tf: &ramp_tf(),
+            bricks: &tree.bricks,
+            layout: &layout,
+            geometry: &geo,
+            view_proj: cam.view_projection(),
+            width: 64,
+            height: 64,
+            background: [0.0; 3],
+        },
     )
     .expect("render");
     let sum = |rows: std::ops::Range<u32>| -> u64 {
@@ -170,7 +174,8 @@ fn missing_device_is_a_clear_error() {
         Err(e) => panic!("expected NoDevice, got {e}"),
         Ok(ctx) => {
             let name = ctx.device_name();
-            ctx.destroy();
+            // SAFETY: nothing was made with it.
+            unsafe { ctx.destroy() };
             panic!("the filter matched device `{name}`");
         }
     }

@@ -17,7 +17,7 @@ fn check_round_trip(
     let (tree, layout) = full_bricks(&volume, max_samples, atlas_max);
     let volume = arc(volume);
     let mut desc = OffscreenDesc::new(8, 8);
-    desc.staging_bytes = staging;
+    desc.stream.chunk_bytes = staging;
     let mut off = Offscreen::with_desc(ctx, &desc).expect("offscreen");
     let (change, report) = off
         .load(ctx, volume.clone(), &ramp_tf(), &tree.bricks, &layout)

@@ -16,10 +16,10 @@ fn validation_messages_are_recorded() {
         .anisotropy_enable(true)
         .max_anisotropy(4.0);
     // SAFETY: valid device; the sampler is destroyed right after.
-    let sampler = unsafe { ctx.device.create_sampler(&info, None) };
+    let sampler = unsafe { ctx.device().create_sampler(&info, None) };
     if let Ok(s) = sampler {
         // SAFETY: ours, unused.
-        unsafe { ctx.device.destroy_sampler(s, None) };
+        unsafe { ctx.device().destroy_sampler(s, None) };
     }
     let messages = ctx.validation_log().take();
     assert!(
@@ -45,7 +45,8 @@ fn leaks_are_reported_at_device_destruction() {
     .expect("buffer");
     std::mem::forget(buffer);
     let log = ctx.validation_log();
-    ctx.destroy();
+    // SAFETY: the leak is deliberate; the context reports it.
+    unsafe { ctx.destroy() };
     let messages = log.messages();
     assert!(
         messages
@@ -72,10 +73,10 @@ fn synchronization_validation_is_on() {
         .expect("buffer")
     };
     let (a, b) = (make("hazard src"), make("hazard dst"));
-    let d = &ctx.device;
+    let d = &ctx.device();
     // SAFETY: valid handles; the command buffer is only recorded, never submitted.
     unsafe {
-        let info = vk::CommandPoolCreateInfo::default().queue_family_index(ctx.queue_family);
+        let info = vk::CommandPoolCreateInfo::default().queue_family_index(ctx.queue_family());
         let pool = d.create_command_pool(&info, None).expect("pool");
         let info = vk::CommandBufferAllocateInfo::default()
             .command_pool(pool)

@@ -10,9 +10,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method, Prepared};
+use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
-use sparsevol::core::slice::slice_bricks;
 use sparsevol::core::{Camera, PackOptions, SliceGeometry, TransferFunction, Volume};
 
 use super::source::Loaded;
@@ -178,22 +178,18 @@ pub fn timed_slicing(
     delta: f32,
     repeat: u32,
 ) -> (SliceGeometry, f64) {
-    let s = volume.spacing();
+    let scene = FrameScene {
+        tree: &prepared.tree,
+        layout: &prepared.layout,
+        voxel_spacing: volume.spacing(),
+        bounds: volume.world_bounds(),
+        drawable: None,
+    };
     let mut times = Vec::new();
     let mut geo = SliceGeometry::default();
     for _ in 0..repeat.max(1) {
         let t = Instant::now();
-        let order = prepared
-            .tree
-            .back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
-        geo = slice_bricks(
-            &prepared.tree.bricks,
-            &order,
-            &prepared.layout,
-            s,
-            cam,
-            delta,
-        );
+        geo = slice_frame(&scene, cam, Slicing::Spacing(delta));
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     (geo, median(&mut times))

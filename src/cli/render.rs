@@ -8,9 +8,10 @@ use anyhow::{Context as _, Result, bail};
 use clap::Args;
 use serde_json::json;
 
-use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::{Camera, Orbit};
-use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, save_png};
+use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, memory};
+use sparsevol::headless::save_png;
 
 use super::prepare::{BrickingArgs, median, prepare, spinner};
 use super::source::{SourceArgs, TfArgs};
@@ -41,9 +42,13 @@ pub struct RenderArgs {
     /// Output PNG (top row is the camera's up).
     #[arg(long, default_value = "sparsevol.png")]
     pub out: PathBuf,
-    /// Render this many frames, turning the azimuth by 1° each, and report the median.
+    /// Render this many timed frames and report the median; the PNG is the picture of
+    /// `--camera` either way.
     #[arg(long, default_value_t = 1)]
     pub frames: u32,
+    /// Turn the azimuth by this many degrees between timed frames (a moving view).
+    #[arg(long, default_value_t = 0.0)]
+    pub orbit: f32,
     /// Vulkan device: a substring of its name (default: the first usable one).
     #[arg(long)]
     pub device: Option<String>,
@@ -86,6 +91,11 @@ pub fn run(args: RenderArgs) -> Result<()> {
     let (width, height) = parse_size(&args.size)?;
     anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
+    anyhow::ensure!(
+        args.orbit.is_finite(),
+        "--orbit {} must be a finite number of degrees",
+        args.orbit
+    );
     if let Some(s) = args.slice_spacing {
         anyhow::ensure!(
             s.is_finite() && s > 0.0,
@@ -106,7 +116,8 @@ pub fn run(args: RenderArgs) -> Result<()> {
     .context("creating the Vulkan device")?;
     let result = render_with(&ctx, &args, (width, height), orbit, background);
     let messages = ctx.validation_log().take();
-    ctx.destroy();
+    // SAFETY: `render_with` destroyed everything it made with the context.
+    unsafe { ctx.destroy() };
     for m in &messages {
         eprintln!("validation: {m}");
     }
@@ -135,7 +146,7 @@ fn render_with(
     let mut bricking = args.bricking.clone();
     bricking.max_extent = bricking
         .max_extent
-        .min(ctx.properties.limits.max_image_dimension3_d);
+        .min(ctx.properties().limits.max_image_dimension3_d);
     let t = Instant::now();
     let scene = prepare(&loaded, tf, &bricking, 1)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -147,30 +158,49 @@ fn render_with(
         let pb = spinner("uploading bricks");
         let (_, upload) = off.load(ctx, volume.clone(), &scene.tf, &p.tree.bricks, &p.layout)?;
         pb.finish_and_clear();
-        let bounds = volume.world_bounds();
         let s = volume.spacing();
         let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
+        let frame_scene = FrameScene {
+            tree: &p.tree,
+            layout: &p.layout,
+            voxel_spacing: s,
+            bounds: volume.world_bounds(),
+            drawable: None,
+        };
+        let slicing = match args.slice_spacing {
+            Some(sp) => Slicing::Spacing(sp * min_spacing),
+            None => Slicing::Count(args.slices),
+        };
+        let camera_at = |f: u32| {
+            let mut o = orbit;
+            o.azimuth_deg += f as f32 * args.orbit;
+            Camera::orbit(frame_scene.bounds, o, w as f32 / h as f32)
+        };
         let mut frame_ms = Vec::new();
+        let mut upload_bytes = Vec::new();
         let (mut slice_ms, mut draw_ms, mut geo_stats) = (Vec::new(), Vec::new(), (0, 0, 0));
         let pb = spinner("rendering");
         for f in 0..args.frames {
             let t = Instant::now();
-            let mut o = orbit;
-            o.azimuth_deg += f as f32;
-            let cam = Camera::orbit(bounds, o, w as f32 / h as f32);
-            let delta = match args.slice_spacing {
-                Some(sp) => sp * min_spacing,
-                None => spacing_for_slices(bounds, cam.view_dir(), args.slices),
-            };
-            let order = p.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
-            let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, s, &cam, delta);
+            let cam = camera_at(f);
+            let geo = slice_frame(&frame_scene, &cam, slicing);
             slice_ms.push(t.elapsed().as_secs_f64() * 1e3);
-            geo_stats = (geo.slices, geo.polygons, geo.vertices.len());
+            if f == 0 {
+                geo_stats = (geo.slices, geo.polygons, geo.vertices.len());
+            }
             let fr = off.draw(ctx, &geo, cam.view_projection(), background)?;
             draw_ms.push(fr.draw_gpu_ms);
+            upload_bytes.push(fr.upload_bytes);
             frame_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
+        if args.orbit != 0.0 && args.frames > 1 {
+            // The PNG shows the camera that was asked for, not the last turned one.
+            let cam = camera_at(0);
+            let geo = slice_frame(&frame_scene, &cam, slicing);
+            off.draw(ctx, &geo, cam.view_projection(), background)?;
+        }
         pb.finish_and_clear();
+        let mem = memory::report(ctx);
         let t = Instant::now();
         let image = off.read_image(ctx)?;
         let readback_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -182,10 +212,21 @@ fn render_with(
             median(&mut frame_ms),
             readback_ms,
             geo_stats,
+            upload_bytes,
+            mem,
         ))
     })();
     off.destroy(ctx);
-    let (upload, slice_ms, draw_ms, frame_ms, readback_ms, (slices, polygons, vertices)) = frames?;
+    let (
+        upload,
+        slice_ms,
+        draw_ms,
+        frame_ms,
+        readback_ms,
+        (slices, polygons, vertices),
+        frame_upload_bytes,
+        mem,
+    ) = frames?;
 
     // A plain host copy of the same bytes, to put the upload throughput in scale.
     let n = upload.bytes as usize;
@@ -215,12 +256,17 @@ fn render_with(
         "frames": args.frames,
         "upload_bytes": upload.bytes,
         "upload_regions": upload.regions,
-        "upload_mb_per_s": { "wall": upload.wall_mb_per_s(), "gpu": upload.gpu_mb_per_s(), "host_memcpy": memcpy_mb_s },
+        "orbit_deg": args.orbit,
+        "upload_chunks": upload.chunks,
+        "upload_mb_per_s": { "wall": upload.wall_mb_per_s(), "gpu": upload.gpu_mb_per_s(), "host_memcpy": memcpy_mb_s, "gather": upload.gather_mb_per_s() },
+        "frame_upload_bytes": frame_upload_bytes,
+        "memory": mem,
         "timings_ms": {
             "pyramid": scene.pyramid_ms,
             "prepare": prepare_ms - scene.pyramid_ms,
             "upload": upload.wall_ms,
             "upload_gpu": upload.gpu_ms,
+            "gather": upload.gather_ms,
             "slice": slice_ms,
             "draw": draw_ms,
             "readback": readback_ms,
@@ -253,6 +299,20 @@ fn render_with(
         println!(
             "{slices} slices, {polygons} polygons: slicing {slice_ms:.1} ms, draw {draw_ms:.1} ms (GPU), frame {frame_ms:.1} ms (median of {}), readback {readback_ms:.1} ms",
             args.frames
+        );
+        let mib = |b: u64| b as f64 / (1 << 20) as f64;
+        println!(
+            "device memory: atlas {:.1} MiB, colormap {:.3} MiB, staging {:.1} MiB, vertex {:.1} MiB, target {:.1} MiB, total {:.1} MiB",
+            mib(mem.atlas),
+            mib(mem.colormap),
+            mib(mem.staging),
+            mib(mem.vertex),
+            mib(mem.target),
+            mib(mem.total)
+        );
+        println!(
+            "uploaded per timed frame: {} bytes in total",
+            frame_upload_bytes.iter().sum::<u64>()
         );
         println!("wrote {}", args.out.display());
     }

@@ -7,6 +7,7 @@ pub mod brick;
 pub mod camera;
 pub mod datasets;
 pub mod error;
+pub mod frame;
 pub mod io;
 pub mod metrics;
 pub mod pack;

@@ -1,5 +1,6 @@
 //! Layout transitions and memory dependencies as a few named helpers, with exact stages
-//! and access masks, batched into one `vkCmdPipelineBarrier` per [`Barriers::record`].
+//! and access masks, batched into one `vkCmdPipelineBarrier2` (synchronization2, core in
+//! Vulkan 1.3) per [`Barriers::record`]. Each barrier carries its own stages.
 //!
 //! An [`ImageState`] names what an image was or will be used for; the conversion to
 //! layout, stage and access is a pure function ([`ImageState::info`]).
@@ -27,11 +28,11 @@ pub enum ImageState {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StateInfo {
     pub layout: vk::ImageLayout,
-    pub stage: vk::PipelineStageFlags,
+    pub stage: vk::PipelineStageFlags2,
     /// Every access of the use (the destination side of a barrier).
-    pub access: vk::AccessFlags,
+    pub access: vk::AccessFlags2,
     /// The writes among them (the source side: only writes need to be made available).
-    pub writes: vk::AccessFlags,
+    pub writes: vk::AccessFlags2,
 }
 
 impl ImageState {
@@ -40,36 +41,36 @@ impl ImageState {
         match self {
             ImageState::Undefined => StateInfo {
                 layout: vk::ImageLayout::UNDEFINED,
-                stage: vk::PipelineStageFlags::TOP_OF_PIPE,
-                access: vk::AccessFlags::empty(),
-                writes: vk::AccessFlags::empty(),
+                stage: vk::PipelineStageFlags2::NONE,
+                access: vk::AccessFlags2::NONE,
+                writes: vk::AccessFlags2::NONE,
             },
             ImageState::TransferDst => StateInfo {
                 layout: vk::ImageLayout::TRANSFER_DST_OPTIMAL,
-                stage: vk::PipelineStageFlags::TRANSFER,
-                access: vk::AccessFlags::TRANSFER_WRITE,
-                writes: vk::AccessFlags::TRANSFER_WRITE,
+                stage: vk::PipelineStageFlags2::COPY,
+                access: vk::AccessFlags2::TRANSFER_WRITE,
+                writes: vk::AccessFlags2::TRANSFER_WRITE,
             },
             ImageState::TransferSrc => StateInfo {
                 layout: vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
-                stage: vk::PipelineStageFlags::TRANSFER,
-                access: vk::AccessFlags::TRANSFER_READ,
-                writes: vk::AccessFlags::empty(),
+                stage: vk::PipelineStageFlags2::COPY,
+                access: vk::AccessFlags2::TRANSFER_READ,
+                writes: vk::AccessFlags2::NONE,
             },
             ImageState::FragmentShaderRead => StateInfo {
                 layout: vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL,
-                stage: vk::PipelineStageFlags::FRAGMENT_SHADER,
-                access: vk::AccessFlags::SHADER_READ,
-                writes: vk::AccessFlags::empty(),
+                stage: vk::PipelineStageFlags2::FRAGMENT_SHADER,
+                access: vk::AccessFlags2::SHADER_SAMPLED_READ,
+                writes: vk::AccessFlags2::NONE,
             },
             ImageState::ColorAttachment => StateInfo {
                 layout: vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL,
-                stage: vk::PipelineStageFlags::COLOR_ATTACHMENT_OUTPUT,
-                access: vk::AccessFlags::from_raw(
-                    vk::AccessFlags::COLOR_ATTACHMENT_READ.as_raw()
-                        | vk::AccessFlags::COLOR_ATTACHMENT_WRITE.as_raw(),
+                stage: vk::PipelineStageFlags2::COLOR_ATTACHMENT_OUTPUT,
+                access: vk::AccessFlags2::from_raw(
+                    vk::AccessFlags2::COLOR_ATTACHMENT_READ.as_raw()
+                        | vk::AccessFlags2::COLOR_ATTACHMENT_WRITE.as_raw(),
                 ),
-                writes: vk::AccessFlags::COLOR_ATTACHMENT_WRITE,
+                writes: vk::AccessFlags2::COLOR_ATTACHMENT_WRITE,
             },
         }
     }
@@ -122,10 +123,8 @@ pub fn to_color_attachment(image: vk::Image, from: ImageState) -> ImageTransitio
 /// A batch of transitions and global memory dependencies, recorded as one barrier.
 #[derive(Default)]
 pub struct Barriers {
-    src_stage: vk::PipelineStageFlags,
-    dst_stage: vk::PipelineStageFlags,
-    memory: Vec<vk::MemoryBarrier<'static>>,
-    images: Vec<vk::ImageMemoryBarrier<'static>>,
+    memory: Vec<vk::MemoryBarrier2<'static>>,
+    images: Vec<vk::ImageMemoryBarrier2<'static>>,
 }
 
 impl Barriers {
@@ -137,10 +136,10 @@ impl Barriers {
     /// Adds an image transition.
     pub fn image(mut self, t: ImageTransition) -> Self {
         let (a, b) = (t.from.info(), t.to.info());
-        self.src_stage |= a.stage;
-        self.dst_stage |= b.stage;
         self.images.push(
-            vk::ImageMemoryBarrier::default()
+            vk::ImageMemoryBarrier2::default()
+                .src_stage_mask(a.stage)
+                .dst_stage_mask(b.stage)
                 .src_access_mask(a.writes)
                 .dst_access_mask(b.access)
                 .old_layout(a.layout)
@@ -155,12 +154,12 @@ impl Barriers {
 
     /// Makes transfer writes (a copy into a readback buffer) visible to host reads.
     pub fn transfer_to_host(mut self) -> Self {
-        self.src_stage |= vk::PipelineStageFlags::TRANSFER;
-        self.dst_stage |= vk::PipelineStageFlags::HOST;
         self.memory.push(
-            vk::MemoryBarrier::default()
-                .src_access_mask(vk::AccessFlags::TRANSFER_WRITE)
-                .dst_access_mask(vk::AccessFlags::HOST_READ),
+            vk::MemoryBarrier2::default()
+                .src_stage_mask(vk::PipelineStageFlags2::COPY)
+                .src_access_mask(vk::AccessFlags2::TRANSFER_WRITE)
+                .dst_stage_mask(vk::PipelineStageFlags2::HOST)
+                .dst_access_mask(vk::AccessFlags2::HOST_READ),
         );
         self
     }
@@ -179,18 +178,12 @@ impl Barriers {
         if self.is_empty() {
             return;
         }
-        // SAFETY: the caller's contract; the barrier arrays live through the call.
-        unsafe {
-            device.cmd_pipeline_barrier(
-                cb,
-                self.src_stage,
-                self.dst_stage,
-                vk::DependencyFlags::empty(),
-                &self.memory,
-                &[],
-                &self.images,
-            )
-        };
+        let info = vk::DependencyInfo::default()
+            .memory_barriers(&self.memory)
+            .image_memory_barriers(&self.images);
+        // SAFETY: the caller's contract; the barrier arrays live through the call, and
+        // synchronization2 is enabled on every device we run on (Vulkan 1.3).
+        unsafe { device.cmd_pipeline_barrier2(cb, &info) };
     }
 }
 
@@ -201,13 +194,25 @@ mod tests {
     #[test]
     fn upload_transition_masks() {
         let b = Barriers::new().image(to_transfer_dst(vk::Image::null(), ImageState::Undefined));
-        assert_eq!(b.src_stage, vk::PipelineStageFlags::TOP_OF_PIPE);
-        assert_eq!(b.dst_stage, vk::PipelineStageFlags::TRANSFER);
-        assert_eq!(b.images[0].dst_access_mask, vk::AccessFlags::TRANSFER_WRITE);
+        assert_eq!(b.images[0].src_stage_mask, vk::PipelineStageFlags2::NONE);
+        assert_eq!(b.images[0].dst_stage_mask, vk::PipelineStageFlags2::COPY);
+        assert_eq!(
+            b.images[0].dst_access_mask,
+            vk::AccessFlags2::TRANSFER_WRITE
+        );
         let b = Barriers::new().image(to_shader_read(vk::Image::null(), ImageState::TransferDst));
-        assert_eq!(b.images[0].src_access_mask, vk::AccessFlags::TRANSFER_WRITE);
-        assert_eq!(b.images[0].dst_access_mask, vk::AccessFlags::SHADER_READ);
-        assert_eq!(b.dst_stage, vk::PipelineStageFlags::FRAGMENT_SHADER);
+        assert_eq!(
+            b.images[0].src_access_mask,
+            vk::AccessFlags2::TRANSFER_WRITE
+        );
+        assert_eq!(
+            b.images[0].dst_access_mask,
+            vk::AccessFlags2::SHADER_SAMPLED_READ
+        );
+        assert_eq!(
+            b.images[0].dst_stage_mask,
+            vk::PipelineStageFlags2::FRAGMENT_SHADER
+        );
         assert_eq!(
             b.images[0].new_layout,
             vk::ImageLayout::SHADER_READ_ONLY_OPTIMAL

@@ -39,27 +39,27 @@ impl Buffer {
             .usage(desc.usage)
             .sharing_mode(vk::SharingMode::EXCLUSIVE);
         // SAFETY: valid device and create info.
-        let raw = unsafe { ctx.device.create_buffer(&info, None) }.vk("vkCreateBuffer")?;
+        let raw = unsafe { ctx.device().create_buffer(&info, None) }.vk("vkCreateBuffer")?;
         // SAFETY: `raw` was just created on this device.
-        let requirements = unsafe { ctx.device.get_buffer_memory_requirements(raw) };
+        let requirements = unsafe { ctx.device().get_buffer_memory_requirements(raw) };
         let allocation = match memory::allocate(ctx, desc.name, requirements, desc.location, true) {
             Ok(a) => a,
             Err(e) => {
                 // SAFETY: unused, just created.
-                unsafe { ctx.device.destroy_buffer(raw, None) };
+                unsafe { ctx.device().destroy_buffer(raw, None) };
                 return Err(e);
             }
         };
         // SAFETY: the allocation satisfies `requirements` and is bound once.
         let bound = unsafe {
-            ctx.device
+            ctx.device()
                 .bind_buffer_memory(raw, allocation.memory(), allocation.offset())
         }
         .vk("vkBindBufferMemory");
         if let Err(e) = bound {
             memory::free(ctx, allocation);
             // SAFETY: unused, just created.
-            unsafe { ctx.device.destroy_buffer(raw, None) };
+            unsafe { ctx.device().destroy_buffer(raw, None) };
             return Err(e);
         }
         ctx.name(raw, desc.name);
@@ -92,7 +92,7 @@ impl Buffer {
             memory::free(ctx, a);
         }
         // SAFETY: created by us on this device; the caller guarantees it is unused.
-        unsafe { ctx.device.destroy_buffer(self.raw, None) };
+        unsafe { ctx.device().destroy_buffer(self.raw, None) };
     }
 }
 

@@ -92,16 +92,14 @@ struct Messenger {
 
 /// Instance, device, queue and allocator, owned or borrowed.
 pub struct Context {
-    pub entry: ash::Entry,
-    pub instance: ash::Instance,
-    pub physical_device: vk::PhysicalDevice,
-    pub device: ash::Device,
-    pub queue_family: u32,
-    pub queue: vk::Queue,
-    /// Properties (and limits) of the physical device.
-    pub properties: vk::PhysicalDeviceProperties,
-    /// Valid bits of timestamps on `queue_family` (0: no timestamps).
-    pub timestamp_valid_bits: u32,
+    entry: ash::Entry,
+    instance: ash::Instance,
+    physical_device: vk::PhysicalDevice,
+    device: ash::Device,
+    queue_family: u32,
+    queue: vk::Queue,
+    properties: vk::PhysicalDeviceProperties,
+    timestamp_valid_bits: u32,
     allocator: Arc<Mutex<Allocator>>,
     debug_device: Option<ash::ext::debug_utils::Device>,
     messenger: Option<Messenger>,
@@ -327,10 +325,18 @@ impl Context {
         let queues = [vk::DeviceQueueCreateInfo::default()
             .queue_family_index(queue_family)
             .queue_priorities(&priorities)];
-        let mut f13 = vk::PhysicalDeviceVulkan13Features::default().dynamic_rendering(true);
+        // Dynamic rendering and synchronization2 (barriers, submits) are Vulkan 1.3;
+        // timeline semaphores (1.2) tag staging chunks, frames and deferred releases.
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default()
+            .dynamic_rendering(true)
+            .synchronization2(true);
+        let mut f12 = vk::PhysicalDeviceVulkan12Features::default()
+            .timeline_semaphore(true)
+            .host_query_reset(true);
         let info = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
-            .push_next(&mut f13);
+            .push_next(&mut f13)
+            .push_next(&mut f12);
         // SAFETY: `physical_device` comes from this instance; `info` lives through the call.
         let device =
             unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
@@ -372,7 +378,15 @@ impl Context {
     }
 
     /// Wraps a host's handles. [`Context::destroy`] will not destroy any of them.
-    pub fn from_host(host: HostHandles) -> Result<Context> {
+    ///
+    /// # Safety
+    /// The handles are valid and belong together (device of `physical_device` of
+    /// `instance`, `queue` of `queue_family` of `device`, the allocator made for that
+    /// device); the device was created with Vulkan 1.3 `dynamicRendering` and
+    /// `synchronization2` and Vulkan 1.2 `timelineSemaphore` and `hostQueryReset` enabled; they outlive the
+    /// context and everything made with it; the host does not submit to `queue` from
+    /// another thread while a sparsevol call that submits (the offscreen host) runs.
+    pub unsafe fn from_host(host: HostHandles) -> Result<Context> {
         // SAFETY: the host guarantees valid handles from one instance.
         let properties = unsafe {
             host.instance
@@ -407,6 +421,46 @@ impl Context {
             owned: false,
             log: ValidationLog::default(),
         })
+    }
+
+    /// The Vulkan loader entry points.
+    pub fn entry(&self) -> &ash::Entry {
+        &self.entry
+    }
+
+    /// The instance.
+    pub fn instance(&self) -> &ash::Instance {
+        &self.instance
+    }
+
+    /// The physical device.
+    pub fn physical_device(&self) -> vk::PhysicalDevice {
+        self.physical_device
+    }
+
+    /// The logical device.
+    pub fn device(&self) -> &ash::Device {
+        &self.device
+    }
+
+    /// The family of [`Context::queue`].
+    pub fn queue_family(&self) -> u32 {
+        self.queue_family
+    }
+
+    /// The one queue everything is submitted to.
+    pub fn queue(&self) -> vk::Queue {
+        self.queue
+    }
+
+    /// Properties (and limits) of the physical device.
+    pub fn properties(&self) -> &vk::PhysicalDeviceProperties {
+        &self.properties
+    }
+
+    /// Valid bits of timestamps on the queue family (0: no timestamps).
+    pub fn timestamp_valid_bits(&self) -> u32 {
+        self.timestamp_valid_bits
     }
 
     /// The device's name as the driver reports it.
@@ -464,9 +518,14 @@ impl Context {
 
     /// Destroys what this context created (allocator, device, messenger, instance, in
     /// that order); a host context destroys nothing. Live allocations are recorded in
-    /// the validation log as leaks, and the device is then left alive rather than freed
-    /// under them.
-    pub fn destroy(self) {
+    /// the validation log as leaks (by name) before the allocator and the device go.
+    /// When the allocator is still shared (a [`Context::shared_allocator`] handle is
+    /// alive), that is logged and nothing is destroyed.
+    ///
+    /// # Safety
+    /// Every object made with this context (renderers, offscreen hosts, buffers,
+    /// images) is destroyed already; for a host context nothing is done.
+    pub unsafe fn destroy(self) {
         if !self.owned {
             return;
         }

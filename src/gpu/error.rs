@@ -42,6 +42,9 @@ pub enum Error {
         #[source]
         source: gpu_allocator::AllocationError,
     },
+    /// The CPU core refused something (packing a brick set, say).
+    #[error(transparent)]
+    Core(#[from] crate::core::Error),
     /// Writing an image file failed.
     #[error("{path}: {source}")]
     Image {

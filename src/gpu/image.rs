@@ -66,26 +66,26 @@ impl Image {
             .sharing_mode(vk::SharingMode::EXCLUSIVE)
             .initial_layout(vk::ImageLayout::UNDEFINED);
         // SAFETY: valid device and create info.
-        let raw = unsafe { ctx.device.create_image(&info, None) }.vk("vkCreateImage")?;
+        let raw = unsafe { ctx.device().create_image(&info, None) }.vk("vkCreateImage")?;
         // SAFETY: `raw` was just created on this device.
-        let requirements = unsafe { ctx.device.get_image_memory_requirements(raw) };
+        let requirements = unsafe { ctx.device().get_image_memory_requirements(raw) };
         let allocation =
             match memory::allocate(ctx, desc.name, requirements, MemoryLocation::GpuOnly, false) {
                 Ok(a) => a,
                 Err(e) => {
                     // SAFETY: unused, just created.
-                    unsafe { ctx.device.destroy_image(raw, None) };
+                    unsafe { ctx.device().destroy_image(raw, None) };
                     return Err(e);
                 }
             };
         let undo = |allocation| {
             memory::free(ctx, allocation);
             // SAFETY: unused, just created.
-            unsafe { ctx.device.destroy_image(raw, None) };
+            unsafe { ctx.device().destroy_image(raw, None) };
         };
         // SAFETY: the allocation satisfies `requirements` and is bound once.
         let bound = unsafe {
-            ctx.device
+            ctx.device()
                 .bind_image_memory(raw, allocation.memory(), allocation.offset())
         }
         .vk("vkBindImageMemory");
@@ -104,7 +104,7 @@ impl Image {
             .format(desc.format)
             .subresource_range(COLOR_RANGE);
         // SAFETY: `raw` is bound to memory; the view matches its type and format.
-        let view = match unsafe { ctx.device.create_image_view(&view_info, None) } {
+        let view = match unsafe { ctx.device().create_image_view(&view_info, None) } {
             Ok(v) => v,
             Err(r) => {
                 undo(allocation);
@@ -126,12 +126,12 @@ impl Image {
     /// done with it.
     pub fn destroy(mut self, ctx: &Context) {
         // SAFETY: created by us on this device; the caller guarantees it is unused.
-        unsafe { ctx.device.destroy_image_view(self.view, None) };
+        unsafe { ctx.device().destroy_image_view(self.view, None) };
         if let Some(a) = self.allocation.take() {
             memory::free(ctx, a);
         }
         // SAFETY: as above; its memory was freed just before.
-        unsafe { ctx.device.destroy_image(self.raw, None) };
+        unsafe { ctx.device().destroy_image(self.raw, None) };
     }
 }
 

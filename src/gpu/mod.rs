@@ -3,9 +3,12 @@
 //!
 //! Layers, bottom up: [`context`] (instance/device/queue/allocator, owned or a host's),
 //! [`memory`], [`buffer`], [`image`] (a `…Desc`, a struct, one create function, an
-//! explicit `destroy`), [`barrier`] (named transitions), [`upload`] (staging → atlas),
-//! [`pipeline`], [`renderer`] (the embeddable API: `record_uploads` / `record_draw`)
-//! and [`offscreen`] (the first host: a target, a command buffer, readback, PNG).
+//! explicit `destroy`), [`barrier`] (named sync2 transitions), [`timeline`] (the
+//! semaphore every submission signals), [`release`] (deferred destruction),
+//! [`atlas`] (atlas images and the placement table), [`stream`] (the staging ring),
+//! [`pipeline`] and [`slices`] (drawing), [`renderer`] (the embeddable API composing
+//! them: `record_uploads` / `record_draw`) and [`offscreen`] (the first host: a target,
+//! a command buffer ring, readback). PNG files and one-shot stills: [`crate::headless`].
 //!
 //! A still image, headless:
 //!
@@ -14,7 +17,7 @@
 //! use std::sync::Arc;
 //! use sparsevol::core::bricking::{prepare, BrickingOptions};
 //! use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
-//! use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+//! use sparsevol::core::frame::{slice_frame, FrameScene, Slicing};
 //! use sparsevol::core::{datasets, Camera, Orbit};
 //! use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation};
 //!
@@ -28,7 +31,7 @@
 //! let pyramid = Pyramid::build(&volume, PyramidOptions::default(), &|_, _| {})?;
 //! let mut opts = BrickingOptions::default();
 //! opts.pack.texel_bytes = volume.voxel_type().texel_size() as u32;
-//! opts.pack.max_extent = ctx.properties.limits.max_image_dimension3_d;
+//! opts.pack.max_extent = ctx.properties().limits.max_image_dimension3_d;
 //! let prepared = prepare(&volume, &pyramid, &tf, &opts)?;
 //! let volume = Arc::new(volume);
 //!
@@ -38,20 +41,26 @@
 //! // Per frame (`--frames N`: repeat with another camera; nothing is uploaded again).
 //! let bounds = volume.world_bounds();
 //! let cam = Camera::orbit(bounds, Orbit::default(), w as f32 / h as f32);
-//! let s = volume.spacing();
-//! let order = prepared.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
-//! let delta = spacing_for_slices(bounds, cam.view_dir(), 1200);
-//! let geo = slice_bricks(&prepared.tree.bricks, &order, &prepared.layout, s, &cam, delta);
+//! let scene = FrameScene {
+//!     tree: &prepared.tree,
+//!     layout: &prepared.layout,
+//!     voxel_spacing: volume.spacing(),
+//!     bounds,
+//!     drawable: None,
+//! };
+//! let geo = slice_frame(&scene, &cam, Slicing::Count(1200));
 //! let frame = off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])?;
 //! let image = off.read_image(&ctx)?;
-//! sparsevol::gpu::save_png(&image, "molecule.png".as_ref())?;
+//! sparsevol::headless::save_png(&image, "molecule.png".as_ref())?;
 //! println!("{} bytes at {:.0} MB/s, draw {:.1} ms", upload.bytes, upload.wall_mb_per_s(), frame.draw_gpu_ms);
 //! off.destroy(&ctx);
-//! ctx.destroy();
+//! // SAFETY: everything made with the context is destroyed.
+//! unsafe { ctx.destroy() };
 //! # Ok(())
 //! # }
 //! ```
 
+pub mod atlas;
 pub mod barrier;
 pub mod buffer;
 pub mod context;
@@ -60,14 +69,16 @@ pub mod image;
 pub mod memory;
 pub mod offscreen;
 pub mod pipeline;
+pub mod release;
 pub mod renderer;
-pub mod upload;
+pub mod slices;
+pub mod stream;
+pub mod timeline;
 
+pub use atlas::LayoutChange;
 pub use context::{Context, ContextDesc, HostHandles, Validation, ValidationLog};
 pub use error::{Error, Result};
-pub use offscreen::{
-    FrameReport, Offscreen, OffscreenDesc, TargetFormat, Timings, UploadReport, render_to_image,
-    save_png,
-};
+pub use offscreen::{FrameReport, Offscreen, OffscreenDesc, TargetFormat, UploadReport};
 pub use pipeline::RenderTarget;
-pub use renderer::{DrawView, GpuTimings, LayoutChange, Renderer, RendererDesc};
+pub use renderer::{DrawView, GpuTimings, Renderer, RendererDesc, SubmitSignal};
+pub use stream::StreamDesc;

@@ -1,21 +1,25 @@
-//! The first host of the renderer: an offscreen target (RGBA32F, RGBA16F or RGBA8), its own command buffer
-//! and fence, readback to an RGBA8 `image::RgbaImage` and PNG. The CLI and the tests use it.
+//! The first host of the renderer: an offscreen target (RGBA32F — the default —
+//! RGBA16F or RGBA8), a ring of command buffers submitted with `vkQueueSubmit2` and
+//! tagged with the renderer's timeline, readback to an RGBA8 `image::RgbaImage`.
+//! Uploads stream: one staging chunk per submission, the CPU gathering the next chunk
+//! while the device copies the previous one. PNG files and one-shot stills live in
+//! [`crate::headless`].
 
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
 use ash::vk;
 use gpu_allocator::MemoryLocation;
 
+use super::atlas::LayoutChange;
 use super::barrier::{Barriers, ImageState, to_color_attachment, to_shader_read, to_transfer_src};
 use super::buffer::{Buffer, BufferDesc};
 use super::context::Context;
 use super::error::{Error, Result, VkResultExt};
 use super::image::{COLOR_LAYERS, Image, ImageDesc};
-use super::renderer::{DrawView, LayoutChange, Renderer, RendererDesc};
-use super::upload::DEFAULT_STAGING_BYTES;
-use crate::core::{AtlasLayout, Brick, SliceGeometry, TransferFunction, Volume};
+use super::renderer::{DrawView, Renderer, RendererDesc};
+use super::stream::StreamDesc;
+use crate::core::{AtlasLayout, Brick, PackOptions, SliceGeometry, TransferFunction, Volume};
 
 /// The colour format blending accumulates in. Read back, both become RGBA8.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -48,8 +52,8 @@ impl TargetFormat {
             | vk::FormatFeatureFlags::TRANSFER_SRC;
         // SAFETY: plain query on our physical device.
         let p = unsafe {
-            ctx.instance.get_physical_device_format_properties(
-                ctx.physical_device,
+            ctx.instance().get_physical_device_format_properties(
+                ctx.physical_device(),
                 vk::Format::R32G32B32A32_SFLOAT,
             )
         };
@@ -75,18 +79,18 @@ pub struct OffscreenDesc {
     pub width: u32,
     pub height: u32,
     pub format: TargetFormat,
-    /// Staging buffer bytes for uploads.
-    pub staging_bytes: u64,
+    /// Staging ring knobs for uploads.
+    pub stream: StreamDesc,
 }
 
 impl OffscreenDesc {
-    /// `width × height`, RGBA32F, default staging size (see [`TargetFormat::best`]).
+    /// `width × height`, RGBA32F, default staging ring (see [`TargetFormat::best`]).
     pub fn new(width: u32, height: u32) -> Self {
         OffscreenDesc {
             width,
             height,
             format: TargetFormat::default(),
-            staging_bytes: DEFAULT_STAGING_BYTES,
+            stream: StreamDesc::default(),
         }
     }
 }
@@ -111,13 +115,15 @@ pub struct UploadReport {
     pub bytes: u64,
     /// Copy regions.
     pub regions: u32,
-    /// Staging-buffer chunks (submissions).
+    /// Staging chunks (submissions).
     pub chunks: u32,
     /// Sum of the GPU copy times (timestamps), ms.
     pub gpu_ms: f64,
-    /// CPU time writing texels into staging, ms.
-    pub staging_write_ms: f64,
-    /// Wall time of the whole upload: staging writes, submits and waits, ms.
+    /// CPU time gathering texels into staging, ms.
+    pub gather_ms: f64,
+    /// Times the CPU found every chunk in flight and waited for the oldest.
+    pub ring_waits: u32,
+    /// Wall time of the whole upload: gathers, submits and the final wait, ms.
     pub wall_ms: f64,
 }
 
@@ -130,6 +136,11 @@ impl UploadReport {
     /// Throughput in MB/s over the GPU copy time.
     pub fn gpu_mb_per_s(&self) -> f64 {
         mb_per_s(self.bytes, self.gpu_ms)
+    }
+
+    /// Gather throughput in MB/s (CPU time writing texels into staging).
+    pub fn gather_mb_per_s(&self) -> f64 {
+        mb_per_s(self.bytes, self.gather_ms)
     }
 }
 
@@ -146,19 +157,28 @@ fn mb_per_s(bytes: u64, ms: f64) -> f64 {
 pub struct FrameReport {
     /// GPU time of the draws (timestamps), ms.
     pub draw_gpu_ms: f64,
+    /// Bytes uploaded to draw this frame (0 while the view moves: the opacity
+    /// correction is a push constant).
+    pub upload_bytes: u64,
     /// Wall time: vertex upload (set_geometry), record, submit and wait, ms.
     pub wall_ms: f64,
 }
 
-/// Offscreen target, command buffer and renderer.
+/// One command buffer of the ring and the timeline value its last submission signals.
+struct Commands {
+    cb: vk::CommandBuffer,
+    tag: u64,
+}
+
+/// Offscreen target, command buffer ring and renderer.
 pub struct Offscreen {
-    pub renderer: Renderer,
+    renderer: Renderer,
     target: Image,
     target_state: ImageState,
     readback: Buffer,
     pool: vk::CommandPool,
-    cb: vk::CommandBuffer,
-    fence: vk::Fence,
+    ring: Vec<Commands>,
+    next: usize,
     width: u32,
     height: u32,
     format: TargetFormat,
@@ -166,7 +186,7 @@ pub struct Offscreen {
 
 /// Checks an image size against the device.
 pub fn check_size(ctx: &Context, width: u32, height: u32) -> Result<()> {
-    let max = ctx.properties.limits.max_image_dimension2_d;
+    let max = ctx.properties().limits.max_image_dimension2_d;
     if width == 0 || height == 0 || width > max || height > max {
         return Err(Error::invalid(
             "image size",
@@ -177,7 +197,8 @@ pub fn check_size(ctx: &Context, width: u32, height: u32) -> Result<()> {
 }
 
 impl Offscreen {
-    /// A `width × height` RGBA8 target with a renderer for it.
+    /// A `width × height` target in the most exact blendable format
+    /// ([`TargetFormat::best`]) with a renderer for it.
     pub fn new(ctx: &Context, width: u32, height: u32) -> Result<Offscreen> {
         let mut desc = OffscreenDesc::new(width, height);
         desc.format = TargetFormat::best(ctx);
@@ -192,8 +213,8 @@ impl Offscreen {
             | vk::FormatFeatureFlags::TRANSFER_SRC;
         // SAFETY: plain query on our physical device.
         let p = unsafe {
-            ctx.instance
-                .get_physical_device_format_properties(ctx.physical_device, od.format.vk())
+            ctx.instance()
+                .get_physical_device_format_properties(ctx.physical_device(), od.format.vk())
         };
         if !p.optimal_tiling_features.contains(need) {
             return Err(Error::Unsupported(format!(
@@ -204,7 +225,7 @@ impl Offscreen {
         let (width, height) = (od.width, od.height);
         check_size(ctx, width, height)?;
         let mut desc = RendererDesc::dynamic(od.format.vk());
-        desc.staging_bytes = od.staging_bytes;
+        desc.stream = od.stream;
         let renderer = Renderer::new(ctx, &desc)?;
         let target = match Image::create(
             ctx,
@@ -222,7 +243,8 @@ impl Offscreen {
         ) {
             Ok(t) => t,
             Err(e) => {
-                renderer.destroy(ctx);
+                // SAFETY: nothing was submitted.
+                unsafe { renderer.destroy(ctx) };
                 return Err(e);
             }
         };
@@ -238,7 +260,8 @@ impl Offscreen {
             Ok(b) => b,
             Err(e) => {
                 target.destroy(ctx);
-                renderer.destroy(ctx);
+                // SAFETY: nothing was submitted.
+                unsafe { renderer.destroy(ctx) };
                 return Err(e);
             }
         };
@@ -248,13 +271,14 @@ impl Offscreen {
             target_state: ImageState::Undefined,
             readback,
             pool: vk::CommandPool::null(),
-            cb: vk::CommandBuffer::null(),
-            fence: vk::Fence::null(),
+            ring: Vec::new(),
+            next: 0,
             width,
             height,
             format: od.format,
         };
-        match o.create_sync(ctx) {
+        let cbs = od.stream.chunk_count.max(1) + 1;
+        match o.create_commands(ctx, cbs) {
             Ok(()) => Ok(o),
             Err(e) => {
                 o.destroy(ctx);
@@ -263,30 +287,25 @@ impl Offscreen {
         }
     }
 
-    fn create_sync(&mut self, ctx: &Context) -> Result<()> {
+    fn create_commands(&mut self, ctx: &Context, count: u32) -> Result<()> {
         let info = vk::CommandPoolCreateInfo::default()
-            .queue_family_index(ctx.queue_family)
+            .queue_family_index(ctx.queue_family())
             .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
         // SAFETY: valid device and create info.
         self.pool =
-            unsafe { ctx.device.create_command_pool(&info, None) }.vk("vkCreateCommandPool")?;
+            unsafe { ctx.device().create_command_pool(&info, None) }.vk("vkCreateCommandPool")?;
         ctx.name(self.pool, "offscreen command pool");
         let info = vk::CommandBufferAllocateInfo::default()
             .command_pool(self.pool)
             .level(vk::CommandBufferLevel::PRIMARY)
-            .command_buffer_count(1);
+            .command_buffer_count(count);
         // SAFETY: the pool is ours.
-        let cbs =
-            unsafe { ctx.device.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?;
-        self.cb = cbs[0];
-        ctx.name(self.cb, "offscreen commands");
-        // SAFETY: valid device.
-        self.fence = unsafe {
-            ctx.device
-                .create_fence(&vk::FenceCreateInfo::default(), None)
+        let cbs = unsafe { ctx.device().allocate_command_buffers(&info) }
+            .vk("vkAllocateCommandBuffers")?;
+        for (i, cb) in cbs.into_iter().enumerate() {
+            ctx.name(cb, &format!("offscreen commands {i}"));
+            self.ring.push(Commands { cb, tag: 0 });
         }
-        .vk("vkCreateFence")?;
-        ctx.name(self.fence, "offscreen fence");
         Ok(())
     }
 
@@ -295,15 +314,31 @@ impl Offscreen {
         (self.width, self.height)
     }
 
-    /// Records with `f` into the command buffer, submits and waits.
-    fn submit(
+    /// The renderer.
+    pub fn renderer(&self) -> &Renderer {
+        &self.renderer
+    }
+
+    /// The renderer, to change bricks or colormap between frames.
+    pub fn renderer_mut(&mut self) -> &mut Renderer {
+        &mut self.renderer
+    }
+
+    /// Records with `f` into the next command buffer of the ring (waiting until its
+    /// previous submission completed) and submits it, signalling the renderer's
+    /// timeline; with `wait` also waits for it. Returns `f`'s value.
+    fn submit<T>(
         &mut self,
         ctx: &Context,
-        f: impl FnOnce(&mut Self, vk::CommandBuffer) -> Result<()>,
-    ) -> Result<()> {
-        let cb = self.cb;
-        let d = &ctx.device;
-        // SAFETY: the command buffer is ours and not pending (every submit waits).
+        wait: bool,
+        f: impl FnOnce(&mut Self, vk::CommandBuffer) -> Result<T>,
+    ) -> Result<T> {
+        let i = self.next;
+        self.next = (i + 1) % self.ring.len();
+        self.renderer.wait_for(ctx, self.ring[i].tag)?;
+        let cb = self.ring[i].cb;
+        let d = &ctx.device();
+        // SAFETY: the command buffer is ours and its last submission completed.
         unsafe {
             d.reset_command_buffer(cb, vk::CommandBufferResetFlags::empty())
                 .vk("vkResetCommandBuffer")?;
@@ -316,25 +351,36 @@ impl Offscreen {
         }
         let recorded = f(self, cb);
         // SAFETY: recording state; ended even when `f` failed so the buffer can reset.
-        let ended = unsafe { ctx.device.end_command_buffer(cb) }.vk("vkEndCommandBuffer");
-        recorded?;
+        let ended = unsafe { ctx.device().end_command_buffer(cb) }.vk("vkEndCommandBuffer");
+        // The renderer's value is handed out (and must be signalled) only for a
+        // submission that happens; a failed recording is never submitted.
+        let value = recorded?;
         ended?;
-        let cbs = [cb];
-        let submit = vk::SubmitInfo::default().command_buffers(&cbs);
-        // SAFETY: the buffer is fully recorded; fence unsignalled (reset after each wait).
-        unsafe {
-            ctx.device
-                .queue_submit(ctx.queue, &[submit], self.fence)
-                .vk("vkQueueSubmit")?;
-            ctx.device
-                .wait_for_fences(&[self.fence], true, u64::MAX)
-                .vk("vkWaitForFences")?;
-            ctx.device.reset_fences(&[self.fence]).vk("vkResetFences")?;
+        let signal = self.renderer.end_submission();
+        let cbs = [vk::CommandBufferSubmitInfo::default().command_buffer(cb)];
+        let signals = [signal.submit_info()];
+        let submit = vk::SubmitInfo2::default()
+            .command_buffer_infos(&cbs)
+            .signal_semaphore_infos(&signals);
+        // SAFETY: the buffer is fully recorded; the timeline value is new.
+        let submitted = unsafe {
+            ctx.device()
+                .queue_submit2(ctx.queue(), &[submit], vk::Fence::null())
         }
-        Ok(())
+        .vk("vkQueueSubmit2");
+        if let Err(e) = submitted {
+            // Nobody will signal `signal.value`: do it on the host so waits end.
+            self.renderer.signal_on_host(ctx, signal.value);
+            return Err(e);
+        }
+        self.ring[i].tag = signal.value;
+        if wait {
+            self.renderer.wait_for(ctx, signal.value)?;
+        }
+        Ok(value)
     }
 
-    /// Sets volume, bricks, layout and colormap, and uploads them (chunked).
+    /// Sets volume, bricks, layout and colormap, and uploads them (streamed).
     pub fn load(
         &mut self,
         ctx: &Context,
@@ -350,35 +396,74 @@ impl Offscreen {
         Ok((change, report))
     }
 
-    /// Uploads whatever is pending, one staging chunk per submission.
+    /// The colormap-change path: the renderer repacks `bricks` against what is
+    /// resident ([`Renderer::set_bricks`]), takes the new colormap, and uploads what is
+    /// missing. The layout to slice with is [`Renderer::layout`].
+    pub fn change(
+        &mut self,
+        ctx: &Context,
+        volume: Arc<Volume>,
+        tf: &TransferFunction,
+        bricks: &[Brick],
+        opts: PackOptions,
+    ) -> Result<(LayoutChange, UploadReport)> {
+        let d0 = tf.unit_distance(volume.spacing());
+        let change = self.renderer.set_bricks(ctx, volume, bricks, opts)?;
+        self.renderer.set_colormap(ctx, tf, d0)?;
+        let report = self.upload(ctx)?;
+        Ok((change, report))
+    }
+
+    /// Records and submits one staging chunk without waiting for it (a step of a
+    /// streaming upload; frames may be drawn in between). Returns the chunk's stats.
+    pub fn upload_step(&mut self, ctx: &Context) -> Result<super::stream::ChunkStats> {
+        self.renderer.poll(ctx)?;
+        if !self.renderer.has_pending_uploads() {
+            return Ok(Default::default());
+        }
+        let stats = self.submit(ctx, false, |s, cb| {
+            // SAFETY: outside a pass; submitted in order with the renderer's signal.
+            unsafe { s.renderer.record_uploads(ctx, cb) }
+        })?;
+        if stats.ring_full {
+            self.renderer.wait_for_staging(ctx)?;
+        }
+        Ok(stats)
+    }
+
+    /// Uploads whatever is pending, one staging chunk per submission, without waiting
+    /// between chunks unless the ring is full; then waits for the last one.
     pub fn upload(&mut self, ctx: &Context) -> Result<UploadReport> {
         let t0 = Instant::now();
+        self.renderer.read_timings(ctx)?; // drop earlier copy times
         let mut report = UploadReport::default();
         loop {
-            let mut chunk = Default::default();
-            self.submit(ctx, |s, cb| {
-                // SAFETY: outside a pass; the previous submission was waited for.
-                chunk = unsafe { s.renderer.record_uploads(ctx, cb) }?;
-                Ok(())
+            let chunk = self.submit(ctx, false, |s, cb| {
+                // SAFETY: outside a pass; submitted in order with the renderer's signal.
+                unsafe { s.renderer.record_uploads(ctx, cb) }
             })?;
-            let t = self.renderer.read_timings(ctx)?;
             report.bytes += chunk.bytes;
             report.regions += chunk.regions;
-            report.chunks += 1;
-            report.gpu_ms += t.upload_ms.unwrap_or(0.0);
-            report.staging_write_ms += chunk.staging_write_ms;
+            report.gather_ms += chunk.gather_ms;
+            if chunk.ring_full {
+                report.ring_waits += 1;
+                self.renderer.wait_for_staging(ctx)?;
+            } else {
+                report.chunks += 1;
+            }
             if !chunk.more {
                 break;
             }
         }
+        self.renderer.wait_all(ctx)?;
         report.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+        report.gpu_ms = self.renderer.read_timings(ctx)?.upload_ms.unwrap_or(0.0);
         Ok(report)
     }
 
     /// Draws `geometry` seen through `view_proj` over an opaque `background` (RGB in
-    /// 0..1) and waits for the GPU. Pending uploads (a colormap corrected for a new
-    /// slice spacing, say) go first. The image stays on the GPU until
-    /// [`Offscreen::read_image`].
+    /// 0..1) and waits for the GPU. Pending uploads are completed first, so the frame
+    /// shows every brick. The image stays on the GPU until [`Offscreen::read_image`].
     pub fn draw(
         &mut self,
         ctx: &Context,
@@ -387,10 +472,28 @@ impl Offscreen {
         background: [f32; 3],
     ) -> Result<FrameReport> {
         let t0 = Instant::now();
-        self.renderer.set_geometry(ctx, geometry)?;
-        if self.renderer.has_pending_uploads() {
-            self.upload(ctx)?;
+        let mut uploaded = 0;
+        if self.renderer.has_pending_uploads() || !self.renderer.is_complete() {
+            uploaded = self.upload(ctx)?.bytes;
         }
+        let mut report = self.draw_now(ctx, geometry, view_proj, background)?;
+        report.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+        report.upload_bytes = uploaded;
+        Ok(report)
+    }
+
+    /// Draws `geometry` without completing pending uploads (a frame while streaming:
+    /// slice only the bricks [`Renderer::drawable`] reports) and waits for the GPU.
+    pub fn draw_now(
+        &mut self,
+        ctx: &Context,
+        geometry: &SliceGeometry,
+        view_proj: glam::Mat4,
+        background: [f32; 3],
+    ) -> Result<FrameReport> {
+        let t0 = Instant::now();
+        self.renderer.poll(ctx)?;
+        self.renderer.set_geometry(ctx, geometry)?;
         let area = vk::Rect2D {
             offset: vk::Offset2D { x: 0, y: 0 },
             extent: vk::Extent2D {
@@ -398,15 +501,13 @@ impl Offscreen {
                 height: self.height,
             },
         };
-        self.submit(ctx, |s, cb| {
-            // SAFETY: outside a pass, previous submission complete.
-            unsafe { s.renderer.record_uploads(ctx, cb) }?;
+        self.submit(ctx, true, |s, cb| {
             let from = s.target_state;
             // SAFETY: recording, outside a pass; the target is ours.
             unsafe {
                 Barriers::new()
                     .image(to_color_attachment(s.target.raw, from))
-                    .record(&ctx.device, cb)
+                    .record(&ctx.device(), cb)
             };
             s.target_state = ImageState::ColorAttachment;
             let attachments = [vk::RenderingAttachmentInfo::default()
@@ -424,17 +525,18 @@ impl Offscreen {
                 .layer_count(1)
                 .color_attachments(&attachments);
             // SAFETY: dynamic rendering into our target, in COLOR_ATTACHMENT_OPTIMAL.
-            unsafe { ctx.device.cmd_begin_rendering(cb, &info) };
+            unsafe { ctx.device().cmd_begin_rendering(cb, &info) };
             let view = DrawView { view_proj, area };
             // SAFETY: inside dynamic rendering compatible with the pipeline's format.
             let drawn = unsafe { s.renderer.record_draw(ctx, cb, &view) };
             // SAFETY: matches the begin above; ended even when the draw failed.
-            unsafe { ctx.device.cmd_end_rendering(cb) };
+            unsafe { ctx.device().cmd_end_rendering(cb) };
             drawn
         })?;
         let t = self.renderer.read_timings(ctx)?;
         Ok(FrameReport {
             draw_gpu_ms: t.draw_ms.unwrap_or(0.0),
+            upload_bytes: 0,
             wall_ms: t0.elapsed().as_secs_f64() * 1e3,
         })
     }
@@ -444,7 +546,7 @@ impl Offscreen {
         if self.target_state == ImageState::Undefined {
             return Err(Error::invalid("read_image", "nothing drawn yet"));
         }
-        self.submit(ctx, |s, cb| {
+        self.submit(ctx, true, |s, cb| {
             let region = vk::BufferImageCopy::default()
                 .image_subresource(COLOR_LAYERS)
                 .image_extent(s.target.extent);
@@ -452,15 +554,15 @@ impl Offscreen {
             unsafe {
                 Barriers::new()
                     .image(to_transfer_src(s.target.raw, s.target_state))
-                    .record(&ctx.device, cb);
-                ctx.device.cmd_copy_image_to_buffer(
+                    .record(&ctx.device(), cb);
+                ctx.device().cmd_copy_image_to_buffer(
                     cb,
                     s.target.raw,
                     vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
                     s.readback.raw,
                     &[region],
                 );
-                Barriers::new().transfer_to_host().record(&ctx.device, cb);
+                Barriers::new().transfer_to_host().record(&ctx.device(), cb);
             }
             s.target_state = ImageState::TransferSrc;
             Ok(())
@@ -492,9 +594,9 @@ impl Offscreen {
         if self.renderer.has_pending_uploads() {
             return Err(Error::invalid("read_atlas", "uploads are still pending"));
         }
-        let atlas = self
-            .renderer
-            .atlases()
+        self.renderer.wait_all(ctx)?;
+        let atlases = self.renderer.atlases();
+        let atlas = atlases
             .get(index)
             .ok_or_else(|| Error::invalid("read_atlas", format!("no atlas {index}")))?;
         let (raw, extent) = (atlas.raw, atlas.extent);
@@ -513,7 +615,7 @@ impl Offscreen {
             },
         )?;
         let dst = buffer.raw;
-        let result = self.submit(ctx, |_, cb| {
+        let result = self.submit(ctx, true, |_, cb| {
             let region = vk::BufferImageCopy::default()
                 .image_subresource(COLOR_LAYERS)
                 .image_extent(extent);
@@ -522,8 +624,8 @@ impl Offscreen {
             unsafe {
                 Barriers::new()
                     .image(to_transfer_src(raw, from))
-                    .record(&ctx.device, cb);
-                ctx.device.cmd_copy_image_to_buffer(
+                    .record(&ctx.device(), cb);
+                ctx.device().cmd_copy_image_to_buffer(
                     cb,
                     raw,
                     vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
@@ -533,7 +635,7 @@ impl Offscreen {
                 Barriers::new()
                     .image(to_shader_read(raw, ImageState::TransferSrc))
                     .transfer_to_host()
-                    .record(&ctx.device, cb);
+                    .record(&ctx.device(), cb);
             }
             Ok(())
         });
@@ -542,75 +644,26 @@ impl Offscreen {
         bytes
     }
 
-    /// Destroys fence, command pool, readback buffer, target and renderer. Waits for
-    /// the GPU first.
+    /// Device bytes of the target and its readback buffer.
+    pub fn target_bytes(&self) -> u64 {
+        self.width as u64 * self.height as u64 * self.format.texel_bytes() * 2
+    }
+
+    /// Destroys command pool, readback buffer, target and renderer. Waits for the GPU
+    /// first.
     pub fn destroy(self, ctx: &Context) {
         if let Err(e) = ctx.wait_idle() {
             ctx.validation_log()
                 .push(format!("[offscreen] destroy: {e}"));
         }
-        // SAFETY: ours, and the device is idle; null handles are no-ops.
-        unsafe {
-            ctx.device.destroy_fence(self.fence, None);
-            ctx.device.destroy_command_pool(self.pool, None);
-        }
+        // SAFETY: ours, and the device is idle; null handles are no-ops (the pool frees
+        // its command buffers).
+        unsafe { ctx.device().destroy_command_pool(self.pool, None) };
         self.readback.destroy(ctx);
         self.target.destroy(ctx);
-        self.renderer.destroy(ctx);
+        // SAFETY: the device is idle.
+        unsafe { self.renderer.destroy(ctx) };
     }
-}
-
-/// Writes `image` as PNG.
-pub fn save_png(image: &image::RgbaImage, path: &Path) -> Result<()> {
-    image
-        .save_with_format(path, image::ImageFormat::Png)
-        .map_err(|source| Error::Image {
-            path: path.to_path_buf(),
-            source,
-        })
-}
-
-/// Timings of [`render_to_image`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
-pub struct Timings {
-    pub upload: UploadReport,
-    pub frame: FrameReport,
-    /// Readback wall time, ms.
-    pub readback_ms: f64,
-}
-
-/// Everything one still image needs: volume, colormap, bricks and their layout, slice
-/// geometry and camera. Uploads, draws once, reads back, cleans up.
-#[allow(clippy::too_many_arguments)]
-pub fn render_to_image(
-    ctx: &Context,
-    volume: Arc<Volume>,
-    tf: &TransferFunction,
-    bricks: &[Brick],
-    layout: &AtlasLayout,
-    geometry: &SliceGeometry,
-    view_proj: glam::Mat4,
-    width: u32,
-    height: u32,
-    background: [f32; 3],
-) -> Result<(image::RgbaImage, Timings)> {
-    let mut off = Offscreen::new(ctx, width, height)?;
-    let result = (|| {
-        let (_, upload) = off.load(ctx, volume, tf, bricks, layout)?;
-        let frame = off.draw(ctx, geometry, view_proj, background)?;
-        let t = Instant::now();
-        let img = off.read_image(ctx)?;
-        Ok((
-            img,
-            Timings {
-                upload,
-                frame,
-                readback_ms: t.elapsed().as_secs_f64() * 1e3,
-            },
-        ))
-    })();
-    off.destroy(ctx);
-    result
 }
 
 #[cfg(test)]

@@ -1,7 +1,9 @@
-//! The slice pipeline: vertex input [`SliceVertex`], push-constant view-projection and
-//! value mapping, atlas + colormap samplers in set 0, blending `ONE, ONE_MINUS_SRC_ALPHA`,
-//! no depth test, viewport and scissor dynamic. Built for dynamic rendering (Vulkan 1.3)
-//! or against a host's render pass.
+//! The slice pipeline: vertex input [`SliceVertex`], push-constant view-projection,
+//! value mapping and opacity correction, atlas + colormap samplers in set 0, blending
+//! `ONE, ONE_MINUS_SRC_ALPHA`, viewport and scissor dynamic. With a depth attachment the
+//! slices are depth-tested read-only (`LESS_OR_EQUAL`, no writes) against the host's
+//! depth, so opaque host geometry occludes the volume. Built for dynamic rendering
+//! (Vulkan 1.3) or against a host's render pass.
 
 use std::io::Cursor;
 
@@ -22,24 +24,48 @@ pub struct SlicePushConstants {
     pub view_proj: [f32; 16],
     /// Texel → value scale and offset, colormap domain low and 1/(high − low).
     pub value_map: [f32; 4],
-    /// Colormap entries, then unused.
+    /// Colormap entries, opacity exponent Δ/d₀ (slice spacing over the table's unit
+    /// distance: `a' = 1 − (1 − a)^(Δ/d₀)` in the fragment shader), then unused.
     pub colormap: [f32; 4],
 }
 
 /// Where the pipeline draws.
 #[derive(Clone, Copy, Debug)]
 pub enum RenderTarget {
-    /// Dynamic rendering (`vkCmdBeginRendering`) into one colour attachment.
+    /// Dynamic rendering (`vkCmdBeginRendering`) into one colour attachment and, with
+    /// `depth_format`, a depth attachment the slices test against (read-only).
     Dynamic {
         color_format: vk::Format,
+        depth_format: Option<vk::Format>,
         samples: vk::SampleCountFlags,
     },
-    /// Subpass `subpass` of a host's render pass.
+    /// Subpass `subpass` of a host's render pass; `depth` when the subpass has a depth
+    /// attachment (tested read-only; its layout may be read-only or attachment-optimal).
     RenderPass {
         render_pass: vk::RenderPass,
         subpass: u32,
         samples: vk::SampleCountFlags,
+        depth: bool,
     },
+}
+
+impl RenderTarget {
+    /// Dynamic rendering into `color_format`, one sample, no depth.
+    pub fn dynamic(color_format: vk::Format) -> Self {
+        RenderTarget::Dynamic {
+            color_format,
+            depth_format: None,
+            samples: vk::SampleCountFlags::TYPE_1,
+        }
+    }
+
+    /// True when the slices are depth-tested.
+    pub fn has_depth(&self) -> bool {
+        match *self {
+            RenderTarget::Dynamic { depth_format, .. } => depth_format.is_some(),
+            RenderTarget::RenderPass { depth, .. } => depth,
+        }
+    }
 }
 
 /// Pipeline, its layout and descriptor set layout.
@@ -55,7 +81,7 @@ fn shader_module(ctx: &Context, bytes: &[u8], name: &str) -> Result<vk::ShaderMo
         .map_err(|e| Error::invalid(name, format!("bad SPIR-V: {e}")))?;
     let info = vk::ShaderModuleCreateInfo::default().code(&code);
     // SAFETY: valid device; `code` is SPIR-V produced by build.rs.
-    let m = unsafe { ctx.device.create_shader_module(&info, None) }.vk("vkCreateShaderModule")?;
+    let m = unsafe { ctx.device().create_shader_module(&info, None) }.vk("vkCreateShaderModule")?;
     ctx.name(m, name);
     Ok(m)
 }
@@ -77,7 +103,7 @@ impl SlicePipeline {
         ];
         let info = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
         // SAFETY: valid device and create info.
-        let set_layout = unsafe { ctx.device.create_descriptor_set_layout(&info, None) }
+        let set_layout = unsafe { ctx.device().create_descriptor_set_layout(&info, None) }
             .vk("vkCreateDescriptorSetLayout")?;
         ctx.name(set_layout, "slice set layout");
         let mut out = SlicePipeline {
@@ -104,7 +130,7 @@ impl SlicePipeline {
             .set_layouts(&set_layouts)
             .push_constant_ranges(&ranges);
         // SAFETY: valid device and create info.
-        self.layout = unsafe { ctx.device.create_pipeline_layout(&info, None) }
+        self.layout = unsafe { ctx.device().create_pipeline_layout(&info, None) }
             .vk("vkCreatePipelineLayout")?;
         ctx.name(self.layout, "slice pipeline layout");
 
@@ -113,15 +139,15 @@ impl SlicePipeline {
             Ok(f) => f,
             Err(e) => {
                 // SAFETY: unused, just created.
-                unsafe { ctx.device.destroy_shader_module(vert, None) };
+                unsafe { ctx.device().destroy_shader_module(vert, None) };
                 return Err(e);
             }
         };
         let result = self.create_pipeline(ctx, target, vert, frag);
         // SAFETY: modules are only needed during pipeline creation.
         unsafe {
-            ctx.device.destroy_shader_module(vert, None);
-            ctx.device.destroy_shader_module(frag, None);
+            ctx.device().destroy_shader_module(vert, None);
+            ctx.device().destroy_shader_module(frag, None);
         }
         self.raw = result?;
         ctx.name(self.raw, "slice pipeline");
@@ -181,10 +207,12 @@ impl SlicePipeline {
         };
         let multisample =
             vk::PipelineMultisampleStateCreateInfo::default().rasterization_samples(samples);
-        // No depth test: slices are drawn back to front and composited by blending.
+        // Slices are drawn back to front and composited by blending, so they never write
+        // depth; with a host depth buffer they are tested against it (read-only).
         let depth = vk::PipelineDepthStencilStateCreateInfo::default()
-            .depth_test_enable(false)
-            .depth_write_enable(false);
+            .depth_test_enable(target.has_depth())
+            .depth_write_enable(false)
+            .depth_compare_op(vk::CompareOp::LESS_OR_EQUAL);
         let blend_attachments = [vk::PipelineColorBlendAttachmentState::default()
             .blend_enable(true)
             .src_color_blend_factor(vk::BlendFactor::ONE)
@@ -212,10 +240,17 @@ impl SlicePipeline {
             .dynamic_state(&dynamic)
             .layout(self.layout);
         match *target {
-            RenderTarget::Dynamic { color_format, .. } => {
+            RenderTarget::Dynamic {
+                color_format,
+                depth_format,
+                ..
+            } => {
                 formats = [color_format];
                 rendering =
                     vk::PipelineRenderingCreateInfo::default().color_attachment_formats(&formats);
+                if let Some(d) = depth_format {
+                    rendering = rendering.depth_attachment_format(d);
+                }
                 info = info.push_next(&mut rendering);
             }
             RenderTarget::RenderPass {
@@ -228,7 +263,7 @@ impl SlicePipeline {
         }
         // SAFETY: everything `info` points to lives through the call.
         let pipelines = unsafe {
-            ctx.device
+            ctx.device()
                 .create_graphics_pipelines(vk::PipelineCache::null(), &[info], None)
         }
         .map_err(|(_, r)| Error::from_vk("vkCreateGraphicsPipelines", r))?;
@@ -244,9 +279,9 @@ impl SlicePipeline {
         // SAFETY: created by us on this device; the caller guarantees they are unused.
         // Destroying a null handle is a no-op.
         unsafe {
-            ctx.device.destroy_pipeline(self.raw, None);
-            ctx.device.destroy_pipeline_layout(self.layout, None);
-            ctx.device
+            ctx.device().destroy_pipeline(self.raw, None);
+            ctx.device().destroy_pipeline_layout(self.layout, None);
+            ctx.device()
                 .destroy_descriptor_set_layout(self.set_layout, None);
         }
     }

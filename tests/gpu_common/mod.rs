@@ -4,8 +4,8 @@
 
 use std::sync::Arc;
 
+use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::pack::{PackOptions, pack};
-use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
 use sparsevol::core::{
     AtlasLayout, Brick, BrickTree, Camera, ControlPoint, Orbit, SliceGeometry, TransferFunction,
     Volume, VoxelData,
@@ -39,7 +39,8 @@ pub fn assert_clean(ctx: &Context) {
 /// destruction included.
 pub fn finish(ctx: Context) {
     let log = ctx.validation_log();
-    ctx.destroy();
+    // SAFETY: the tests destroy what they made before finishing.
+    unsafe { ctx.destroy() };
     let m = log.messages();
     assert!(m.is_empty(), "validation messages:\n{}", m.join("\n"));
 }
@@ -140,14 +141,19 @@ pub fn view(
 ) -> (Camera, SliceGeometry) {
     let bounds = volume.world_bounds();
     let cam = Camera::orbit(bounds, orbit, aspect);
-    let eye_cells = {
-        let s = volume.spacing();
-        [0, 1, 2].map(|a| cam.eye[a] / s[a])
-    };
-    let order = tree.back_to_front(eye_cells);
-    let delta = spacing_for_slices(bounds, cam.view_dir(), slices);
-    let g = slice_bricks(&tree.bricks, &order, layout, volume.spacing(), &cam, delta);
+    let g = slice_frame(&scene(volume, tree, layout), &cam, Slicing::Count(slices));
     (cam, g)
+}
+
+/// The frame scene of `tree` and `layout` over `volume`, every brick drawn.
+pub fn scene<'a>(volume: &Volume, tree: &'a BrickTree, layout: &'a AtlasLayout) -> FrameScene<'a> {
+    FrameScene {
+        tree,
+        layout,
+        voxel_spacing: volume.spacing(),
+        bounds: volume.world_bounds(),
+        drawable: None,
+    }
 }
 
 /// Bricks of a tree.

@@ -1,0 +1,106 @@
+//! The per-frame CPU work of the slice renderer in one call: camera → visibility order
+//! (back to front over the brick tree) → view-aligned slice polygons. Every host (the
+//! CLI, the offscreen path, the examples and the tests) goes through [`slice_frame`], so
+//! the eye-in-cell-units convention and the slice-spacing rule live in one place.
+
+use super::brick::BrickTree;
+use super::camera::Camera;
+use super::pack::AtlasLayout;
+use super::slice::{SliceGeometry, slice_bricks, spacing_for_slices};
+
+/// How far apart the slices of a frame lie.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Slicing {
+    /// This many slabs through the volume's depth along the view direction (the
+    /// spacing then depends on the view direction).
+    Count(u32),
+    /// A fixed distance in world units.
+    Spacing(f32),
+}
+
+impl Slicing {
+    /// The slice spacing (world units) for `camera` over `bounds`.
+    pub fn spacing(self, bounds: ([f32; 3], [f32; 3]), camera: &Camera) -> f32 {
+        match self {
+            Slicing::Count(n) => spacing_for_slices(bounds, camera.view_dir(), n),
+            Slicing::Spacing(s) => s.max(f32::MIN_POSITIVE),
+        }
+    }
+}
+
+/// What stays the same from frame to frame: the bricks and where they lie.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameScene<'a> {
+    /// Bricks and their kd-tree (for the visibility order).
+    pub tree: &'a BrickTree,
+    /// Every brick's atlas place (texture coordinates).
+    pub layout: &'a AtlasLayout,
+    /// World size of one cell ([`crate::core::Volume::spacing`]).
+    pub voxel_spacing: [f32; 3],
+    /// World bounds of the volume ([`crate::core::Volume::world_bounds`]).
+    pub bounds: ([f32; 3], [f32; 3]),
+    /// When set, only bricks with `drawable[i]` are sliced (a renderer that is still
+    /// streaming texels in says which bricks are complete on the device).
+    pub drawable: Option<&'a [bool]>,
+}
+
+/// Slice polygons of one frame: the bricks back to front as seen from `camera`, each
+/// cut by the global planes `slicing` gives (see [`slice_bricks`]).
+pub fn slice_frame(scene: &FrameScene<'_>, camera: &Camera, slicing: Slicing) -> SliceGeometry {
+    let s = scene.voxel_spacing;
+    let eye_cells = [0, 1, 2].map(|a| camera.eye[a] / s[a]);
+    let mut order = scene.tree.back_to_front(eye_cells);
+    if let Some(d) = scene.drawable {
+        order.retain(|&b| d.get(b as usize).copied().unwrap_or(false));
+    }
+    let delta = slicing.spacing(scene.bounds, camera);
+    slice_bricks(&scene.tree.bricks, &order, scene.layout, s, camera, delta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::pack::{PackOptions, pack};
+    use crate::core::{CellBox, Orbit};
+
+    fn two_bricks() -> BrickTree {
+        let mut t = BrickTree::default();
+        let a = t.push_leaf(CellBox::new([0, 0, 0], [4, 8, 8]));
+        let b = t.push_leaf(CellBox::new([4, 0, 0], [8, 8, 8]));
+        t.root = Some(t.push(crate::core::Node::Cut {
+            axis: 0,
+            pos: 4,
+            low: a,
+            high: b,
+        }));
+        t
+    }
+
+    #[test]
+    fn drawable_mask_drops_bricks_and_count_sets_the_spacing() {
+        let tree = two_bricks();
+        let layout = pack(&tree.bricks, PackOptions::default()).unwrap();
+        let bounds = ([0.0; 3], [8.0; 3]);
+        let cam = Camera::orbit(bounds, Orbit::default(), 1.0);
+        let mut scene = FrameScene {
+            tree: &tree,
+            layout: &layout,
+            voxel_spacing: [1.0; 3],
+            bounds,
+            drawable: None,
+        };
+        let all = slice_frame(&scene, &cam, Slicing::Count(50));
+        assert_eq!(all.spacing, spacing_for_slices(bounds, cam.view_dir(), 50));
+        let mask = [true, false];
+        scene.drawable = Some(&mask);
+        let one = slice_frame(&scene, &cam, Slicing::Count(50));
+        assert!(!one.vertices.is_empty() && one.vertices.len() < all.vertices.len());
+        let none = [false, false];
+        scene.drawable = Some(&none);
+        assert!(
+            slice_frame(&scene, &cam, Slicing::Spacing(0.5))
+                .vertices
+                .is_empty()
+        );
+    }
+}

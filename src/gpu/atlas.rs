@@ -1,0 +1,351 @@
+//! Atlas residency: the atlas images, each with its own layout/access state, and the
+//! placement table — the single source of truth for which brick lies where and whether
+//! its texels are on the device.
+//!
+//! A brick in the table is in one of three states: *resident* (its copy completed on the
+//! device), *in flight* (its last copy is recorded in a submission tagged with a
+//! timeline value not reached yet) or *pending* (queued in the uploader). A new brick set
+//! goes through [`pack::repack`] against the table, so bricks that survive a colormap
+//! change keep their place and their state: a resident survivor stays resident, an
+//! in-flight one stays in flight, a pending one is queued again — no work is lost when
+//! a newer change arrives before the uploads of the previous one finish.
+//!
+//! **Drawing rule**: a brick is drawable iff it is resident for the current placement
+//! ([`AtlasResidency::drawable`]). During a change the renderer draws the survivors plus
+//! the new bricks finished so far; vanished bricks are never drawn after the change,
+//! because their atlas space may already be reused by the new set's copies.
+
+use std::sync::Arc;
+
+use ash::vk;
+
+use super::barrier::ImageState;
+use super::context::Context;
+use super::error::{Error, Result};
+use super::image::{Image, ImageDesc};
+use super::release::{DeferredRelease, Garbage};
+use super::stream::BrickCopy;
+use crate::core::pack::{self, PackOptions};
+use crate::core::{AtlasLayout, Brick, Volume, VoxelType};
+
+/// Occupancy below which a colormap change packs afresh instead of filling holes.
+pub const REPACK_MIN_OCCUPANCY: f64 = 0.3;
+
+/// What a brick-set change did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LayoutChange {
+    /// Bricks queued for upload.
+    pub bricks_queued: usize,
+    /// Bricks that kept their place and are not uploaded again.
+    pub bricks_kept: usize,
+    /// True when the atlas images were (re)created.
+    pub atlases_recreated: bool,
+}
+
+/// One atlas image and what it was last used for.
+pub struct Atlas {
+    pub image: Image,
+    pub state: ImageState,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BrickState {
+    Pending,
+    /// Last copy recorded in the submission with this timeline value.
+    InFlight(u64),
+    Resident,
+}
+
+/// Atlas images plus the placement table.
+pub struct AtlasResidency {
+    atlases: Vec<Atlas>,
+    format: vk::Format,
+    volume: Option<Arc<Volume>>,
+    bricks: Vec<Brick>,
+    layout: AtlasLayout,
+    state: Vec<BrickState>,
+    drawable: Vec<bool>,
+}
+
+/// The atlas texel format of a voxel type.
+pub fn atlas_format(t: VoxelType) -> vk::Format {
+    match t {
+        VoxelType::U8 => vk::Format::R8_UNORM,
+        VoxelType::U16 | VoxelType::F32 => vk::Format::R16_UNORM,
+    }
+}
+
+impl Default for AtlasResidency {
+    fn default() -> Self {
+        AtlasResidency {
+            atlases: Vec::new(),
+            format: vk::Format::UNDEFINED,
+            volume: None,
+            bricks: Vec::new(),
+            layout: AtlasLayout::default(),
+            state: Vec::new(),
+            drawable: Vec::new(),
+        }
+    }
+}
+
+impl AtlasResidency {
+    /// The atlases in layout order.
+    pub fn atlases(&self) -> &[Atlas] {
+        &self.atlases
+    }
+
+    /// The current bricks (in the order the caller gave them).
+    pub fn bricks(&self) -> &[Brick] {
+        &self.bricks
+    }
+
+    /// The current placements.
+    pub fn layout(&self) -> &AtlasLayout {
+        &self.layout
+    }
+
+    /// The current volume.
+    pub fn volume(&self) -> Option<&Arc<Volume>> {
+        self.volume.as_ref()
+    }
+
+    /// Per brick: true when its texels are on the device for its current place.
+    pub fn drawable(&self) -> &[bool] {
+        &self.drawable
+    }
+
+    /// True when every brick is resident.
+    pub fn complete(&self) -> bool {
+        self.state.iter().all(|s| *s == BrickState::Resident)
+    }
+
+    /// Bricks not resident yet.
+    pub fn missing(&self) -> usize {
+        self.state
+            .iter()
+            .filter(|s| **s != BrickState::Resident)
+            .count()
+    }
+
+    /// The atlases, mutable (the uploader updates their states).
+    pub fn atlases_mut(&mut self) -> &mut [Atlas] {
+        &mut self.atlases
+    }
+
+    /// Marks the bricks a recorded chunk finished as in flight under `tag`.
+    pub fn recorded(&mut self, finished: &[u32], tag: u64) {
+        for &b in finished {
+            if let Some(s) = self.state.get_mut(b as usize)
+                && *s == BrickState::Pending
+            {
+                *s = BrickState::InFlight(tag);
+            }
+        }
+    }
+
+    /// Promotes in-flight bricks whose submission the timeline passed.
+    pub fn completed(&mut self, completed: u64) {
+        for (s, d) in self.state.iter_mut().zip(&mut self.drawable) {
+            if let BrickState::InFlight(t) = *s
+                && t <= completed
+            {
+                *s = BrickState::Resident;
+                *d = true;
+            }
+        }
+    }
+
+    /// Validates `layout` for `bricks` of `volume` against the device limits.
+    fn check(ctx: &Context, volume: &Volume, bricks: &[Brick], layout: &AtlasLayout) -> Result<()> {
+        let texel = volume.voxel_type().texel_size() as u32;
+        if layout.texel_bytes != texel {
+            return Err(Error::invalid(
+                "atlas layout",
+                format!(
+                    "{} bytes per texel, but {} volumes need {texel}",
+                    layout.texel_bytes,
+                    volume.voxel_type()
+                ),
+            ));
+        }
+        if layout.placements.len() != bricks.len() {
+            return Err(Error::invalid(
+                "atlas layout",
+                format!(
+                    "{} placements for {} bricks",
+                    layout.placements.len(),
+                    bricks.len()
+                ),
+            ));
+        }
+        let max3d = ctx.properties().limits.max_image_dimension3_d;
+        let dims = volume.dims();
+        for (i, (b, p)) in bricks.iter().zip(&layout.placements).enumerate() {
+            let e = layout.atlases.get(p.atlas as usize).ok_or_else(|| {
+                Error::invalid("atlas layout", format!("brick {i}: no atlas {}", p.atlas))
+            })?;
+            let s = b.cells.sample_size();
+            if (0..3).any(|a| p.offset[a] + s[a] > e[a])
+                || (0..3).any(|a| b.cells.hi[a] as usize >= dims[a] || b.cells.is_empty())
+            {
+                return Err(Error::invalid(
+                    "atlas layout",
+                    format!(
+                        "brick {i} ({:?}) does not fit its atlas or the volume",
+                        b.cells
+                    ),
+                ));
+            }
+        }
+        if let Some(e) = layout.atlases.iter().find(|e| e.iter().any(|&n| n > max3d)) {
+            return Err(Error::Unsupported(format!(
+                "atlas {e:?} exceeds maxImageDimension3D {max3d}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// A new brick set, placed by [`pack::repack`] against the current table.
+    pub fn repack(
+        &mut self,
+        ctx: &Context,
+        release: &mut DeferredRelease,
+        release_after: u64,
+        volume: Arc<Volume>,
+        bricks: &[Brick],
+        opts: PackOptions,
+    ) -> Result<(LayoutChange, Vec<BrickCopy>)> {
+        let same_volume = self
+            .volume
+            .as_ref()
+            .is_some_and(|v| Arc::ptr_eq(v, &volume));
+        let mut opts = opts;
+        opts.texel_bytes = volume.voxel_type().texel_size() as u32;
+        let layout = if same_volume {
+            pack::repack(
+                &self.bricks,
+                &self.layout,
+                bricks,
+                opts,
+                REPACK_MIN_OCCUPANCY,
+            )?
+            .layout
+        } else {
+            pack::pack(bricks, opts)?
+        };
+        self.set_layout(ctx, release, release_after, volume, bricks, &layout)
+    }
+
+    /// A new brick set with an explicit layout. Bricks with the same cells at the same
+    /// place in atlases that keep their extents keep their state; the rest is queued.
+    /// Returns the change and the full list of copies the uploader must hold now.
+    pub fn set_layout(
+        &mut self,
+        ctx: &Context,
+        release: &mut DeferredRelease,
+        release_after: u64,
+        volume: Arc<Volume>,
+        bricks: &[Brick],
+        layout: &AtlasLayout,
+    ) -> Result<(LayoutChange, Vec<BrickCopy>)> {
+        Self::check(ctx, &volume, bricks, layout)?;
+        let format = atlas_format(volume.voxel_type());
+        let same_volume = self
+            .volume
+            .as_ref()
+            .is_some_and(|v| Arc::ptr_eq(v, &volume));
+        let same_atlases = same_volume
+            && format == self.format
+            && self.atlases.len() == layout.atlases.len()
+            && self.atlases.iter().zip(&layout.atlases).all(|(a, e)| {
+                let x = a.image.extent;
+                [x.width, x.height, x.depth] == *e
+            });
+        let mut change = LayoutChange::default();
+        let mut old_state: std::collections::HashMap<_, BrickState> = Default::default();
+        if same_atlases {
+            for ((b, p), s) in self
+                .bricks
+                .iter()
+                .zip(&self.layout.placements)
+                .zip(&self.state)
+            {
+                old_state.insert((b.cells, p.atlas, p.offset), *s);
+            }
+        } else {
+            // New images first: on failure the table and the old images stay as they were.
+            let mut made = Vec::with_capacity(layout.atlases.len());
+            for (i, e) in layout.atlases.iter().enumerate() {
+                let image = Image::create(
+                    ctx,
+                    &ImageDesc {
+                        name: &format!("atlas {i}"),
+                        image_type: vk::ImageType::TYPE_3D,
+                        format,
+                        extent: vk::Extent3D {
+                            width: e[0],
+                            height: e[1],
+                            depth: e[2],
+                        },
+                        usage: vk::ImageUsageFlags::SAMPLED
+                            | vk::ImageUsageFlags::TRANSFER_DST
+                            | vk::ImageUsageFlags::TRANSFER_SRC,
+                    },
+                );
+                match image {
+                    Ok(image) => made.push(Atlas {
+                        image,
+                        state: ImageState::Undefined,
+                    }),
+                    Err(e) => {
+                        for a in made {
+                            a.image.destroy(ctx);
+                        }
+                        return Err(e);
+                    }
+                }
+            }
+            for old in std::mem::replace(&mut self.atlases, made) {
+                release.push(release_after, Garbage::Image(old.image));
+            }
+            self.format = format;
+            change.atlases_recreated = true;
+        }
+        let mut copies = Vec::new();
+        let mut state = Vec::with_capacity(bricks.len());
+        for (i, (b, p)) in bricks.iter().zip(&layout.placements).enumerate() {
+            let s = match old_state.get(&(b.cells, p.atlas, p.offset)) {
+                Some(BrickState::Resident) => BrickState::Resident,
+                Some(&BrickState::InFlight(t)) => BrickState::InFlight(t),
+                _ => BrickState::Pending,
+            };
+            if s == BrickState::Pending {
+                copies.push(BrickCopy {
+                    brick: i as u32,
+                    sample_lo: b.cells.lo,
+                    size: b.cells.sample_size(),
+                    atlas: p.atlas,
+                    offset: p.offset,
+                });
+            } else {
+                change.bricks_kept += 1;
+            }
+            state.push(s);
+        }
+        change.bricks_queued = copies.len();
+        self.drawable = state.iter().map(|s| *s == BrickState::Resident).collect();
+        self.state = state;
+        self.bricks = bricks.to_vec();
+        self.layout = layout.clone();
+        self.volume = Some(volume);
+        Ok((change, copies))
+    }
+
+    /// Destroys the images. The GPU must be done with them.
+    pub fn destroy(self, ctx: &Context) {
+        for a in self.atlases {
+            a.image.destroy(ctx);
+        }
+    }
+}

@@ -1,0 +1,67 @@
+//! Headless stills on top of the GPU layer: one call from a prepared scene to an RGBA8
+//! image, and PNG files. Kept out of [`crate::gpu`], which only records and submits.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::core::{AtlasLayout, Brick, SliceGeometry, TransferFunction, Volume};
+use crate::gpu::offscreen::{FrameReport, Offscreen, UploadReport};
+use crate::gpu::{Context, Error, Result};
+
+/// Writes `image` as PNG.
+pub fn save_png(image: &image::RgbaImage, path: &Path) -> Result<()> {
+    image
+        .save_with_format(path, image::ImageFormat::Png)
+        .map_err(|source| Error::Image {
+            path: path.to_path_buf(),
+            source,
+        })
+}
+
+/// Timings of [`render_to_image`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Timings {
+    pub upload: UploadReport,
+    pub frame: FrameReport,
+    /// Readback wall time, ms.
+    pub readback_ms: f64,
+}
+
+/// Everything one still image needs.
+#[derive(Clone, Copy, Debug)]
+pub struct StillDesc<'a> {
+    pub volume: &'a Arc<Volume>,
+    pub tf: &'a TransferFunction,
+    pub bricks: &'a [Brick],
+    pub layout: &'a AtlasLayout,
+    /// Slice polygons ([`crate::core::frame::slice_frame`]).
+    pub geometry: &'a SliceGeometry,
+    /// World → clip ([`crate::core::Camera::view_projection`]).
+    pub view_proj: glam::Mat4,
+    pub width: u32,
+    pub height: u32,
+    /// Opaque background RGB in 0..1.
+    pub background: [f32; 3],
+}
+
+/// Uploads, draws once, reads back, cleans up (also on errors).
+pub fn render_to_image(ctx: &Context, d: &StillDesc<'_>) -> Result<(image::RgbaImage, Timings)> {
+    let mut off = Offscreen::new(ctx, d.width, d.height)?;
+    let result = (|| {
+        let (_, upload) = off.load(ctx, d.volume.clone(), d.tf, d.bricks, d.layout)?;
+        let frame = off.draw(ctx, d.geometry, d.view_proj, d.background)?;
+        let t = Instant::now();
+        let img = off.read_image(ctx)?;
+        Ok((
+            img,
+            Timings {
+                upload,
+                frame,
+                readback_ms: t.elapsed().as_secs_f64() * 1e3,
+            },
+        ))
+    })();
+    off.destroy(ctx);
+    result
+}
