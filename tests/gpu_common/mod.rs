@@ -164,3 +164,55 @@ pub fn bricks(tree: &BrickTree) -> &[Brick] {
 pub fn arc(v: Volume) -> Arc<Volume> {
     Arc::new(v)
 }
+
+/// Opaque only for values in `lo..hi` (a band; brick sets differ between bands).
+pub fn band_tf(lo: f32, hi: f32) -> TransferFunction {
+    let p = |value, rgba| ControlPoint { value, rgba };
+    TransferFunction::from_points(
+        &[
+            p(0.0, [0.0, 0.0, 0.0, 0.0]),
+            p(lo, [0.2, 0.3, 0.9, 0.0]),
+            p(0.5 * (lo + hi), [0.9, 0.6, 0.2, 0.25]),
+            p(hi, [1.0, 0.9, 0.8, 0.0]),
+            p(255.0, [0.0, 0.0, 0.0, 0.0]),
+        ],
+        256,
+    )
+    .expect("valid colormap")
+}
+
+/// Every brick's atlas region, read back, holds the volume's samples byte for byte.
+pub fn assert_atlas_holds_bricks(
+    ctx: &Context,
+    off: &mut sparsevol::gpu::Offscreen,
+    volume: &Volume,
+    bricks: &[Brick],
+    layout: &AtlasLayout,
+) {
+    let tb = volume.voxel_type().texel_size();
+    let atlases: Vec<Vec<u8>> = (0..layout.atlases.len())
+        .map(|i| off.read_atlas(ctx, i).expect("atlas readback"))
+        .collect();
+    for (b, p) in bricks.iter().zip(&layout.placements) {
+        let s = b.cells.sample_size().map(|n| n as usize);
+        let lo = b.cells.lo.map(|n| n as usize);
+        let mut want = vec![0u8; s[0] * s[1] * s[2] * tb];
+        volume.write_texels(lo, s, &mut want);
+        let e = layout.atlases[p.atlas as usize].map(|n| n as usize);
+        let atlas = &atlases[p.atlas as usize];
+        let o = p.offset.map(|n| n as usize);
+        for z in 0..s[2] {
+            for y in 0..s[1] {
+                let src = ((o[2] + z) * e[1] * e[0] + (o[1] + y) * e[0] + o[0]) * tb;
+                let row = s[0] * tb;
+                let w = (z * s[1] + y) * row;
+                assert_eq!(
+                    &atlas[src..src + row],
+                    &want[w..w + row],
+                    "brick {:?} row y={y} z={z}",
+                    b.cells
+                );
+            }
+        }
+    }
+}
