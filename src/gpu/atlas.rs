@@ -67,6 +67,42 @@ pub struct AtlasResidency {
     drawable: Vec<bool>,
 }
 
+/// What atlases are used for: sampled, uploaded into, read back by tools.
+const ATLAS_USAGE: vk::ImageUsageFlags = vk::ImageUsageFlags::from_raw(
+    vk::ImageUsageFlags::SAMPLED.as_raw()
+        | vk::ImageUsageFlags::TRANSFER_DST.as_raw()
+        | vk::ImageUsageFlags::TRANSFER_SRC.as_raw(),
+);
+
+/// Refuses an atlas larger than the device's `maxResourceSize` for its format, with an
+/// error naming it (instead of an invalid `vkCreateImage`).
+fn check_resource_size(ctx: &Context, format: vk::Format, i: usize, e: [u32; 3]) -> Result<()> {
+    // SAFETY: plain query on our physical device.
+    let props = unsafe {
+        ctx.instance().get_physical_device_image_format_properties(
+            ctx.physical_device(),
+            format,
+            vk::ImageType::TYPE_3D,
+            vk::ImageTiling::OPTIMAL,
+            ATLAS_USAGE,
+            vk::ImageCreateFlags::empty(),
+        )
+    }
+    .map_err(|r| Error::from_vk("vkGetPhysicalDeviceImageFormatProperties", r))?;
+    let texel = match format {
+        vk::Format::R8_UNORM => 1,
+        _ => 2,
+    };
+    let bytes = e.iter().map(|&n| n as u64).product::<u64>() * texel;
+    if bytes > props.max_resource_size {
+        return Err(Error::Unsupported(format!(
+            "atlas {i} ({}x{}x{}, {bytes} bytes) exceeds the device's maxResourceSize {}",
+            e[0], e[1], e[2], props.max_resource_size
+        )));
+    }
+    Ok(())
+}
+
 /// The atlas texel format of a voxel type.
 pub fn atlas_format(t: VoxelType) -> vk::Format {
     match t {
@@ -277,7 +313,8 @@ impl AtlasResidency {
             // New images first: on failure the table and the old images stay as they were.
             let mut made = Vec::with_capacity(layout.atlases.len());
             for (i, e) in layout.atlases.iter().enumerate() {
-                let image = Image::create(
+                let image = check_resource_size(ctx, format, i, *e).and_then(|()| {
+                    Image::create(
                     ctx,
                     &ImageDesc {
                         name: &format!("atlas {i}"),
@@ -288,11 +325,10 @@ impl AtlasResidency {
                             height: e[1],
                             depth: e[2],
                         },
-                        usage: vk::ImageUsageFlags::SAMPLED
-                            | vk::ImageUsageFlags::TRANSFER_DST
-                            | vk::ImageUsageFlags::TRANSFER_SRC,
+                        usage: ATLAS_USAGE,
                     },
-                );
+                    )
+                });
                 match image {
                     Ok(image) => made.push(Atlas {
                         image,

@@ -321,6 +321,7 @@ impl Renderer {
         opts.max_extent = opts
             .max_extent
             .min(ctx.properties().limits.max_image_dimension3_d);
+        self.uploader.check_fits(&volume, bricks)?;
         let after = self.timeline.pending();
         let (change, copies) =
             self.residency
@@ -338,6 +339,7 @@ impl Renderer {
         bricks: &[Brick],
         layout: &AtlasLayout,
     ) -> Result<LayoutChange> {
+        self.uploader.check_fits(&volume, bricks)?;
         let after = self.timeline.pending();
         let (change, copies) = self.residency.set_layout(
             ctx,
@@ -356,9 +358,8 @@ impl Renderer {
         change: LayoutChange,
         copies: Vec<super::stream::BrickCopy>,
     ) -> Result<LayoutChange> {
-        // The table is already the new one; a copy that does not fit a chunk is an error
-        // the caller sees, and nothing of the new set is queued then (no brick becomes
-        // drawable without its texels).
+        // Cannot fail: every brick was checked against the chunk size before the table
+        // changed.
         self.uploader.queue_bricks(volume, copies)?;
         if change.atlases_recreated {
             self.bindings_dirty = true;

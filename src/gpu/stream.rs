@@ -182,6 +182,28 @@ impl StreamingUploader {
         self.chunks.iter().map(|c| c.buffer.size).sum()
     }
 
+    /// Checks that one z-slice of every brick of `volume` fits a chunk (before a brick
+    /// set is accepted, so a refused set leaves everything as it was).
+    pub fn check_fits(&self, volume: &Volume, bricks: &[crate::core::Brick]) -> Result<()> {
+        let tb = volume.voxel_type().texel_size() as u64;
+        for b in bricks {
+            let s = b.cells.sample_size();
+            let slice = s[0] as u64 * s[1] as u64 * tb;
+            if slice > self.chunk_bytes() {
+                return Err(Error::invalid(
+                    "staging chunk",
+                    format!(
+                        "{} bytes cannot hold one {}x{} slice of a brick ({slice} bytes); use larger chunks",
+                        self.chunk_bytes(),
+                        s[0],
+                        s[1]
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Replaces the brick queue with `copies` of `volume`'s samples. Checked before
     /// anything changes: every copy's z-slice must fit one chunk.
     pub fn queue_bricks(&mut self, volume: Arc<Volume>, copies: Vec<BrickCopy>) -> Result<()> {
