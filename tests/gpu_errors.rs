@@ -15,7 +15,9 @@ fn renderer_creation_failures_leak_nothing() {
     let mut desc = RendererDesc::dynamic(sparsevol::ash::vk::Format::R8G8B8A8_UNORM);
     // The uploader fails after the pipeline exists: no chunks at all.
     desc.stream.chunk_count = 0;
-    let err = Renderer::new(&ctx, &desc).err().expect("zero chunks refused");
+    let err = Renderer::new(&ctx, &desc)
+        .err()
+        .expect("zero chunks refused");
     assert!(err.to_string().contains("chunk count"), "{err}");
     // An impossible staging budget: the allocation itself fails.
     desc.stream = StreamDesc {
@@ -23,7 +25,10 @@ fn renderer_creation_failures_leak_nothing() {
         chunk_count: 2,
         parallel_gather: true,
     };
-    assert!(Renderer::new(&ctx, &desc).is_err(), "a 1 PiB chunk was allocated");
+    assert!(
+        Renderer::new(&ctx, &desc).is_err(),
+        "a 1 PiB chunk was allocated"
+    );
     finish(ctx);
 }
 
@@ -72,7 +77,11 @@ fn refused_brick_sets_keep_the_previous_one() {
         matches!(&err, Error::Unsupported(m) if m.contains("atlas 1") && m.contains("maxResourceSize")),
         "{err}"
     );
-    assert_eq!(off.renderer().layout(), &layout, "the old table was replaced");
+    assert_eq!(
+        off.renderer().layout(),
+        &layout,
+        "the old table was replaced"
+    );
     off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])
         .expect("frame after the failures");
     let after = off.read_image(&ctx).expect("readback");

@@ -85,7 +85,10 @@ fn fifty_colormap_changes_while_streaming_end_byte_exact() {
         last = Some((tf, p));
     }
     eprintln!("{partial_frames} frames drew a partial set; {kept} bricks kept in place");
-    assert!(partial_frames > 10, "changes never overlapped: {partial_frames}");
+    assert!(
+        partial_frames > 10,
+        "changes never overlapped: {partial_frames}"
+    );
     assert!(kept > 0, "repack never kept a brick in place");
     let (tf, p) = last.expect("50 changes");
     off.upload(&ctx).expect("finish uploads");

@@ -315,18 +315,18 @@ impl AtlasResidency {
             for (i, e) in layout.atlases.iter().enumerate() {
                 let image = check_resource_size(ctx, format, i, *e).and_then(|()| {
                     Image::create(
-                    ctx,
-                    &ImageDesc {
-                        name: &format!("atlas {i}"),
-                        image_type: vk::ImageType::TYPE_3D,
-                        format,
-                        extent: vk::Extent3D {
-                            width: e[0],
-                            height: e[1],
-                            depth: e[2],
+                        ctx,
+                        &ImageDesc {
+                            name: &format!("atlas {i}"),
+                            image_type: vk::ImageType::TYPE_3D,
+                            format,
+                            extent: vk::Extent3D {
+                                width: e[0],
+                                height: e[1],
+                                depth: e[2],
+                            },
+                            usage: ATLAS_USAGE,
                         },
-                        usage: ATLAS_USAGE,
-                    },
                     )
                 });
                 match image {
