@@ -2,6 +2,7 @@
 //! `source`.
 
 mod bench;
+mod bench_upload;
 mod convert;
 mod plot;
 mod prepare;
@@ -37,6 +38,8 @@ enum Command {
     Stats(stats::StatsArgs),
     /// The seed's bricking tables for several data sets and strategies.
     Bench(bench::BenchArgs),
+    /// Sweep the staging knobs (chunk size, count, gather) for upload bandwidth.
+    BenchUpload(bench_upload::BenchUploadArgs),
     /// Write a data source to a file (.nrrd, or .mha MetaImage).
     Convert(convert::ConvertArgs),
 }
@@ -59,6 +62,7 @@ pub fn main() -> ExitCode {
         Command::Render(args) => render::run(args),
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::BenchUpload(args) => bench_upload::run(args),
         Command::Convert(args) => convert::run(&args),
     };
     match result {
