@@ -81,6 +81,55 @@ fn render_writes_the_png_and_reports_json() {
 }
 
 #[test]
+fn frames_and_orbit_keep_the_requested_camera_and_upload_nothing_per_frame() {
+    let run = |name: &str, extra: &[&str]| {
+        let out = tmp(name);
+        let mut args = vec![
+            "render",
+            "--dataset",
+            "molecule",
+            "--scale",
+            "0.15",
+            "--size",
+            "64x56",
+            "--slices",
+            "48",
+            "--validation",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = sparsevol(&args);
+        assert!(
+            o.status.success(),
+            "render failed:\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+        let img = image::open(&out).expect("a PNG").to_rgba8();
+        std::fs::remove_file(out).ok();
+        (j, img)
+    };
+    let (_, one) = run("one.png", &["--frames", "1"]);
+    let (j, turned) = run("turned.png", &["--frames", "4", "--orbit", "15"]);
+    assert!(one == turned, "--frames 4 --orbit 15 wrote another camera's picture");
+    let per_frame = j["frame_upload_bytes"].as_array().expect("frame_upload_bytes");
+    assert_eq!(per_frame.len(), 4);
+    assert!(per_frame.iter().all(|b| b.as_u64() == Some(0)), "{per_frame:?}");
+    let m = &j["memory"];
+    for key in ["atlas", "colormap", "staging", "vertex", "target", "total"] {
+        assert!(m[key].as_u64().is_some(), "missing memory.{key} in {m}");
+    }
+    let parts: u64 = ["atlas", "colormap", "staging", "vertex", "target", "other"]
+        .iter()
+        .map(|k| m[*k].as_u64().unwrap_or(0))
+        .sum();
+    assert_eq!(parts, m["total"].as_u64().unwrap(), "{m}");
+    assert!(m["atlas"].as_u64().unwrap() > 0 && m["staging"].as_u64().unwrap() > 0);
+}
+
+#[test]
 fn bad_render_input_is_a_clear_error() {
     for (args, needle) in [
         (

@@ -507,7 +507,7 @@ impl Offscreen {
             unsafe {
                 Barriers::new()
                     .image(to_color_attachment(s.target.raw, from))
-                    .record(&ctx.device(), cb)
+                    .record(ctx.device(), cb)
             };
             s.target_state = ImageState::ColorAttachment;
             let attachments = [vk::RenderingAttachmentInfo::default()
@@ -554,7 +554,7 @@ impl Offscreen {
             unsafe {
                 Barriers::new()
                     .image(to_transfer_src(s.target.raw, s.target_state))
-                    .record(&ctx.device(), cb);
+                    .record(ctx.device(), cb);
                 ctx.device().cmd_copy_image_to_buffer(
                     cb,
                     s.target.raw,
@@ -562,7 +562,7 @@ impl Offscreen {
                     s.readback.raw,
                     &[region],
                 );
-                Barriers::new().transfer_to_host().record(&ctx.device(), cb);
+                Barriers::new().transfer_to_host().record(ctx.device(), cb);
             }
             s.target_state = ImageState::TransferSrc;
             Ok(())
@@ -624,7 +624,7 @@ impl Offscreen {
             unsafe {
                 Barriers::new()
                     .image(to_transfer_src(raw, from))
-                    .record(&ctx.device(), cb);
+                    .record(ctx.device(), cb);
                 ctx.device().cmd_copy_image_to_buffer(
                     cb,
                     raw,
@@ -635,7 +635,7 @@ impl Offscreen {
                 Barriers::new()
                     .image(to_shader_read(raw, ImageState::TransferSrc))
                     .transfer_to_host()
-                    .record(&ctx.device(), cb);
+                    .record(ctx.device(), cb);
             }
             Ok(())
         });

@@ -472,7 +472,7 @@ impl StreamingUploader {
         // previous copies completed (its tag ≤ `completed`); every region lies inside the
         // chunk and its image (checked above).
         unsafe {
-            pre.record(&ctx.device(), cb);
+            pre.record(ctx.device(), cb);
             if let Some((image, region)) = colormap_copy {
                 ctx.device().cmd_copy_buffer_to_image(
                     cb,
@@ -493,7 +493,7 @@ impl StreamingUploader {
                     );
                 }
             }
-            post.record(&ctx.device(), cb);
+            post.record(ctx.device(), cb);
         }
         stats.more = self.has_pending();
         if self.pending.is_empty() {
