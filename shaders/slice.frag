@@ -22,6 +22,11 @@ void main() {
     // neighbouring entries and nearest filtering picks round(x * (N - 1)).
     float n = pc.colormap.x;
     vec4 c = texture(colormap, (x * (n - 1.0) + 0.5) / n);
-    float a = 1.0 - pow(1.0 - clamp(c.a, 0.0, 1.0), pc.colormap.y);
+    // A transparent sample adds nothing under ONE, ONE_MINUS_SRC_ALPHA: skip the pow
+    // and the blend (most fragments of sparse data; the picture is the same).
+    if (c.a <= 0.0) {
+        discard;
+    }
+    float a = 1.0 - pow(1.0 - min(c.a, 1.0), pc.colormap.y);
     out_color = vec4(c.rgb * a, a);
 }
