@@ -113,10 +113,18 @@ fn frames_and_orbit_keep_the_requested_camera_and_upload_nothing_per_frame() {
     };
     let (_, one) = run("one.png", &["--frames", "1"]);
     let (j, turned) = run("turned.png", &["--frames", "4", "--orbit", "15"]);
-    assert!(one == turned, "--frames 4 --orbit 15 wrote another camera's picture");
-    let per_frame = j["frame_upload_bytes"].as_array().expect("frame_upload_bytes");
+    assert!(
+        one == turned,
+        "--frames 4 --orbit 15 wrote another camera's picture"
+    );
+    let per_frame = j["frame_upload_bytes"]
+        .as_array()
+        .expect("frame_upload_bytes");
     assert_eq!(per_frame.len(), 4);
-    assert!(per_frame.iter().all(|b| b.as_u64() == Some(0)), "{per_frame:?}");
+    assert!(
+        per_frame.iter().all(|b| b.as_u64() == Some(0)),
+        "{per_frame:?}"
+    );
     let m = &j["memory"];
     for key in ["atlas", "colormap", "staging", "vertex", "target", "total"] {
         assert!(m[key].as_u64().is_some(), "missing memory.{key} in {m}");

@@ -147,3 +147,49 @@ fn orbiting_uploads_nothing() {
     off.destroy(&ctx);
     finish(ctx);
 }
+
+#[test]
+fn atlases_replaced_in_flight_are_released_after_the_timeline_passes() {
+    let ctx = context();
+    let volume = smooth_u8([40, 36, 32]);
+    let (small, _) = full_bricks(&volume, 6, 4096);
+    let (big, _) = full_bricks(&volume, 4096, 4096);
+    let volume = arc(volume);
+    let mut desc = OffscreenDesc::new(16, 16);
+    desc.stream = StreamDesc {
+        chunk_bytes: 64 << 10,
+        chunk_count: 3,
+        parallel_gather: false,
+    };
+    let mut off = Offscreen::with_desc(&ctx, &desc).expect("offscreen");
+    let pack = PackOptions {
+        texel_bytes: 1,
+        ..Default::default()
+    };
+    let tf = ramp_tf();
+    let d0 = tf.unit_distance(volume.spacing());
+    let r = off.renderer_mut();
+    r.set_bricks(&ctx, volume.clone(), &small.bricks, pack)
+        .expect("first set");
+    r.set_colormap(&ctx, &tf, d0).expect("colormap");
+    // Copies into the first atlases are submitted and not waited for ...
+    off.upload_step(&ctx).expect("step");
+    off.upload_step(&ctx).expect("step");
+    // ... when a brick set with other atlas extents replaces them.
+    let change = off
+        .renderer_mut()
+        .set_bricks(&ctx, volume.clone(), &big.bricks, pack)
+        .expect("second set");
+    assert!(change.atlases_recreated, "{change:?}");
+    assert!(
+        off.renderer().parked() > 0,
+        "the old atlases were not parked"
+    );
+    off.upload(&ctx).expect("finish");
+    // The timeline passed every submission that used them: destroyed now.
+    assert_eq!(off.renderer().parked(), 0);
+    let layout = off.renderer().layout().clone();
+    assert_atlas_holds_bricks(&ctx, &mut off, &volume, &big.bricks, &layout);
+    off.destroy(&ctx);
+    finish(ctx);
+}

@@ -464,6 +464,11 @@ impl Renderer {
         self.residency.drawable()
     }
 
+    /// Objects replaced while in flight and not destroyed yet (see [`super::release`]).
+    pub fn parked(&self) -> usize {
+        self.release.len()
+    }
+
     /// True when every brick is drawable and nothing waits to be recorded.
     pub fn is_complete(&self) -> bool {
         self.residency.complete() && !self.uploader.has_pending()
