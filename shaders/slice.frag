@@ -1,9 +1,10 @@
 #version 450
 // One slice sample: atlas texel -> data value -> colormap entry, premultiplied out.
-// The colormap holds the table as given; its opacity is corrected here for the slice
-// spacing (alpha' = 1 - (1 - alpha)^(spacing / d0), exponent in pc.colormap.y), so a
-// new view direction changes a push constant, not the colormap. Blending is
-// ONE, ONE_MINUS_SRC_ALPHA.
+// The colormap holds colour and log-transmittance tau = log2(1 - alpha) (times
+// pc.colormap.z from the texel); the opacity is corrected here for the slice spacing,
+// alpha' = 1 - (1 - alpha)^(spacing / d0) = 1 - 2^(tau * spacing / d0) (exponent in
+// pc.colormap.y), so a new view direction changes a push constant, not the colormap.
+// Blending is ONE, ONE_MINUS_SRC_ALPHA.
 
 #include "slice_common.glsl"
 
@@ -22,11 +23,12 @@ void main() {
     // neighbouring entries and nearest filtering picks round(x * (N - 1)).
     float n = pc.colormap.x;
     vec4 c = texture(colormap, (x * (n - 1.0) + 0.5) / n);
-    // A transparent sample adds nothing under ONE, ONE_MINUS_SRC_ALPHA: skip the pow
+    float tau = c.a * pc.colormap.z;
+    // A transparent sample adds nothing under ONE, ONE_MINUS_SRC_ALPHA: skip the exp2
     // and the blend (most fragments of sparse data; the picture is the same).
-    if (c.a <= 0.0) {
+    if (tau >= 0.0) {
         discard;
     }
-    float a = 1.0 - pow(1.0 - min(c.a, 1.0), pc.colormap.y);
+    float a = 1.0 - exp2(tau * pc.colormap.y);
     out_color = vec4(c.rgb * a, a);
 }

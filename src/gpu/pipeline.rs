@@ -25,7 +25,8 @@ pub struct SlicePushConstants {
     /// Texel → value scale and offset, colormap domain low and 1/(high − low).
     pub value_map: [f32; 4],
     /// Colormap entries, opacity exponent Δ/d₀ (slice spacing over the table's unit
-    /// distance: `a' = 1 − (1 − a)^(Δ/d₀)` in the fragment shader), then unused.
+    /// distance: `a' = 1 − (1 − a)^(Δ/d₀)` in the fragment shader), the scale from the
+    /// colormap's alpha texel to log-transmittance `log2(1 − a)`, then unused.
     pub colormap: [f32; 4],
 }
 

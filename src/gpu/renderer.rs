@@ -106,6 +106,9 @@ struct Colormap {
     unit_distance: f32,
 }
 
+/// Most negative log-transmittance stored (opacity up to 1 − 2⁻²⁴).
+const LOG_T_MAX: f32 = 24.0;
+
 /// Two timestamps per staging chunk, then two per frame slot.
 const QUERIES_PER: u32 = 2;
 
@@ -392,15 +395,21 @@ impl Renderer {
                 "needs a positive unit distance and a non-empty domain",
             ));
         }
+        // Opacity is stored as log-transmittance τ = log2(1 − a) (≥ −LOG_T_MAX), so the
+        // shader's correction `1 − (1 − a)^(Δ/d₀)` is one exp2 per fragment: 1 − 2^(τΔ/d₀).
+        // The unorm fallback stores −τ / LOG_T_MAX.
+        let f32_format = self.colormap_format == vk::Format::R32G32B32A32_SFLOAT;
         let mut texels = Vec::with_capacity(table.len() * 16);
         for c in table {
-            if self.colormap_format == vk::Format::R32G32B32A32_SFLOAT {
-                texels.extend(c.iter().flat_map(|x| x.to_le_bytes()));
+            let tau = (1.0 - c[3].clamp(0.0, 1.0)).log2().max(-LOG_T_MAX);
+            if f32_format {
+                let v = [c[0], c[1], c[2], tau];
+                texels.extend(v.iter().flat_map(|x| x.to_le_bytes()));
             } else {
-                texels
-                    .extend(c.iter().flat_map(|x| {
-                        ((x.clamp(0.0, 1.0) * 65535.0).round() as u16).to_le_bytes()
-                    }));
+                let v = [c[0], c[1], c[2], -tau / LOG_T_MAX];
+                texels.extend(v.iter().flat_map(|x| {
+                    ((x.clamp(0.0, 1.0) * 65535.0).round() as u16).to_le_bytes()
+                }));
             }
         }
         self.uploader.queue_colormap(texels)?;
@@ -623,7 +632,17 @@ impl Renderer {
         let push = SlicePushConstants {
             view_proj: view.view_proj.to_cols_array(),
             value_map: [scale, offset, lo, 1.0 / (hi - lo)],
-            colormap: [cm.entries as f32, spacing / cm.unit_distance, 0.0, 0.0],
+            colormap: [
+                cm.entries as f32,
+                spacing / cm.unit_distance,
+                // Texel alpha → log-transmittance (see `set_colormap`).
+                if self.colormap_format == vk::Format::R32G32B32A32_SFLOAT {
+                    1.0
+                } else {
+                    -LOG_T_MAX
+                },
+                0.0,
+            ],
         };
         let slot = self.draw.slot();
         let timed = self.slot_reset[slot] && !self.slot_stamped[slot];
