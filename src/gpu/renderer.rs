@@ -407,9 +407,10 @@ impl Renderer {
                 texels.extend(v.iter().flat_map(|x| x.to_le_bytes()));
             } else {
                 let v = [c[0], c[1], c[2], -tau / LOG_T_MAX];
-                texels.extend(v.iter().flat_map(|x| {
-                    ((x.clamp(0.0, 1.0) * 65535.0).round() as u16).to_le_bytes()
-                }));
+                texels
+                    .extend(v.iter().flat_map(|x| {
+                        ((x.clamp(0.0, 1.0) * 65535.0).round() as u16).to_le_bytes()
+                    }));
             }
         }
         self.uploader.queue_colormap(texels)?;
