@@ -712,28 +712,6 @@ impl Renderer {
         self.draw.vertex_count()
     }
 
-    /// Device bytes by category: atlas, colormap, staging, vertex (from our objects'
-    /// sizes; the CLI reports gpu-allocator's view).
-    pub fn memory(&self) -> [(&'static str, u64); 4] {
-        let atlas: u64 = self
-            .residency
-            .atlases()
-            .iter()
-            .map(|a| {
-                let e = a.image.extent;
-                e.width as u64 * e.height as u64 * e.depth as u64
-            })
-            .sum::<u64>()
-            * self.residency.layout().texel_bytes as u64;
-        let colormap = self.colormap.as_ref().map_or(0, |c| c.entries as u64 * 16);
-        [
-            ("atlas", atlas),
-            ("colormap", colormap),
-            ("staging", self.uploader.staging_bytes()),
-            ("vertex", self.draw.vertex_bytes()),
-        ]
-    }
-
     /// Destroys everything in reverse order of creation.
     ///
     /// # Safety
