@@ -376,3 +376,64 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
     unsafe { host.destroy() };
     finish(owner);
 }
+
+/// A host render pass with a colour and a read-only-tested depth attachment: the
+/// renderer's pipeline builds against it (depth test on, writes off), validation-clean.
+#[test]
+fn renderer_builds_against_a_render_pass_with_depth() {
+    let ctx = context();
+    let attachments = [
+        vk::AttachmentDescription::default()
+            .format(FORMAT)
+            .samples(vk::SampleCountFlags::TYPE_1)
+            .load_op(vk::AttachmentLoadOp::CLEAR)
+            .store_op(vk::AttachmentStoreOp::STORE)
+            .initial_layout(vk::ImageLayout::UNDEFINED)
+            .final_layout(vk::ImageLayout::TRANSFER_SRC_OPTIMAL),
+        vk::AttachmentDescription::default()
+            .format(vk::Format::D32_SFLOAT)
+            .samples(vk::SampleCountFlags::TYPE_1)
+            .load_op(vk::AttachmentLoadOp::CLEAR)
+            .store_op(vk::AttachmentStoreOp::DONT_CARE)
+            .initial_layout(vk::ImageLayout::UNDEFINED)
+            .final_layout(vk::ImageLayout::DEPTH_STENCIL_ATTACHMENT_OPTIMAL),
+    ];
+    let color = [vk::AttachmentReference::default()
+        .attachment(0)
+        .layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)];
+    let depth = vk::AttachmentReference::default()
+        .attachment(1)
+        .layout(vk::ImageLayout::DEPTH_STENCIL_ATTACHMENT_OPTIMAL);
+    let subpasses = [vk::SubpassDescription::default()
+        .pipeline_bind_point(vk::PipelineBindPoint::GRAPHICS)
+        .color_attachments(&color)
+        .depth_stencil_attachment(&depth)];
+    let info = vk::RenderPassCreateInfo::default()
+        .attachments(&attachments)
+        .subpasses(&subpasses);
+    // SAFETY: valid device and create info.
+    let render_pass = vkc(
+        unsafe { ctx.device().create_render_pass(&info, None) },
+        "vkCreateRenderPass",
+    );
+    let renderer = Renderer::new(
+        &ctx,
+        &RendererDesc {
+            target: RenderTarget::RenderPass {
+                render_pass,
+                subpass: 0,
+                samples: vk::SampleCountFlags::TYPE_1,
+                depth: true,
+            },
+            stream: StreamDesc::default(),
+            frames_in_flight: 2,
+        },
+    )
+    .expect("renderer against a colour + depth render pass");
+    // SAFETY: nothing was submitted.
+    unsafe {
+        renderer.destroy(&ctx);
+        ctx.device().destroy_render_pass(render_pass, None);
+    }
+    finish(ctx);
+}
