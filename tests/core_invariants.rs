@@ -5,6 +5,7 @@ use glam::Vec3;
 use proptest::prelude::*;
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method};
+use sparsevol::core::cost::BoxCost;
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::relevance::Relevance;
@@ -100,7 +101,16 @@ fn strategies() -> Vec<BrickingOptions> {
             amr: AmrOptions {
                 efficiency: eff,
                 min_extent: m,
+                cost: None,
             },
+            ..Default::default()
+        });
+    }
+    // The frame-cost model and its merge post-pass, one brick worth 100 and 10 cells.
+    for (cells_per_brick, m) in [(100.0, 4), (10.0, 2)] {
+        v.push(BrickingOptions {
+            method: Method::Amr,
+            amr: AmrOptions::cost_model(cost_weights(cells_per_brick), m),
             ..Default::default()
         });
     }
@@ -123,6 +133,15 @@ fn strategies() -> Vec<BrickingOptions> {
         ..Default::default()
     });
     v
+}
+
+/// Cost weights where one brick costs as much as `cells_per_brick` covered cells.
+fn cost_weights(cells_per_brick: f64) -> BoxCost {
+    BoxCost {
+        per_brick: cells_per_brick,
+        per_width: 0.5,
+        per_cell: 1.0,
+    }
 }
 
 fn assert_bricks_disjoint_and_inside(tree: &BrickTree, cells: [u32; 3]) {
@@ -270,6 +289,7 @@ fn orthographic_order_is_back_to_front() {
             amr: AmrOptions {
                 min_extent: 2,
                 efficiency: 0.9,
+                cost: None,
             },
             ..Default::default()
         },
@@ -359,6 +379,7 @@ fn oversized_bricks_are_split_to_the_device_limit() {
             amr: AmrOptions {
                 efficiency: 0.1,
                 min_extent: 8,
+                cost: None,
             },
             pack: sparsevol::core::PackOptions {
                 max_extent: 9,
@@ -411,7 +432,12 @@ fn builtin_data_sets_are_covered_exactly_once() {
                 amr: AmrOptions {
                     efficiency: 0.85,
                     min_extent: 4,
+                    cost: None,
                 },
+                ..Default::default()
+            },
+            BrickingOptions {
+                amr: AmrOptions::cost_model(cost_weights(100.0), 4),
                 ..Default::default()
             },
             BrickingOptions {

@@ -1,29 +1,39 @@
 //! `sparsevol bench`: the seed's tables 4.2–4.6 (bricking per data set and strategy),
 //! reproduced on this machine as a Markdown table and JSON.
 
+use std::sync::Arc;
+use std::time::Instant;
+
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::{Value, json};
 
+use sparsevol::core::amr::AmrCache;
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method};
+use sparsevol::core::cost::{BoxCost, CostModel, FrameShape};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::PyramidOptions;
 use sparsevol::core::relevance::Relevance;
 use sparsevol::core::slice::spacing_for_slices;
-use sparsevol::core::{Camera, Orbit, PackOptions, datasets};
+use sparsevol::core::{Camera, Orbit, PackOptions, TransferFunction, Volume, datasets};
 
-use super::prepare::{median_prepare, spinner, timed_pyramid, timed_slicing};
+use super::calibrate::{gpu_frame_ms, open_device};
+use super::prepare::{
+    COST_MIN_EXTENT, FRAME_SIZE, median, median_prepare, peak_rss_mib, spinner, timed_pyramid,
+    timed_slicing,
+};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
     /// Comma-separated built-in data sets.
     #[arg(long, default_value = "neurons,vessels,molecule,brain")]
     pub datasets: String,
-    /// Comma-separated strategies: amr[:η:m], octree:LEAF[:r], full.
+    /// Comma-separated strategies: amr (frame-cost model), amr:η:m (the seed's rule),
+    /// octree:LEAF[:r], full.
     #[arg(
         long,
-        default_value = "full,octree:16,octree:32,octree:16:0.5,amr,amr:0.7:4"
+        default_value = "full,octree:16,octree:32,octree:16:0.5,amr:0.85:8,amr:0.7:4,amr"
     )]
     pub methods: String,
     /// Shrink the data sets by this factor per axis.
@@ -38,6 +48,15 @@ pub struct BenchArgs {
     /// Write SVG bar charts (texture bytes, bricks, colormap change) into this folder.
     #[arg(long)]
     pub plots: Option<std::path::PathBuf>,
+    /// GPU frames per row (median); 0: no frame times.
+    #[arg(long, default_value_t = 3)]
+    pub frames: u32,
+    /// Vulkan device for the frame times: a substring of its name.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Colormap edits for the incremental colormap-change time (median).
+    #[arg(long, default_value_t = 9)]
+    pub edits: u32,
 }
 
 /// The seed's slice counts per data set.
@@ -65,7 +84,11 @@ pub fn parse_method(spec: &str) -> Result<(String, BrickingOptions)> {
                 o.amr = AmrOptions {
                     efficiency: num(1, "η")? as f32,
                     min_extent: num(2, "m")? as u32,
+                    cost: None,
                 };
+            } else {
+                // Weights are set per data set (they depend on its frame shape).
+                o.amr = AmrOptions::cost_model(BoxCost::default(), COST_MIN_EXTENT);
             }
         }
         "octree" if parts.len() == 2 || parts.len() == 3 => {
@@ -91,14 +114,52 @@ pub fn run(args: BenchArgs) -> Result<()> {
         .split(',')
         .map(parse_method)
         .collect::<Result<_>>()?;
+    let ctx = if args.frames > 0 {
+        match open_device(args.device.clone()) {
+            Ok(c) => Some(c),
+            Err(e) => {
+                eprintln!("warning: no frame times ({e:#}); pass --frames 0 to skip them");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let model = match &ctx {
+        Some(c) => CostModel::for_device(&c.device_name()),
+        None => CostModel::lavapipe(),
+    };
+    let result = bench_rows(&args, &methods, ctx.as_ref(), &model);
+    if let Some(c) = ctx {
+        c.destroy();
+    }
+    let rows = result?;
+    if let Some(dir) = &args.plots {
+        write_plots(dir, &rows)?;
+    }
+    if let Some(path) = &args.json {
+        let out = json!({ "cost_model": model, "rows": rows });
+        std::fs::write(path, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Measures every data set × strategy and prints the Markdown rows.
+fn bench_rows(
+    args: &BenchArgs,
+    methods: &[(String, BrickingOptions)],
+    ctx: Option<&sparsevol::gpu::Context>,
+    model: &CostModel,
+) -> Result<Vec<Value>> {
     let mut rows: Vec<Value> = Vec::new();
     println!(
-        "| data set | strategy | levels | bricks | volume % | texture MiB | occupancy % | pyramid ms | colormap change ms | slices | slicing ms | polygons | uncovered | irrelevant/brick |"
+        "| data set | strategy | levels | bricks | volume % | texture MiB | occupancy % | pyramid ms | colormap change ms (scratch / incremental) | slices | slicing ms | polygons | predicted frame ms | frame ms | peak RSS MiB | uncovered | irrelevant/brick |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for name in args.datasets.split(',') {
         let pb = spinner(&format!("generating {name}"));
-        let volume = datasets::generate(name, args.scale, 1, &|_, _| {})?;
+        let volume = Arc::new(datasets::generate(name, args.scale, 1, &|_, _| {})?);
         let tf = datasets::default_colormap(name, &volume)?;
         pb.finish_and_clear();
         let pb = spinner(&format!("{name}: pyramid"));
@@ -107,19 +168,38 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let slices = default_slices(name);
         let cam = Camera::orbit(volume.world_bounds(), Orbit::default(), 764.0 / 793.0);
         let delta = spacing_for_slices(volume.world_bounds(), cam.view_dir(), slices);
-        for (label, opts) in &methods {
+        let d = volume.dims();
+        let cells = [0, 1, 2].map(|a| d[a].saturating_sub(1) as u32);
+        let (w, h) = FRAME_SIZE;
+        let shape = FrameShape::new(cells, volume.spacing(), slices, w, h);
+        let edits = colormap_edits(&tf, args.edits.max(1) as usize, 7);
+        for (label, opts) in methods {
             let pb = spinner(&format!("{name}: {label}"));
             let mut o = *opts;
             o.pack = PackOptions {
                 texel_bytes: volume.voxel_type().texel_size() as u32,
                 ..o.pack
             };
+            if o.amr.cost.is_some() {
+                o.amr.cost = Some(model.weights(&shape));
+            }
             let p = median_prepare(&volume, &pyramid, &tf, &o, args.repeat)?;
+            let incremental_ms = incremental_change(&volume, &pyramid, &tf, &edits, &o)?;
             let (geo, slice_ms) = timed_slicing(&p, &volume, &cam, delta, args.repeat);
             let rel = Relevance::new(&tf, &pyramid, volume.spacing(), o.alpha_thres);
             let cov = bricking::coverage(&pyramid, &rel, &p.tree);
-            pb.finish_and_clear();
             let bricks = p.tree.bricks.len();
+            let predicted = model.predict(
+                bricks as u64,
+                geo.polygons as u64,
+                shape.fragments(cov.covered_cells),
+            );
+            let frame_ms = match ctx {
+                Some(c) => Some(gpu_frame_ms(c, &volume, &tf, &p, &cam, delta, args.frames)?.0),
+                None => None,
+            };
+            let rss = peak_rss_mib();
+            pb.finish_and_clear();
             let row = json!({
                 "dataset": name, "dims": volume.dims(), "strategy": label, "method": o.method,
                 "levels": p.tree.levels, "bricks": bricks,
@@ -127,12 +207,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 "uncovered_relevant_cells": cov.uncovered_relevant_cells,
                 "irrelevant_covered_cells": cov.irrelevant_covered_cells,
                 "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks) },
-                "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "slice": slice_ms },
+                "pyramid_bytes": pyramid.bytes(),
+                "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "incremental": incremental_ms, "slice": slice_ms },
                 "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len() },
+                "predicted_frame_ms": predicted, "frame_ms": frame_ms, "peak_rss_mib": rss,
+                "amr": p.amr_counters,
                 "repeat": args.repeat,
             });
             println!(
-                "| {name} | {label} | {} | {bricks} | {:.2} | {:.1} | {:.1} | {pyramid_ms:.0} | {:.1} | {slices} | {:.1} | {} | {} | {:.0} |",
+                "| {name} | {label} | {} | {bricks} | {:.2} | {:.1} | {:.1} | {pyramid_ms:.0} | {:.1} / {incremental_ms:.1} | {slices} | {:.1} | {} | {predicted:.0} | {} | {rss:.0} | {} | {:.0} |",
                 p.tree.levels,
                 100.0 * cov.covered_fraction,
                 p.layout.bytes() as f64 / (1 << 20) as f64,
@@ -140,20 +223,69 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 p.timings.total(),
                 slice_ms,
                 geo.polygons,
+                frame_ms.map_or("—".to_string(), |f| format!("{f:.0}")),
                 cov.uncovered_relevant_cells,
                 cov.irrelevant_covered_cells as f64 / bricks.max(1) as f64,
             );
             rows.push(row);
         }
     }
-    if let Some(dir) = &args.plots {
-        write_plots(dir, &rows)?;
+    Ok(rows)
+}
+
+/// Median milliseconds of a colormap change along `edits` (each after the one before,
+/// through the incremental path), the first one excluded (it clusters from scratch).
+fn incremental_change(
+    volume: &Volume,
+    pyramid: &sparsevol::core::pyramid::Pyramid,
+    base: &TransferFunction,
+    edits: &[TransferFunction],
+    o: &BrickingOptions,
+) -> Result<f64> {
+    let mut cache = AmrCache::new();
+    bricking::prepare_cached(volume, pyramid, base, o, &mut cache)?;
+    let mut times = Vec::new();
+    for tf in edits {
+        let t = Instant::now();
+        bricking::prepare_cached(volume, pyramid, tf, o, &mut cache)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&rows)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+    Ok(median(&mut times))
+}
+
+/// `n` colormaps as a user dragging one opacity control makes them: each scales the
+/// opacity of a window of 1/20 of the table (placed where the colormap is visible) by a
+/// factor in 0.6..1.6, starting from the one before.
+pub fn colormap_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<TransferFunction> {
+    let mut s = seed;
+    let mut rnd = move || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 33) as f64 / (1u64 << 31) as f64
+    };
+    let mut table = tf.table().to_vec();
+    let visible: Vec<usize> = (0..table.len()).filter(|&i| table[i][3] > 0.0).collect();
+    let width = (table.len() / 20).max(1);
+    let mut out = Vec::new();
+    for _ in 0..n {
+        let c = if visible.is_empty() {
+            (rnd() * table.len() as f64) as usize
+        } else {
+            visible[(rnd() * visible.len() as f64) as usize % visible.len()]
+        };
+        let f = 0.6 + rnd() as f32;
+        for e in &mut table[c.saturating_sub(width / 2)..(c + width / 2 + 1).min(tf.table().len())]
+        {
+            e[3] = (e[3] * f).min(1.0);
+        }
+        out.push(TransferFunction::from_table(
+            tf.domain(),
+            table.clone(),
+            tf.interpolation(),
+        ));
     }
-    Ok(())
+    out
 }
 
 /// File name, title, unit, and the value of a row.
@@ -163,7 +295,7 @@ type Figure = (&'static str, &'static str, &'static str, fn(&Value) -> f64);
 fn write_plots(dir: &std::path::Path, rows: &[Value]) -> Result<()> {
     use super::plot::{Bar, bar_chart};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let figures: [Figure; 3] = [
+    let figures: [Figure; 5] = [
         ("texture.svg", "Atlas texture after packing", "MiB", |r| {
             r["atlas"]["bytes"].as_f64().unwrap_or(0.0) / (1u64 << 20) as f64
         }),
@@ -175,6 +307,18 @@ fn write_plots(dir: &std::path::Path, rows: &[Value]) -> Result<()> {
             "Relevance + clustering + packing after a colormap change",
             "ms",
             |r| r["timings_ms"]["prepare"].as_f64().unwrap_or(0.0),
+        ),
+        (
+            "frame.svg",
+            "GPU frame (slicing + draw), measured",
+            "ms",
+            |r| r["frame_ms"].as_f64().unwrap_or(0.0),
+        ),
+        (
+            "predicted_frame.svg",
+            "GPU frame predicted by the cost model",
+            "ms",
+            |r| r["predicted_frame_ms"].as_f64().unwrap_or(0.0),
         ),
     ];
     for (file, title, unit, value) in figures {

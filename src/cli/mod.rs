@@ -2,6 +2,7 @@
 //! `source`.
 
 mod bench;
+mod calibrate;
 mod convert;
 mod plot;
 mod prepare;
@@ -37,6 +38,9 @@ enum Command {
     Stats(stats::StatsArgs),
     /// The seed's bricking tables for several data sets and strategies.
     Bench(bench::BenchArgs),
+    /// Measure this device's frame-cost coefficients for the bricking (writes them to
+    /// ~/.config/sparsevol/cost.json).
+    Calibrate(calibrate::CalibrateArgs),
     /// Write a data source to a file (.nrrd, or .mha MetaImage).
     Convert(convert::ConvertArgs),
 }
@@ -59,6 +63,7 @@ pub fn main() -> ExitCode {
         Command::Render(args) => render::run(args),
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Convert(args) => convert::run(&args),
     };
     match result {

@@ -10,6 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method, Prepared};
+use sparsevol::core::cost::{self, CostModel, FrameShape};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::slice::slice_bricks;
@@ -26,12 +27,19 @@ pub struct BrickingArgs {
     /// Opacity threshold of relevance.
     #[arg(long, default_value_t = 0.03)]
     pub alpha_thres: f32,
-    /// AMR: accept a box when tagged/total cells reaches this.
-    #[arg(long, default_value_t = 0.85)]
-    pub efficiency: f32,
-    /// AMR: minimum extent of a box created by a cut, and of the coarsest pyramid level.
-    #[arg(long, default_value_t = 8)]
-    pub min_extent: u32,
+    /// AMR: accept a box when tagged/total cells reaches this (the seed's rule, default
+    /// 0.85). Given (or with --min-extent), the frame-cost model is off.
+    #[arg(long)]
+    pub efficiency: Option<f32>,
+    /// AMR: minimum extent of a box created by a cut, and of the coarsest pyramid level
+    /// (the seed's rule, default 8). Given (or with --efficiency), the cost model is off.
+    #[arg(long)]
+    pub min_extent: Option<u32>,
+    /// AMR: the device whose frame-cost coefficients drive the bricking (an entry of
+    /// the `sparsevol calibrate` file); default: the file's first entry, else the
+    /// built-in lavapipe defaults.
+    #[arg(long)]
+    pub cost_device: Option<String>,
     /// Octree: leaf block edge in cells (power of two).
     #[arg(long, default_value_t = 16)]
     pub leaf_size: u32,
@@ -47,29 +55,72 @@ pub struct BrickingArgs {
     /// Largest bytes of one atlas, in MiB.
     #[arg(long)]
     pub budget_mib: Option<u64>,
+    /// Slices per frame the cost model assumes (set by the command from its --slices;
+    /// unset: one slice per cell of the diagonal).
+    #[arg(skip)]
+    pub slices_hint: Option<u32>,
 }
 
+/// Minimum cut extent of cost-model clustering: the cost decides box sizes, `m` only
+/// keeps signature clustering from cutting slivers.
+pub const COST_MIN_EXTENT: u32 = 4;
+
+/// Image size of the seed's tables, which the cost model assumes.
+pub const FRAME_SIZE: (u32, u32) = (764, 793);
+
 impl BrickingArgs {
-    /// The library options for a volume with `texel_bytes` per texel.
-    pub fn options(&self, texel_bytes: u32) -> Result<BrickingOptions> {
+    /// True when the seed's η / m rule was asked for explicitly.
+    pub fn seed_rule(&self) -> bool {
+        self.efficiency.is_some() || self.min_extent.is_some()
+    }
+
+    /// The cost model these flags select.
+    pub fn cost_model(&self) -> CostModel {
+        let stored = cost::coefficients_path().and_then(|p| CostModel::load(&p).ok());
+        match (&self.cost_device, stored) {
+            (Some(d), _) => CostModel::for_device(d),
+            (None, Some(models)) if !models.is_empty() => models[0].clone(),
+            _ => CostModel::lavapipe(),
+        }
+    }
+
+    /// The frame the cost model assumes for `volume`.
+    pub fn frame_shape(&self, volume: &Volume) -> FrameShape {
+        let d = volume.dims();
+        let cells = [0, 1, 2].map(|a| d[a].saturating_sub(1) as u32);
+        let mut f = FrameShape::new(cells, volume.spacing(), 1, FRAME_SIZE.0, FRAME_SIZE.1);
+        f.slices = self.slices_hint.map_or(f.diag_cells, |s| s as f64);
+        f
+    }
+
+    /// The library options for `volume`.
+    pub fn options(&self, volume: &Volume) -> Result<BrickingOptions> {
+        let texel_bytes = volume.voxel_type().texel_size() as u32;
+        let efficiency = self.efficiency.unwrap_or(0.85);
+        let min_extent = self.min_extent.unwrap_or(8);
         anyhow::ensure!(
             self.alpha_thres.is_finite() && (0.0..1.0).contains(&self.alpha_thres),
             "--alpha-thres {} must lie in [0, 1)",
             self.alpha_thres
         );
         anyhow::ensure!(
-            self.efficiency.is_finite() && self.efficiency > 0.0 && self.efficiency <= 1.0,
-            "--efficiency {} must lie in (0, 1]",
-            self.efficiency
+            efficiency.is_finite() && efficiency > 0.0 && efficiency <= 1.0,
+            "--efficiency {efficiency} must lie in (0, 1]"
         );
-        anyhow::ensure!(self.min_extent >= 1, "--min-extent must be at least 1");
+        anyhow::ensure!(min_extent >= 1, "--min-extent must be at least 1");
         anyhow::ensure!(self.max_extent >= 2, "--max-extent must be at least 2");
         Ok(BrickingOptions {
             method: self.method,
             alpha_thres: self.alpha_thres,
-            amr: AmrOptions {
-                efficiency: self.efficiency,
-                min_extent: self.min_extent,
+            amr: if self.seed_rule() {
+                AmrOptions {
+                    efficiency,
+                    min_extent,
+                    cost: None,
+                }
+            } else {
+                let w = self.cost_model().weights(&self.frame_shape(volume));
+                AmrOptions::cost_model(w, COST_MIN_EXTENT)
             },
             octree: OctreeOptions {
                 leaf_size: self.leaf_size,
@@ -119,10 +170,10 @@ pub fn prepare(
     repeat: u32,
 ) -> Result<Scene> {
     let volume = &loaded.volume;
-    let options = args.options(volume.voxel_type().texel_size() as u32)?;
+    let options = args.options(volume)?;
     let pb = spinner("building min/max pyramid");
     let pyr_opts = PyramidOptions {
-        min_extent: args.min_extent,
+        min_extent: args.min_extent.unwrap_or(8),
         ..Default::default()
     };
     let (pyramid, pyramid_ms) = timed_pyramid(volume, pyr_opts, repeat)?;
@@ -203,4 +254,16 @@ pub fn timed_slicing(
 pub fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+}
+
+/// Peak resident memory of this process so far, MiB (`VmHWM`; 0 where unknown).
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
 }

@@ -18,11 +18,14 @@
 //!   crossings are ignored for being near an end or weak: admissibility alone filters;
 //! - else bisect the longest axis (ties: lower axis), if admissible; else accept.
 
+use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 use super::brick::{BrickTree, CellBox, Node};
+use super::cost::BoxCost;
 use super::pyramid::{Level, Pyramid};
-use super::relevance::Relevance;
+use super::relevance::{Changes, Relevance};
 
 /// Clustering parameters.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -31,6 +34,11 @@ pub struct AmrOptions {
     pub efficiency: f32,
     /// Minimum extent `m` of a box side created by a cut, in cells of the level.
     pub min_extent: u32,
+    /// The frame-cost model's weights. `None`: the seed's rule (accept at efficiency
+    /// η). `Some`: a box is accepted when its cost as one brick is at most the cost of
+    /// the best subdivision found under it (η is ignored), and a post-pass merges
+    /// subtrees into their bounding box while that lowers the cost.
+    pub cost: Option<BoxCost>,
 }
 
 impl Default for AmrOptions {
@@ -38,6 +46,18 @@ impl Default for AmrOptions {
         AmrOptions {
             efficiency: 0.85,
             min_extent: 8,
+            cost: None,
+        }
+    }
+}
+
+impl AmrOptions {
+    /// Cost-model clustering with weights `w` and minimum cut extent `m`.
+    pub fn cost_model(w: BoxCost, m: u32) -> Self {
+        AmrOptions {
+            efficiency: 1.0,
+            min_extent: m,
+            cost: Some(w),
         }
     }
 }
@@ -62,6 +82,10 @@ pub struct AmrCounters {
     pub relevance_ms: f64,
     /// CPU milliseconds spent in signature clustering, summed over threads.
     pub cluster_ms: f64,
+    /// Cells whose subtree was reused from the previous colormap (incremental path).
+    pub reused_cells: u64,
+    /// Subtrees merged into one brick by the cost post-pass.
+    pub merges: u32,
 }
 
 /// Tags of a region at one level, x fastest, addressed in level coordinates.
@@ -106,6 +130,11 @@ pub struct Clusterer<'t> {
     pub opts: AmrOptions,
     pub grid: &'t TagGrid,
     pub counters: AmrCounters,
+    /// Finest cells per cell of the grid's level, per axis (cost mode measures boxes in
+    /// finest cells).
+    pub scale: [u32; 3],
+    /// Finest cells of the domain per axis (boxes at the upper border are partial).
+    pub finest_dims: [u32; 3],
 }
 
 /// A kD tree over level coordinates, before mapping to the finest level.
@@ -140,8 +169,108 @@ impl Cluster {
 }
 
 impl<'t> Clusterer<'t> {
+    /// A clusterer of `grid` at a level with `scale` finest cells per cell.
+    pub fn new(
+        opts: AmrOptions,
+        grid: &'t TagGrid,
+        scale: [u32; 3],
+        finest_dims: [u32; 3],
+    ) -> Self {
+        Clusterer {
+            opts,
+            grid,
+            counters: AmrCounters::default(),
+            scale,
+            finest_dims,
+        }
+    }
+
     /// Clusters the tags of `b` (level coordinates inside the grid's region).
     pub fn cluster(&mut self, b: CellBox) -> Option<Cluster> {
+        match self.opts.cost {
+            Some(w) => self.cluster_cost(b, &w).map(|(c, _)| c),
+            None => self.cluster_efficiency(b),
+        }
+    }
+
+    /// Size of a level box in finest cells.
+    fn finest_size(&self, b: &CellBox) -> [u64; 3] {
+        [0, 1, 2].map(|a| {
+            let lo = (b.lo[a] * self.scale[a]).min(self.finest_dims[a]);
+            let hi = (b.hi[a] * self.scale[a]).min(self.finest_dims[a]);
+            (hi - lo) as u64
+        })
+    }
+
+    /// The shrunk box of `b`'s tags, its trimmed signatures and its tag count.
+    fn shrink(&self, b: &CellBox) -> Option<(CellBox, [Vec<u32>; 3], u64)> {
+        let mut sig = self.grid.signatures(b);
+        let mut lo = b.lo;
+        let mut hi = b.hi;
+        for a in 0..3 {
+            let first = sig[a].iter().position(|&n| n > 0)?;
+            let last = sig[a].iter().rposition(|&n| n > 0)?;
+            lo[a] = b.lo[a] + first as u32;
+            hi[a] = b.lo[a] + last as u32 + 1;
+            sig[a].truncate(last + 1);
+            sig[a].drain(..first);
+        }
+        let tagged: u64 = sig[0].iter().map(|&n| n as u64).sum();
+        Some((CellBox::new(lo, hi), sig, tagged))
+    }
+
+    /// Cost-model clustering: the cheaper of the shrunk box as one brick and the best
+    /// subdivision under the sparsevol-1 cut; returns the cluster and its cost.
+    fn cluster_cost(&mut self, b: CellBox, w: &BoxCost) -> Option<(Cluster, f64)> {
+        let (bx, sig, tagged) = self.shrink(&b)?;
+        let fsize = self.finest_size(&bx);
+        let accept = w.of_size(fsize);
+        let cell = self.scale.iter().map(|&f| f as f64).product::<f64>();
+        // No subdivision can beat two bricks that cover exactly the tagged cells.
+        let bound = 2.0 * w.per_brick + w.per_cell * tagged as f64 * cell;
+        let m = self.opts.min_extent.max(1);
+        let size = bx.size();
+        if bound >= accept || size.iter().all(|&n| n < 2 * m) {
+            return Some((Cluster::Box(bx), accept));
+        }
+        let trimmed: [&[u32]; 3] = [&sig[0], &sig[1], &sig[2]];
+        let Some((axis, p, kind)) = choose_cut(&trimmed, m) else {
+            return Some((Cluster::Box(bx), accept));
+        };
+        let pos = bx.lo[axis] + p;
+        let (mut low, mut high) = (bx, bx);
+        low.hi[axis] = pos;
+        high.lo[axis] = pos;
+        let saved = self.counters;
+        let l = self.cluster_cost(low, w);
+        let h = self.cluster_cost(high, w);
+        let split = l.as_ref().map_or(0.0, |x| x.1) + h.as_ref().map_or(0.0, |x| x.1);
+        if split >= accept {
+            // The subdivision does not pay: its cut counters go too.
+            self.counters = saved;
+            return Some((Cluster::Box(bx), accept));
+        }
+        match kind {
+            CutKind::Hole => self.counters.holes += 1,
+            CutKind::Inflection => self.counters.inflections += 1,
+            CutKind::Bisect => self.counters.bisections += 1,
+        }
+        let c = match (l, h) {
+            (Some(l), Some(h)) => Cluster::Cut {
+                axis: axis as u8,
+                pos,
+                kind,
+                low: Box::new(l.0),
+                high: Box::new(h.0),
+            },
+            (Some(c), None) | (None, Some(c)) => c.0,
+            (None, None) => return None,
+        };
+        Some((c, split))
+    }
+
+    /// The seed's rule: accept at efficiency η or when no admissible cut exists.
+    fn cluster_efficiency(&mut self, b: CellBox) -> Option<Cluster> {
         let sig = self.grid.signatures(&b);
         // Shrink to the bounding box of the tags: empty planes at the ends go, and the
         // other axes' signatures are unchanged by removing empty planes.
@@ -175,7 +304,7 @@ impl<'t> Clusterer<'t> {
         let (mut low, mut high) = (bx, bx);
         low.hi[axis] = pos;
         high.lo[axis] = pos;
-        match (self.cluster(low), self.cluster(high)) {
+        match (self.cluster_efficiency(low), self.cluster_efficiency(high)) {
             (Some(l), Some(h)) => Some(Cluster::Cut {
                 axis: axis as u8,
                 pos,
@@ -264,39 +393,248 @@ impl std::ops::AddAssign for AmrCounters {
         self.bisections += o.bisections;
         self.relevance_ms += o.relevance_ms;
         self.cluster_ms += o.cluster_ms;
+        self.reused_cells += o.reused_cells;
+        self.merges += o.merges;
     }
 }
 
 /// The hierarchy while it is built in parallel, before it is flattened into a tree.
+/// Subtrees are shared (`Arc`) so that an [`AmrCache`] can hand them to the next
+/// colormap's hierarchy unchanged.
+#[derive(Debug, PartialEq)]
 enum Sub {
     Leaf(CellBox),
-    Nest(CellBox, Box<Sub>),
+    /// `region` (finest cells) refined at level `level`, where it is `key` (level cells)
+    /// and holds codes in `range`: what [`AmrCache`] needs to reuse `child`.
+    Nest {
+        region: CellBox,
+        level: u32,
+        key: CellBox,
+        range: [u16; 2],
+        child: Arc<Sub>,
+    },
     Cut {
         axis: u8,
         pos: u32,
-        low: Box<Sub>,
-        high: Box<Sub>,
+        low: Arc<Sub>,
+        high: Arc<Sub>,
     },
+}
+
+/// The hierarchy of the previous colormap, kept so that the next colormap change
+/// re-clusters only the boxes whose value range touches codes where relevance changed.
+///
+/// A subtree refined from box `key` at level `l` depends only on the tags of the cells
+/// inside it, at levels `l` and finer; every such cell's `[min, max]` lies inside the
+/// box's range. When no code in that range changed relevance, the subtree is exactly what
+/// clustering from scratch would build, and it is reused whole.
+#[derive(Default)]
+pub struct AmrCache {
+    state: Option<CacheState>,
+}
+
+struct CacheState {
+    relevance: Relevance,
+    opts: AmrOptions,
+    /// Identity of the pyramid: level dims and total bytes.
+    pyramid: (Vec<[u32; 3]>, u64),
+    root: Option<Arc<Sub>>,
+    root_range: [u16; 2],
+    entries: HashMap<(u32, CellBox), ([u16; 2], Arc<Sub>)>,
+}
+
+impl AmrCache {
+    /// An empty cache (the first build clusters everything).
+    pub fn new() -> Self {
+        AmrCache::default()
+    }
+
+    /// Forgets the previous hierarchy.
+    pub fn clear(&mut self) {
+        self.state = None;
+    }
+}
+
+fn pyramid_key(p: &Pyramid) -> (Vec<[u32; 3]>, u64) {
+    (p.levels.iter().map(|l| l.dims).collect(), p.bytes())
+}
+
+fn same_opts(a: &AmrOptions, b: &AmrOptions) -> bool {
+    a.efficiency == b.efficiency && a.min_extent == b.min_extent && a.cost == b.cost
+}
+
+/// What the parallel refinement reads: the pyramid, the test, the options, and what
+/// may be reused.
+struct Ctx<'a> {
+    pyramid: &'a Pyramid,
+    relevance: &'a Relevance,
+    opts: AmrOptions,
+    reuse: Option<(&'a CacheState, Changes)>,
+}
+
+impl Ctx<'_> {
+    fn lookup(&self, l: u32, key: &CellBox, range: [u16; 2]) -> Option<Arc<Sub>> {
+        let (state, changes) = self.reuse.as_ref()?;
+        let (r, sub) = state.entries.get(&(l, *key))?;
+        (*r == range && !changes.affects(range)).then(|| sub.clone())
+    }
 }
 
 /// Builds the AMR hierarchy for a colormap's relevance over the pyramid. Independent
 /// boxes are refined in parallel (rayon); the result does not depend on the thread count.
 pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: AmrOptions) -> AmrResult {
+    build_cached(pyramid, relevance, opts, &mut AmrCache::new())
+}
+
+/// [`build`] reusing the subtrees of `cache` (the previous colormap's hierarchy) that
+/// no relevance change can reach; `cache` then holds this colormap's hierarchy. The
+/// result equals [`build`]'s exactly.
+pub fn build_cached(
+    pyramid: &Pyramid,
+    relevance: &Relevance,
+    opts: AmrOptions,
+    cache: &mut AmrCache,
+) -> AmrResult {
     let coarsest = &pyramid.levels[0];
     let domain = CellBox::new([0; 3], coarsest.dims);
-    let (sub, counters) = refine(pyramid, 0, domain, relevance, opts);
+    let root_range = level_range(coarsest, &domain);
+    let key = pyramid_key(pyramid);
+    let prev = cache.state.take();
+    let reuse = prev
+        .as_ref()
+        .filter(|s| same_opts(&s.opts, &opts) && s.pyramid == key)
+        .and_then(|s| relevance.changes(&s.relevance).map(|c| (s, c)));
+    let ctx = Ctx {
+        pyramid,
+        relevance,
+        opts,
+        reuse,
+    };
+    let (sub, mut counters) = match &ctx.reuse {
+        Some((s, c)) if s.root_range == root_range && !c.affects(root_range) => (
+            s.root.clone(),
+            AmrCounters {
+                reused_cells: domain.volume(),
+                ..Default::default()
+            },
+        ),
+        _ => refine(&ctx, 0, domain),
+    };
     let mut tree = BrickTree {
         levels: pyramid.levels.len() as u32,
         ..Default::default()
     };
-    tree.root = sub.map(|s| flatten(&s, &mut tree));
+    let mut entries = HashMap::new();
+    if let Some(s) = &sub {
+        collect_entries(s, &mut entries);
+    }
+    tree.root = sub.as_ref().map(|s| match &opts.cost {
+        Some(w) => {
+            let (merged, _, _) = merge(s, w, &mut counters.merges);
+            flatten(&merged, &mut tree)
+        }
+        None => flatten(s, &mut tree),
+    });
+    cache.state = Some(CacheState {
+        relevance: relevance.clone(),
+        opts,
+        pyramid: key,
+        root: sub,
+        root_range,
+        entries,
+    });
     AmrResult { tree, counters }
+}
+
+/// Every nest of a hierarchy, by level and level box: the cache's entries.
+fn collect_entries(s: &Arc<Sub>, out: &mut HashMap<(u32, CellBox), ([u16; 2], Arc<Sub>)>) {
+    match &**s {
+        Sub::Leaf(_) => {}
+        Sub::Nest {
+            level,
+            key,
+            range,
+            child,
+            ..
+        } => {
+            out.insert((*level, *key), (*range, child.clone()));
+            collect_entries(child, out);
+        }
+        Sub::Cut { low, high, .. } => {
+            collect_entries(low, out);
+            collect_entries(high, out);
+        }
+    }
+}
+
+/// The cost post-pass: bottom up, a subtree whose bricks cost more than their bounding
+/// box as one brick becomes that brick (kD siblings first, then their parents while the
+/// cost falls). A subtree always lies inside the box it was cut or nested from, which no
+/// other brick enters, so the bounding box keeps bricks disjoint and the order valid.
+/// Returns the subtree, its bounding box and its cost.
+fn merge(s: &Arc<Sub>, w: &BoxCost, merges: &mut u32) -> (Arc<Sub>, CellBox, f64) {
+    match &**s {
+        Sub::Leaf(b) => (s.clone(), *b, w.of(b)),
+        Sub::Nest {
+            region,
+            level,
+            key,
+            range,
+            child,
+        } => {
+            let (c, bb, cost) = merge(child, w, merges);
+            if matches!(*c, Sub::Leaf(_)) {
+                // A nest of one brick orders nothing.
+                return (c, bb, cost);
+            }
+            if Arc::ptr_eq(&c, child) {
+                return (s.clone(), bb, cost);
+            }
+            let n = Sub::Nest {
+                region: *region,
+                level: *level,
+                key: *key,
+                range: *range,
+                child: c,
+            };
+            (Arc::new(n), bb, cost)
+        }
+        Sub::Cut {
+            axis,
+            pos,
+            low,
+            high,
+        } => {
+            let (l, lb, lc) = merge(low, w, merges);
+            let (h, hb, hc) = merge(high, w, merges);
+            let bb = CellBox::new(
+                [0, 1, 2].map(|a| lb.lo[a].min(hb.lo[a])),
+                [0, 1, 2].map(|a| lb.hi[a].max(hb.hi[a])),
+            );
+            let whole = w.of(&bb);
+            if whole < lc + hc {
+                *merges += 1;
+                return (Arc::new(Sub::Leaf(bb)), bb, whole);
+            }
+            let n = if Arc::ptr_eq(&l, low) && Arc::ptr_eq(&h, high) {
+                s.clone()
+            } else {
+                Arc::new(Sub::Cut {
+                    axis: *axis,
+                    pos: *pos,
+                    low: l,
+                    high: h,
+                })
+            };
+            (n, bb, lc + hc)
+        }
+    }
 }
 
 fn flatten(s: &Sub, tree: &mut BrickTree) -> u32 {
     match s {
         Sub::Leaf(b) => tree.push_leaf(*b),
-        Sub::Nest(region, child) => {
+        Sub::Nest { region, child, .. } => {
             let child = flatten(child, tree);
             tree.push(Node::Nest {
                 region: *region,
@@ -321,26 +659,31 @@ fn flatten(s: &Sub, tree: &mut BrickTree) -> u32 {
     }
 }
 
+/// `[min of mins, max of maxes]` of the cells of `b` at `level`.
+fn level_range(level: &Level, b: &CellBox) -> [u16; 2] {
+    let mut r = [u16::MAX, 0];
+    for k in b.lo[2]..b.hi[2] {
+        for j in b.lo[1]..b.hi[1] {
+            let start = level.index(b.lo[0], j, k);
+            for m in &level.minmax[start..start + b.size()[0] as usize] {
+                r = [r[0].min(m[0]), r[1].max(m[1])];
+            }
+        }
+    }
+    r
+}
+
 /// Clusters `region` at level `l` and refines every accepted box at the finer levels.
-fn refine(
-    pyramid: &Pyramid,
-    l: usize,
-    region: CellBox,
-    relevance: &Relevance,
-    opts: AmrOptions,
-) -> (Option<Sub>, AmrCounters) {
+fn refine(ctx: &Ctx, l: usize, region: CellBox) -> (Option<Arc<Sub>>, AmrCounters) {
+    let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let t = Instant::now();
     let grid = TagGrid {
         region,
-        tags: relevance.tags(level, &region),
+        tags: ctx.relevance.tags(level, &region),
     };
     let t1 = Instant::now();
-    let mut c = Clusterer {
-        opts,
-        grid: &grid,
-        counters: AmrCounters::default(),
-    };
+    let mut c = Clusterer::new(ctx.opts, &grid, level.scale, pyramid.finest().dims);
     let cluster = c.cluster(region);
     let mut counters = c.counters;
     counters.inspected_cells += region.volume();
@@ -350,31 +693,45 @@ fn refine(
     let Some(cluster) = cluster else {
         return (None, counters);
     };
-    let (sub, more) = descend(pyramid, l, &cluster, relevance, opts);
+    let (sub, more) = descend(ctx, l, &cluster);
     counters += more;
     (sub, counters)
 }
 
 /// Turns a level's clustering into hierarchy nodes; the two sides of a cut, and so all
 /// accepted boxes, are refined in parallel.
-fn descend(
-    pyramid: &Pyramid,
-    l: usize,
-    cluster: &Cluster,
-    relevance: &Relevance,
-    opts: AmrOptions,
-) -> (Option<Sub>, AmrCounters) {
+fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCounters) {
+    let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let finest = pyramid.finest();
     match cluster {
         Cluster::Box(b) => {
             let region = to_finest(level, finest, b);
             if l + 1 == pyramid.levels.len() {
-                return (Some(Sub::Leaf(region)), AmrCounters::default());
+                return (Some(Arc::new(Sub::Leaf(region))), AmrCounters::default());
             }
-            let sub = map_to_finer(level, &pyramid.levels[l + 1], b);
-            let (child, counters) = refine(pyramid, l + 1, sub, relevance, opts);
-            (child.map(|c| Sub::Nest(region, Box::new(c))), counters)
+            let key = map_to_finer(level, &pyramid.levels[l + 1], b);
+            let range = level_range(level, b);
+            let (child, counters) = match ctx.lookup(l as u32 + 1, &key, range) {
+                Some(sub) => (
+                    Some(sub),
+                    AmrCounters {
+                        reused_cells: key.volume(),
+                        ..Default::default()
+                    },
+                ),
+                None => refine(ctx, l + 1, key),
+            };
+            let nest = child.map(|child| {
+                Arc::new(Sub::Nest {
+                    region,
+                    level: l as u32 + 1,
+                    key,
+                    range,
+                    child,
+                })
+            });
+            (nest, counters)
         }
         Cluster::Cut {
             axis,
@@ -385,18 +742,16 @@ fn descend(
         } => {
             let a = *axis as usize;
             let fpos = (pos * level.scale[a]).min(finest.dims[a]);
-            let ((lo, mut counters), (hi, c2)) = rayon::join(
-                || descend(pyramid, l, low, relevance, opts),
-                || descend(pyramid, l, high, relevance, opts),
-            );
+            let ((lo, mut counters), (hi, c2)) =
+                rayon::join(|| descend(ctx, l, low), || descend(ctx, l, high));
             counters += c2;
             let sub = match (lo, hi) {
-                (Some(low), Some(high)) => Some(Sub::Cut {
+                (Some(low), Some(high)) => Some(Arc::new(Sub::Cut {
                     axis: *axis,
                     pos: fpos,
-                    low: Box::new(low),
-                    high: Box::new(high),
-                }),
+                    low,
+                    high,
+                })),
                 (Some(n), None) | (None, Some(n)) => Some(n),
                 (None, None) => None,
             };
@@ -442,11 +797,7 @@ mod tests {
     }
 
     fn run(g: &TagGrid, opts: AmrOptions) -> Option<Cluster> {
-        let mut c = Clusterer {
-            opts,
-            grid: g,
-            counters: AmrCounters::default(),
-        };
+        let mut c = Clusterer::new(opts, g, [1; 3], g.region.hi);
         c.cluster(g.region)
     }
 
@@ -574,7 +925,7 @@ mod tests {
                 st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
                 ((st >> 33) as f64 / (1u64 << 31) as f64) < density
             });
-            let opts = AmrOptions { efficiency: eff, min_extent: m };
+            let opts = AmrOptions { efficiency: eff, min_extent: m, cost: None };
             let Some(c) = run(&g, opts) else {
                 proptest::prop_assert!(g.tags.iter().all(|t| !t));
                 return Ok(());

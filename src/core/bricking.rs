@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use super::amr::{self, AmrCounters, AmrOptions};
+use super::amr::{self, AmrCache, AmrCounters, AmrOptions};
 use super::brick::BrickTree;
 use super::error::Result;
 use super::full;
@@ -105,6 +105,19 @@ pub fn prepare(
     tf: &TransferFunction,
     opts: &BrickingOptions,
 ) -> Result<Prepared> {
+    prepare_cached(volume, pyramid, tf, opts, &mut AmrCache::new())
+}
+
+/// [`prepare`] for a colormap change after another: the AMR hierarchy reuses the
+/// subtrees of `cache` that the change cannot reach (see [`AmrCache`]), and `cache`
+/// then holds this colormap's. The result equals [`prepare`]'s exactly.
+pub fn prepare_cached(
+    volume: &Volume,
+    pyramid: &Pyramid,
+    tf: &TransferFunction,
+    opts: &BrickingOptions,
+    cache: &mut AmrCache,
+) -> Result<Prepared> {
     let relevance = Relevance::new(tf, pyramid, volume.spacing(), opts.alpha_thres);
     let mut timings = PrepareTimings::default();
     let limit = full::BrickLimit {
@@ -116,7 +129,7 @@ pub fn prepare(
     let mut amr_counters = None;
     let mut tree = match opts.method {
         Method::Amr => {
-            let r = amr::build(pyramid, &relevance, opts.amr);
+            let r = amr::build_cached(pyramid, &relevance, opts.amr, cache);
             // Wall time split between the stages in proportion to their CPU time.
             let wall = t.elapsed().as_secs_f64() * 1e3;
             let cpu = r.counters.relevance_ms + r.counters.cluster_ms;

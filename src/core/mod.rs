@@ -24,6 +24,7 @@ pub use transfer::{ControlPoint, Interpolation, TransferFunction};
 pub use volume::{Volume, VoxelData, VoxelType};
 pub mod amr;
 pub mod bricking;
+pub mod cost;
 pub mod full;
 pub mod octree;
 pub mod pyramid;

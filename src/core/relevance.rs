@@ -70,6 +70,33 @@ impl Relevance {
         (self.relevant_units[hi] > self.relevant_units[lo]) | self.relevant_point[lo]
     }
 
+    /// Where this test and `other` (built for the same pyramid) disagree, as prefix
+    /// counts over codes: a cell whose `[min, max]` range holds no changed unit interval
+    /// and no changed point has the same tag under both, and so does every cell whose
+    /// range lies inside it.
+    pub fn changes(&self, other: &Relevance) -> Option<Changes> {
+        if self.relevant_units.len() != other.relevant_units.len() {
+            return None;
+        }
+        let n = self.relevant_units.len();
+        let mut units = Vec::with_capacity(n);
+        let mut points = Vec::with_capacity(n + 1);
+        let (mut u, mut p) = (0u32, 0u32);
+        units.push(0);
+        points.push(0);
+        for c in 0..n {
+            if c + 1 < n {
+                let a = self.relevant_units[c + 1] - self.relevant_units[c];
+                let b = other.relevant_units[c + 1] - other.relevant_units[c];
+                u += (a != b) as u32;
+                units.push(u);
+            }
+            p += (self.relevant_point[c] != other.relevant_point[c]) as u32;
+            points.push(p);
+        }
+        Some(Changes { units, points })
+    }
+
     /// Tags of the cells of `region` (level coordinates) at `level`, x fastest.
     pub fn tags(&self, level: &Level, region: &CellBox) -> Vec<bool> {
         let [sx, sy, sz] = region.size();
@@ -92,6 +119,29 @@ impl Relevance {
     pub fn all(&self, level: &Level) -> Vec<bool> {
         use rayon::prelude::*;
         level.minmax.par_iter().map(|&m| self.test(m)).collect()
+    }
+}
+
+/// Where two relevance tests differ ([`Relevance::changes`]).
+#[derive(Clone, Debug)]
+pub struct Changes {
+    /// `units[c]`: changed unit intervals among `[0,1] .. [c−1, c]`.
+    units: Vec<u32>,
+    /// `points[c]`: changed points among codes `0 .. c−1`.
+    points: Vec<u32>,
+}
+
+impl Changes {
+    /// True when some cell with a range inside `[lo, hi]` may have changed its tag.
+    #[inline]
+    pub fn affects(&self, [lo, hi]: [u16; 2]) -> bool {
+        let (lo, hi) = (lo as usize, hi as usize);
+        self.units[hi] > self.units[lo] || self.points[hi + 1] > self.points[lo]
+    }
+
+    /// True when nothing changed at all.
+    pub fn is_empty(&self) -> bool {
+        self.units.last() == Some(&0) && self.points.last() == Some(&0)
     }
 }
 

@@ -1,0 +1,378 @@
+//! The frame-cost model that cost-driven bricking optimises (issue 10).
+//!
+//! A frame of the slicing renderer costs
+//!
+//! ```text
+//! frame_ms = c_brick·bricks + c_poly·polygons + c_frag·fragments
+//! ```
+//!
+//! - `bricks`: one draw call and one back-to-front visit each;
+//! - `polygons`: slice polygons (vertex work and triangle setup);
+//! - `fragments`: projected fragments, i.e. pixels shaded summed over slices.
+//!
+//! Fragments rather than covered voxels: what the GPU pays for is pixels, and the pixels a
+//! covered cell produces depend on the image size, the slice count and how large the
+//! volume appears (a 200³ molecule fills the same image as a 1000³ stack with 125× fewer
+//! cells). For a camera framing the volume's bounding sphere (`diag` cells across the
+//! image of `pixels`) with `slices` slices over the diagonal, a box of `V` cells yields
+//! about `V · slices · pixels / diag³` fragments for any view direction, and about
+//! `w · slices / diag` polygons, `w` being the box's mean width `(sx + sy + sz) / 2`
+//! (Cauchy: the mean width of a box over all directions). Both estimates are
+//! view-independent, so one bricking serves every view.
+//!
+//! Coefficients are per device: `sparsevol calibrate` measures them and writes
+//! [`CostModel::save`]'s file; [`CostModel::for_device`] reads it, else falls back to the
+//! built-in defaults for lavapipe or for a typical discrete GPU.
+
+use std::path::{Path, PathBuf};
+
+use super::brick::CellBox;
+use super::error::{Error, Result};
+
+/// Per-device coefficients, milliseconds per unit.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CostModel {
+    /// Device the coefficients were measured (or assumed) for.
+    pub device: String,
+    /// Milliseconds per brick (draw call, order, per-brick slicing setup).
+    pub c_brick: f64,
+    /// Milliseconds per slice polygon.
+    pub c_poly: f64,
+    /// Milliseconds per projected fragment.
+    pub c_frag: f64,
+    /// Where the numbers come from (`built-in` or `calibrated <date>`).
+    #[serde(default)]
+    pub source: String,
+}
+
+impl CostModel {
+    /// Built-in defaults for Mesa lavapipe (llvmpipe, 2 cores), fitted to the frame times
+    /// of `sparsevol render` on the built-in data sets.
+    pub fn lavapipe() -> Self {
+        CostModel {
+            device: "llvmpipe".into(),
+            c_brick: 8e-3,
+            c_poly: 4e-3,
+            c_frag: 2.5e-5,
+            source: "built-in".into(),
+        }
+    }
+
+    /// Built-in defaults for a typical discrete GPU (fill rate in the tens of
+    /// Gfragments/s; draw calls and polygons cost microseconds).
+    pub fn discrete() -> Self {
+        CostModel {
+            device: "discrete".into(),
+            c_brick: 2e-3,
+            c_poly: 2e-5,
+            c_frag: 5e-8,
+            source: "built-in".into(),
+        }
+    }
+
+    /// The built-in default for a device name: lavapipe for llvmpipe / lavapipe /
+    /// software devices, the discrete-GPU default otherwise.
+    pub fn builtin(device: &str) -> Self {
+        let d = device.to_ascii_lowercase();
+        if d.contains("llvmpipe") || d.contains("lavapipe") || d.contains("software") {
+            CostModel::lavapipe()
+        } else {
+            CostModel::discrete()
+        }
+    }
+
+    /// The calibrated model in the coefficients file when one exists for `device`, else
+    /// [`CostModel::builtin`]. A file that cannot be read or parsed is ignored (the
+    /// defaults are always usable); use [`CostModel::load`] to see its error.
+    pub fn for_device(device: &str) -> Self {
+        coefficients_path()
+            .and_then(|p| CostModel::load(&p).ok())
+            .and_then(|models| models.into_iter().find(|m| m.device == device))
+            .unwrap_or_else(|| CostModel::builtin(device))
+    }
+
+    /// The models stored in a coefficients file (a JSON list).
+    pub fn load(path: &Path) -> Result<Vec<CostModel>> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| Error::invalid("cost coefficients", format!("{}: {e}", path.display())))?;
+        let models: Vec<CostModel> = serde_json::from_str(&text)
+            .map_err(|e| Error::invalid("cost coefficients", format!("{}: {e}", path.display())))?;
+        for m in &models {
+            m.check()?;
+        }
+        Ok(models)
+    }
+
+    /// Stores this model in the coefficients file at `path`, replacing the entry of the
+    /// same device and keeping the others.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.check()?;
+        let mut models = CostModel::load(path).unwrap_or_default();
+        models.retain(|m| m.device != self.device);
+        models.push(self.clone());
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| {
+                Error::invalid("cost coefficients", format!("{}: {e}", dir.display()))
+            })?;
+        }
+        let text = serde_json::to_string_pretty(&models)
+            .map_err(|e| Error::invalid("cost coefficients", e.to_string()))?;
+        std::fs::write(path, text)
+            .map_err(|e| Error::invalid("cost coefficients", format!("{}: {e}", path.display())))
+    }
+
+    fn check(&self) -> Result<()> {
+        for (name, c) in [
+            ("c_brick", self.c_brick),
+            ("c_poly", self.c_poly),
+            ("c_frag", self.c_frag),
+        ] {
+            if !c.is_finite() || c < 0.0 {
+                return Err(Error::invalid(
+                    "cost coefficients",
+                    format!(
+                        "{} of `{}` is {c}; must be finite and ≥ 0",
+                        name, self.device
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Predicted milliseconds of a frame with these counts.
+    pub fn predict(&self, bricks: u64, polygons: u64, fragments: f64) -> f64 {
+        self.c_brick * bricks as f64 + self.c_poly * polygons as f64 + self.c_frag * fragments
+    }
+
+    /// The weights the bricking optimises for frames of `view`.
+    pub fn weights(&self, view: &FrameShape) -> BoxCost {
+        let d = view.diag_cells.max(1.0);
+        BoxCost {
+            per_brick: self.c_brick,
+            per_width: self.c_poly * view.slices / d,
+            per_cell: self.c_frag * view.slices * view.pixels / (d * d * d),
+        }
+    }
+}
+
+/// What a frame looks like, for the view-independent estimates.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct FrameShape {
+    /// Slices over the volume's diagonal.
+    pub slices: f64,
+    /// Pixels of the image.
+    pub pixels: f64,
+    /// The volume's diagonal in cells (spacing-weighted, in units of the smallest
+    /// spacing).
+    pub diag_cells: f64,
+}
+
+impl FrameShape {
+    /// The shape of a frame of a volume with `cells` and `spacing`, `slices` slices and a
+    /// `width × height` image.
+    pub fn new(cells: [u32; 3], spacing: [f32; 3], slices: u32, width: u32, height: u32) -> Self {
+        let smin = spacing
+            .iter()
+            .copied()
+            .fold(f32::INFINITY, f32::min)
+            .max(1e-12);
+        let diag = (0..3)
+            .map(|a| (cells[a] as f64 * (spacing[a] / smin) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        FrameShape {
+            slices: slices as f64,
+            pixels: width as f64 * height as f64,
+            diag_cells: diag,
+        }
+    }
+
+    /// Estimated fragments of `cells` covered cells.
+    pub fn fragments(&self, cells: u64) -> f64 {
+        let d = self.diag_cells.max(1.0);
+        cells as f64 * self.slices * self.pixels / (d * d * d)
+    }
+}
+
+/// The cost of one box as a brick, in milliseconds:
+/// `per_brick + per_width · mean width + per_cell · cells`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct BoxCost {
+    pub per_brick: f64,
+    /// Per cell of mean width (polygons: slices crossing the box).
+    pub per_width: f64,
+    /// Per covered cell (fragments).
+    pub per_cell: f64,
+}
+
+impl BoxCost {
+    /// Cost of a box of `size` finest cells.
+    #[inline]
+    pub fn of_size(&self, size: [u64; 3]) -> f64 {
+        let w = (size[0] + size[1] + size[2]) as f64 * 0.5;
+        self.per_brick + self.per_width * w + self.per_cell * (size[0] * size[1] * size[2]) as f64
+    }
+
+    /// Cost of a box of finest cells.
+    #[inline]
+    pub fn of(&self, b: &CellBox) -> f64 {
+        self.of_size(b.size().map(|n| n as u64))
+    }
+
+    /// Cost of a set of bricks.
+    pub fn total<'a>(&self, boxes: impl IntoIterator<Item = &'a CellBox>) -> f64 {
+        boxes.into_iter().map(|b| self.of(b)).sum()
+    }
+}
+
+/// Where the coefficients file lives: `$SPARSEVOL_COST` if set, else
+/// `$XDG_CONFIG_HOME/sparsevol/cost.json`, else `~/.config/sparsevol/cost.json`.
+pub fn coefficients_path() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("SPARSEVOL_COST") {
+        return Some(PathBuf::from(p));
+    }
+    let base = match std::env::var_os("XDG_CONFIG_HOME") {
+        Some(x) if !x.is_empty() => PathBuf::from(x),
+        _ => PathBuf::from(std::env::var_os("HOME")?).join(".config"),
+    };
+    Some(base.join("sparsevol").join("cost.json"))
+}
+
+/// Least-squares fit of `(c_brick, c_poly, c_frag)` ≥ 0 to measured frames
+/// `(bricks, polygons, fragments, ms)`. Coefficients that come out negative are fixed at
+/// zero and the rest refitted (a tiny non-negative least squares over 3 unknowns).
+pub fn fit(samples: &[(f64, f64, f64, f64)]) -> Option<[f64; 3]> {
+    let mut best: Option<([f64; 3], f64)> = None;
+    // Every subset of free coefficients; keep the best non-negative solution.
+    for mask in 1u8..8 {
+        let free: Vec<usize> = (0..3).filter(|&i| mask >> i & 1 == 1).collect();
+        let n = free.len();
+        // Normal equations, scaled per column for conditioning.
+        let col = |s: &(f64, f64, f64, f64), i: usize| [s.0, s.1, s.2][i];
+        let scale: Vec<f64> = free
+            .iter()
+            .map(|&i| {
+                samples
+                    .iter()
+                    .map(|s| col(s, i).abs())
+                    .fold(0.0, f64::max)
+                    .max(1e-30)
+            })
+            .collect();
+        let mut a = vec![vec![0.0; n + 1]; n];
+        for s in samples {
+            for r in 0..n {
+                let xr = col(s, free[r]) / scale[r];
+                for c in 0..n {
+                    a[r][c] += xr * col(s, free[c]) / scale[c];
+                }
+                a[r][n] += xr * s.3;
+            }
+        }
+        let x = solve(a)?;
+        if x.iter().any(|&v| v < 0.0 || !v.is_finite()) {
+            continue;
+        }
+        let mut coef = [0.0; 3];
+        for (k, &i) in free.iter().enumerate() {
+            coef[i] = x[k] / scale[k];
+        }
+        let err: f64 = samples
+            .iter()
+            .map(|s| (coef[0] * s.0 + coef[1] * s.1 + coef[2] * s.2 - s.3).powi(2))
+            .sum();
+        if best.as_ref().is_none_or(|(_, e)| err < *e) {
+            best = Some((coef, err));
+        }
+    }
+    best.map(|(c, _)| c)
+}
+
+/// Gaussian elimination with partial pivoting on an augmented `n × (n+1)` matrix.
+fn solve(mut a: Vec<Vec<f64>>) -> Option<Vec<f64>> {
+    let n = a.len();
+    for c in 0..n {
+        let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
+        if a[p][c].abs() < 1e-12 {
+            return None;
+        }
+        a.swap(c, p);
+        for r in 0..n {
+            if r != c {
+                let f = a[r][c] / a[c][c];
+                for k in c..=n {
+                    a[r][k] -= f * a[c][k];
+                }
+            }
+        }
+    }
+    Some((0..n).map(|i| a[i][n] / a[i][i]).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fit_recovers_known_coefficients() {
+        let truth = [0.01, 0.002, 3e-5];
+        let samples: Vec<_> = [
+            (10.0, 500.0, 1e5),
+            (900.0, 20000.0, 3e5),
+            (50.0, 4000.0, 5e6),
+            (3000.0, 90000.0, 2e6),
+            (1.0, 1200.0, 5e7),
+        ]
+        .iter()
+        .map(|&(b, p, f)| (b, p, f, truth[0] * b + truth[1] * p + truth[2] * f))
+        .collect();
+        let c = fit(&samples).unwrap();
+        for i in 0..3 {
+            assert!(
+                (c[i] - truth[i]).abs() <= 1e-6 * truth[i].max(1e-9) + 1e-12,
+                "{c:?}"
+            );
+        }
+        // A model that cannot be negative: a decreasing cost in bricks is fitted as 0.
+        let s2: Vec<_> = samples
+            .iter()
+            .map(|s| (s.0, s.1, s.2, 1.0 + s.2 * 1e-5 - s.0 * 1e-6))
+            .collect();
+        let c = fit(&s2).unwrap();
+        assert!(c.iter().all(|&v| v >= 0.0), "{c:?}");
+    }
+
+    #[test]
+    fn save_and_load_keep_other_devices() {
+        let dir = std::env::temp_dir().join(format!("sv-cost-{}", std::process::id()));
+        let path = dir.join("cost.json");
+        let mut a = CostModel::lavapipe();
+        a.device = "dev-a".into();
+        let mut b = CostModel::discrete();
+        b.device = "dev-b".into();
+        a.save(&path).unwrap();
+        b.save(&path).unwrap();
+        a.c_brick = 0.5;
+        a.save(&path).unwrap();
+        let models = CostModel::load(&path).unwrap();
+        assert_eq!(models.len(), 2);
+        assert!(models.contains(&a) && models.contains(&b));
+        std::fs::write(
+            &path,
+            "[{\"device\":\"x\",\"c_brick\":-1,\"c_poly\":0,\"c_frag\":0}]",
+        )
+        .unwrap();
+        assert!(CostModel::load(&path).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn fragments_scale_with_cells_slices_and_pixels() {
+        let f = FrameShape::new([100, 100, 100], [1.0; 3], 173, 100, 100);
+        // The whole volume at one slice per cell of diagonal: V · pixels / diag².
+        let full = f.fragments(1_000_000);
+        assert!((full - 1e6 * 173.0 * 1e4 / (f.diag_cells.powi(3))).abs() < 1e-6);
+        assert!((f.fragments(500_000) * 2.0 - full).abs() < 1e-6);
+    }
+}
