@@ -120,6 +120,11 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         c_frag: c[2],
         source: format!("calibrated ({} frames)", samples.len()),
     };
+    if model.c_brick + model.c_poly == 0.0 {
+        eprintln!(
+            "warning: the fit found no per-brick or per-polygon cost; the bricking will favour tiny bricks (check the samples below)"
+        );
+    }
     let path = match &args.out {
         Some(p) => p.clone(),
         None => cost::coefficients_path()
@@ -168,44 +173,52 @@ fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
     );
     let pb = spinner("calibrating");
     let mut out = Vec::new();
-    for extent in [9u32, 17, 33, args.size] {
+    // Small bricks, most of them dropped: the regime bricking decides in, where the
+    // per-brick and per-polygon terms are not drowned by fragments.
+    for (extent, keep_every) in [
+        (5u32, 64usize),
+        (5, 16),
+        (5, 4),
+        (9, 32),
+        (9, 8),
+        (17, 4),
+        (33, 1),
+    ] {
         let limit = BrickLimit {
             max_extent: extent,
             budget_bytes: None,
             texel_bytes: 1,
         };
         let all = full::build(cells, limit);
-        for half in [false, true] {
-            let tree = if half { every_other(&all) } else { all.clone() };
-            let layout = pack::pack(&tree.bricks, PackOptions::default())?;
-            let covered = tree.covered_cells();
-            let prepared = Prepared {
-                tree,
-                layout,
-                timings: Default::default(),
-                amr_counters: None,
-            };
-            for slices in [150u32, 600] {
-                let delta = spacing_for_slices(volume.world_bounds(), cam.view_dir(), slices);
-                let (ms, polygons) =
-                    gpu_frame_ms(ctx, &volume, &tf, &prepared, &cam, delta, args.frames)?;
-                let shape = FrameShape::new(cells, [1.0; 3], slices, FRAME_SIZE.0, FRAME_SIZE.1);
-                out.push(FrameSample {
-                    bricks: prepared.tree.bricks.len() as u64,
-                    polygons,
-                    fragments: shape.fragments(covered),
-                    ms,
-                });
-            }
+        let tree = every_nth(&all, keep_every);
+        let layout = pack::pack(&tree.bricks, PackOptions::default())?;
+        let covered = tree.covered_cells();
+        let prepared = Prepared {
+            tree,
+            layout,
+            timings: Default::default(),
+            amr_counters: None,
+        };
+        for slices in [100u32, 300] {
+            let delta = spacing_for_slices(volume.world_bounds(), cam.view_dir(), slices);
+            let (ms, polygons) =
+                gpu_frame_ms(ctx, &volume, &tf, &prepared, &cam, delta, args.frames)?;
+            let shape = FrameShape::new(cells, [1.0; 3], slices, FRAME_SIZE.0, FRAME_SIZE.1);
+            out.push(FrameSample {
+                bricks: prepared.tree.bricks.len() as u64,
+                polygons,
+                fragments: shape.fragments(covered),
+                ms,
+            });
         }
     }
     pb.finish_and_clear();
     Ok(out)
 }
 
-/// The tree with every other brick dropped (a checkerboard along the brick order),
-/// kept as a flat cut-free list; order does not matter for timing.
-fn every_other(t: &BrickTree) -> BrickTree {
+/// The tree with only every `n`-th brick kept, chained by cuts in brick order (the
+/// order is not back to front for every eye, which does not matter for timing).
+fn every_nth(t: &BrickTree, n: usize) -> BrickTree {
     let mut out = BrickTree {
         levels: 1,
         ..Default::default()
@@ -214,11 +227,9 @@ fn every_other(t: &BrickTree) -> BrickTree {
         .bricks
         .iter()
         .enumerate()
-        .filter(|(i, _)| i % 2 == 0 || t.bricks.len() == 1)
+        .filter(|(i, _)| i % n.max(1) == 0)
         .map(|(_, b)| b.cells)
         .collect();
-    // A chain of cuts is not needed for a valid order of disjoint boxes seen from one
-    // eye: bricks are drawn in list order, which is fine for timing only.
     let mut prev: Option<u32> = None;
     for b in keep {
         let leaf = out.push_leaf(b);

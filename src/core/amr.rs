@@ -62,6 +62,9 @@ impl AmrOptions {
     }
 }
 
+/// Efficiency η of the coarse levels in cost mode.
+pub const COARSE_EFFICIENCY: f32 = 0.85;
+
 /// What a cut chose and why (exposed for tests and diagnostics).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CutKind {
@@ -88,39 +91,96 @@ pub struct AmrCounters {
     pub merges: u32,
 }
 
-/// Tags of a region at one level, x fastest, addressed in level coordinates.
+/// Tags of a region at one level, kept as a summed-area table so that any box's tag
+/// count and signatures cost O(perimeter) instead of O(volume): Berger–Rigoutsos
+/// recomputes the signatures of every box it visits, and the cost model visits deep.
 pub struct TagGrid {
     pub region: CellBox,
-    pub tags: Vec<bool>,
+    /// `sat[(x, y, z)]`: tags in `[0, x) × [0, y) × [0, z)` of the region (relative
+    /// coordinates), over `(sx+1) × (sy+1) × (sz+1)` entries; wrapping `u32` sums,
+    /// exact for any region of fewer than 2³² cells.
+    sat: Vec<u32>,
 }
 
 impl TagGrid {
-    /// Signatures of `b` (number of tags per plane, per axis).
-    fn signatures(&self, b: &CellBox) -> [Vec<u32>; 3] {
-        let s = b.size();
-        let mut sig = [
-            vec![0u32; s[0] as usize],
-            vec![0u32; s[1] as usize],
-            vec![0u32; s[2] as usize],
-        ];
-        let rs = self.region.size();
-        for k in b.lo[2]..b.hi[2] {
-            for j in b.lo[1]..b.hi[1] {
-                let row = ((b.lo[0] - self.region.lo[0])
-                    + rs[0] * ((j - self.region.lo[1]) + rs[1] * (k - self.region.lo[2])))
-                    as usize;
-                let mut n = 0;
-                for (i, &t) in self.tags[row..row + s[0] as usize].iter().enumerate() {
-                    if t {
-                        sig[0][i] += 1;
-                        n += 1;
-                    }
+    /// The grid of `region` (level coordinates); `fill(j, k, row)` writes the tags of
+    /// row `(j, k)` (level coordinates), x fastest.
+    pub fn from_rows(region: CellBox, mut fill: impl FnMut(u32, u32, &mut [bool])) -> Self {
+        let [sx, sy, sz] = region.size().map(|n| n as usize);
+        let (nx, ny) = (sx + 1, sy + 1);
+        let mut sat = vec![0u32; nx * ny * (sz + 1)];
+        let mut row = vec![false; sx];
+        let mut acc = vec![0u32; sx];
+        for k in 0..sz {
+            acc.fill(0);
+            for j in 0..sy {
+                fill(region.lo[1] + j as u32, region.lo[2] + k as u32, &mut row);
+                let below = (j + 1) * nx + k * nx * ny;
+                let here = (j + 1) * nx + (k + 1) * nx * ny;
+                let mut run = 0u32;
+                for i in 0..sx {
+                    run = run.wrapping_add(row[i] as u32);
+                    acc[i] = acc[i].wrapping_add(run);
+                    sat[here + i + 1] = sat[below + i + 1].wrapping_add(acc[i]);
                 }
-                sig[1][(j - b.lo[1]) as usize] += n;
-                sig[2][(k - b.lo[2]) as usize] += n;
             }
         }
-        sig
+        TagGrid { region, sat }
+    }
+
+    #[inline]
+    fn at(&self, x: u32, y: u32, z: u32) -> u32 {
+        let s = self.region.size();
+        let (nx, ny) = ((s[0] + 1) as usize, (s[1] + 1) as usize);
+        self.sat[x as usize + nx * (y as usize + ny * z as usize)]
+    }
+
+    /// Tags in `b` (level coordinates inside the region).
+    pub fn count(&self, b: &CellBox) -> u32 {
+        let o = self.region.lo;
+        let [x0, y0, z0] = [0, 1, 2].map(|a| b.lo[a] - o[a]);
+        let [x1, y1, z1] = [0, 1, 2].map(|a| b.hi[a] - o[a]);
+        let f = |x| {
+            self.at(x, y1, z1)
+                .wrapping_sub(self.at(x, y0, z1))
+                .wrapping_sub(self.at(x, y1, z0))
+                .wrapping_add(self.at(x, y0, z0))
+        };
+        f(x1).wrapping_sub(f(x0))
+    }
+
+    /// Signatures of `b` (number of tags per plane, per axis).
+    fn signatures(&self, b: &CellBox) -> [Vec<u32>; 3] {
+        let o = self.region.lo;
+        let lo = [0, 1, 2].map(|a| b.lo[a] - o[a]);
+        let hi = [0, 1, 2].map(|a| b.hi[a] - o[a]);
+        let at = |p: [u32; 3]| self.at(p[0], p[1], p[2]);
+        [0, 1, 2].map(|a| {
+            let (u, v) = ((a + 1) % 3, (a + 2) % 3);
+            // Tags below plane `t` on axis `a`, over the box's extent on the other axes.
+            let below = |t: u32| {
+                let mut p = [0u32; 3];
+                p[a] = t;
+                let mut q = |pu, pv| {
+                    p[u] = pu;
+                    p[v] = pv;
+                    at(p)
+                };
+                q(hi[u], hi[v])
+                    .wrapping_sub(q(lo[u], hi[v]))
+                    .wrapping_sub(q(hi[u], lo[v]))
+                    .wrapping_add(q(lo[u], lo[v]))
+            };
+            let mut prev = below(lo[a]);
+            (lo[a]..hi[a])
+                .map(|t| {
+                    let next = below(t + 1);
+                    let n = next.wrapping_sub(prev);
+                    prev = next;
+                    n
+                })
+                .collect()
+        })
     }
 }
 
@@ -440,8 +500,11 @@ struct CacheState {
     pyramid: (Vec<[u32; 3]>, u64),
     root: Option<Arc<Sub>>,
     root_range: [u16; 2],
-    entries: HashMap<(u32, CellBox), ([u16; 2], Arc<Sub>)>,
+    entries: Entries,
 }
+
+/// Cached subtrees by (level, level box): the box's code range and the subtree.
+type Entries = HashMap<(u32, CellBox), ([u16; 2], Arc<Sub>)>;
 
 impl AmrCache {
     /// An empty cache (the first build clusters everything).
@@ -547,7 +610,7 @@ pub fn build_cached(
 }
 
 /// Every nest of a hierarchy, by level and level box: the cache's entries.
-fn collect_entries(s: &Arc<Sub>, out: &mut HashMap<(u32, CellBox), ([u16; 2], Arc<Sub>)>) {
+fn collect_entries(s: &Arc<Sub>, out: &mut Entries) {
     match &**s {
         Sub::Leaf(_) => {}
         Sub::Nest {
@@ -678,12 +741,26 @@ fn refine(ctx: &Ctx, l: usize, region: CellBox) -> (Option<Arc<Sub>>, AmrCounter
     let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let t = Instant::now();
-    let grid = TagGrid {
-        region,
-        tags: ctx.relevance.tags(level, &region),
-    };
+    let sx = region.size()[0] as usize;
+    let grid = TagGrid::from_rows(region, |j, k, row| {
+        let start = level.index(region.lo[0], j, k);
+        for (t, &m) in row.iter_mut().zip(&level.minmax[start..start + sx]) {
+            *t = ctx.relevance.test(m);
+        }
+    });
     let t1 = Instant::now();
-    let mut c = Clusterer::new(ctx.opts, &grid, level.scale, pyramid.finest().dims);
+    // Cost mode: coarse levels only narrow down where to look (the seed's rule, which
+    // cuts eagerly and so inspects few cells); the finest level clusters by cost and the
+    // merge post-pass undoes coarse cuts that do not pay.
+    let opts = match ctx.opts.cost {
+        Some(_) if l + 1 < pyramid.levels.len() => AmrOptions {
+            efficiency: COARSE_EFFICIENCY,
+            cost: None,
+            ..ctx.opts
+        },
+        _ => ctx.opts,
+    };
+    let mut c = Clusterer::new(opts, &grid, level.scale, pyramid.finest().dims);
     let cluster = c.cluster(region);
     let mut counters = c.counters;
     counters.inspected_cells += region.volume();
@@ -790,10 +867,15 @@ mod tests {
                 }
             }
         }
-        TagGrid {
-            region: CellBox::new([0; 3], dims),
-            tags,
-        }
+        let region = CellBox::new([0; 3], dims);
+        TagGrid::from_rows(region, |j, k, row| {
+            let start = (dims[0] * (j + dims[1] * k)) as usize;
+            row.copy_from_slice(&tags[start..start + dims[0] as usize]);
+        })
+    }
+
+    fn tag(g: &TagGrid, i: u32, j: u32, k: u32) -> bool {
+        g.count(&CellBox::new([i, j, k], [i + 1, j + 1, k + 1])) == 1
     }
 
     fn run(g: &TagGrid, opts: AmrOptions) -> Option<Cluster> {
@@ -909,6 +991,50 @@ mod tests {
         }
     }
 
+    #[test]
+    fn table_signatures_equal_counted_ones() {
+        let mut st = 5u64;
+        for round in 0..30 {
+            let dims = [3 + round % 7, 2 + round % 5, 1 + round % 4];
+            let mut bits = Vec::new();
+            let g = grid(dims, |_, _, _| {
+                st = st
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let t = (st >> 60) < 6;
+                bits.push(t);
+                t
+            });
+            let at = |i: u32, j: u32, k: u32| bits[(i + dims[0] * (j + dims[1] * k)) as usize];
+            for _ in 0..20 {
+                st = st
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let r = |n: u32, s: u64| (s % n as u64) as u32;
+                let lo = [0, 1, 2].map(|a| r(dims[a], st >> (a * 8)));
+                let hi = [0, 1, 2].map(|a| lo[a] + 1 + r(dims[a] - lo[a], st >> (24 + a * 8)));
+                let b = CellBox::new(lo, hi);
+                let sig = g.signatures(&b);
+                let mut want = [0, 1, 2].map(|a| vec![0u32; b.size()[a] as usize]);
+                let mut n = 0;
+                for k in lo[2]..hi[2] {
+                    for j in lo[1]..hi[1] {
+                        for i in lo[0]..hi[0] {
+                            if at(i, j, k) {
+                                want[0][(i - lo[0]) as usize] += 1;
+                                want[1][(j - lo[1]) as usize] += 1;
+                                want[2][(k - lo[2]) as usize] += 1;
+                                n += 1;
+                            }
+                        }
+                    }
+                }
+                assert_eq!(sig, want, "{b:?} in {dims:?}");
+                assert_eq!(g.count(&b), n);
+            }
+        }
+    }
+
     proptest::proptest! {
         /// Any tag pattern: the accepted boxes are disjoint, cover every tag, hold no
         /// empty plane at their ends (they were shrunk), and every cut respects m.
@@ -927,7 +1053,7 @@ mod tests {
             });
             let opts = AmrOptions { efficiency: eff, min_extent: m, cost: None };
             let Some(c) = run(&g, opts) else {
-                proptest::prop_assert!(g.tags.iter().all(|t| !t));
+                proptest::prop_assert_eq!(g.count(&g.region), 0);
                 return Ok(());
             };
             let boxes = c.boxes();
@@ -944,7 +1070,7 @@ mod tests {
             for k in 0..dims.2 {
                 for j in 0..dims.1 {
                     for i in 0..dims.0 {
-                        let t = g.tags[(i + dims.0 * (j + dims.1 * k)) as usize];
+                        let t = tag(&g, i, j, k);
                         let hits = boxes.iter().filter(|b| b.contains([i, j, k])).count();
                         if t {
                             proptest::prop_assert_eq!(hits, 1);

@@ -46,14 +46,15 @@ pub struct CostModel {
 }
 
 impl CostModel {
-    /// Built-in defaults for Mesa lavapipe (llvmpipe, 2 cores), fitted to the frame times
-    /// of `sparsevol render` on the built-in data sets.
+    /// Built-in defaults for Mesa lavapipe (llvmpipe, 2 cores), fitted by hand to the
+    /// frame times of `sparsevol render` on brain and neurons (full, octree, AMR) before
+    /// cost-driven bricking: there, polygons dominate what is not fragments.
     pub fn lavapipe() -> Self {
         CostModel {
             device: "llvmpipe".into(),
-            c_brick: 8e-3,
-            c_poly: 4e-3,
-            c_frag: 2.5e-5,
+            c_brick: 5e-3,
+            c_poly: 2.5e-3,
+            c_frag: 4e-5,
             source: "built-in".into(),
         }
     }
@@ -298,11 +299,12 @@ fn solve(mut a: Vec<Vec<f64>>) -> Option<Vec<f64>> {
             return None;
         }
         a.swap(c, p);
-        for r in 0..n {
+        let pivot = a[c].clone();
+        for (r, row) in a.iter_mut().enumerate() {
             if r != c {
-                let f = a[r][c] / a[c][c];
-                for k in c..=n {
-                    a[r][k] -= f * a[c][k];
+                let f = row[c] / pivot[c];
+                for (x, p) in row[c..].iter_mut().zip(&pivot[c..]) {
+                    *x -= f * p;
                 }
             }
         }

@@ -85,7 +85,6 @@ fn sample_texels(b: &Brick) -> u64 {
 /// fits the maximum extent or the budget, layers spill into further atlases.
 pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
     let sizes: Vec<[u32; 3]> = bricks.iter().map(|b| b.cells.sample_size()).collect();
-    let texel = opts.texel_bytes.max(1) as u64;
     if sizes.is_empty() {
         return Ok(AtlasLayout {
             texel_bytes: opts.texel_bytes,
@@ -102,6 +101,50 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
             ),
         ));
     }
+    // Layers along each axis in turn (the packer layers along its third axis; bricks
+    // are never rotated, only the roles of the atlas axes change); the smallest wins.
+    let mut best: Option<AtlasLayout> = None;
+    for perm in [[0usize, 1, 2], [0, 2, 1], [1, 2, 0]] {
+        let ps: Vec<[u32; 3]> = sizes.iter().map(|s| perm.map(|a| s[a])).collect();
+        let Some(mut l) = pack_sizes(&ps, opts) else {
+            continue;
+        };
+        for p in &mut l.placements {
+            let o = p.offset;
+            for k in 0..3 {
+                p.offset[perm[k]] = o[k];
+            }
+        }
+        for a in &mut l.atlases {
+            let d = *a;
+            for k in 0..3 {
+                a[perm[k]] = d[k];
+            }
+        }
+        if best
+            .as_ref()
+            .is_none_or(|b| (l.texels(), l.atlases.len()) < (b.texels(), b.atlases.len()))
+        {
+            best = Some(l);
+        }
+    }
+    best.ok_or_else(|| {
+        Error::invalid(
+            "atlas",
+            format!(
+                "no atlas of at most {} texels per axis fits the memory budget of {} bytes",
+                opts.max_extent,
+                opts.budget_bytes.unwrap_or(0)
+            ),
+        )
+    })
+}
+
+/// [`pack`] for sample boxes `sizes`, layering along their third axis: NFDH and skyline
+/// layers over the candidate bases; `None` when no base fits the budget.
+fn pack_sizes(sizes: &[[u32; 3]], opts: PackOptions) -> Option<AtlasLayout> {
+    let texel = opts.texel_bytes.max(1) as u64;
+    let need: [u32; 3] = [0, 1, 2].map(|a| sizes.iter().map(|s| s[a]).max().unwrap_or(1));
     let mut order: Vec<usize> = (0..sizes.len()).collect();
     order.sort_by_key(|&i| std::cmp::Reverse((sizes[i][2], sizes[i][1], sizes[i][0])));
     let bases = |n: u32| {
@@ -117,8 +160,23 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
         v
     };
     let mut best: Option<AtlasLayout> = None;
+    let total: u64 = sizes
+        .iter()
+        .map(|s| s.iter().map(|&n| n as u64).product::<u64>())
+        .sum();
     for &w in &bases(need[0]) {
         for &d in &bases(need[1]) {
+            // Bases that are not square rarely win unless a brick forces them; and a base whose
+            // one layer of the highest brick already holds 4× the bricks' texels cannot
+            // win (trimming aside), so both are skipped to keep packing in milliseconds.
+            let square = d == w;
+            let forced = w == need[0].next_power_of_two() && d == need[1].next_power_of_two();
+            // A near-cubic atlas has side about ∛texels: bases far from it are skipped.
+            let side = (total as f64).cbrt();
+            let near = (w as f64) >= side / 4.0 && (w as f64) <= side * 4.0;
+            if !forced && (!square || !near || w as u64 * d as u64 * need[2] as u64 > 4 * total) {
+                continue;
+            }
             let mut hmax = opts.max_extent as u64;
             if let Some(budget) = opts.budget_bytes {
                 hmax = hmax.min(budget / (w as u64 * d as u64 * texel));
@@ -126,26 +184,143 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
             if hmax < need[2] as u64 {
                 continue;
             }
-            let layout = nfdh(&sizes, &order, [w, d], hmax as u32, opts);
-            let better = match &best {
-                None => true,
-                Some(b) => (layout.texels(), layout.atlases.len()) < (b.texels(), b.atlases.len()),
-            };
-            if better {
-                best = Some(layout);
+            for layout in [
+                nfdh(sizes, &order, [w, d], hmax as u32, opts),
+                skyline_layers(sizes, &order, [w, d], hmax as u32, opts),
+            ] {
+                let better = match &best {
+                    None => true,
+                    Some(b) => {
+                        (layout.texels(), layout.atlases.len()) < (b.texels(), b.atlases.len())
+                    }
+                };
+                if better {
+                    best = Some(layout);
+                }
             }
         }
     }
-    best.ok_or_else(|| {
-        Error::invalid(
-            "atlas",
-            format!(
-                "no atlas of at most {} texels per axis fits the memory budget of {} bytes",
-                opts.max_extent,
-                opts.budget_bytes.unwrap_or(0)
-            ),
-        )
-    })
+    best
+}
+
+/// Bricks tried in a layer after the last one that fitted, before the layer is closed
+/// (bounds the work per layer; the rest go to the next layer).
+const LAYER_MISSES: usize = 48;
+
+/// Layers by decreasing height, each filled as a 2D skyline (bottom-left) of the bricks'
+/// `x × y` footprints: unlike NFDH's rows, a short brick sits on top of a shorter
+/// neighbour's row, and bricks that miss one layer are tried again in the next. A layer
+/// is as high as its first (highest) brick.
+fn skyline_layers(
+    sizes: &[[u32; 3]],
+    order: &[usize],
+    [w, d]: [u32; 2],
+    hmax: u32,
+    opts: PackOptions,
+) -> AtlasLayout {
+    let mut placements = vec![
+        Placement {
+            atlas: 0,
+            offset: [0; 3]
+        };
+        sizes.len()
+    ];
+    let mut atlases: Vec<[u32; 3]> = Vec::new();
+    let mut used = [0u32; 3];
+    let close = |used: &mut [u32; 3], atlases: &mut Vec<[u32; 3]>| {
+        let mut h = used[2];
+        if opts.pow2 {
+            h = h.next_power_of_two().min(opts.max_extent.max(h));
+        }
+        atlases.push([used[0], used[1], h]);
+        *used = [0; 3];
+    };
+    let mut rest: Vec<usize> = order.to_vec();
+    let mut z = 0u32;
+    while let Some(&first) = rest.first() {
+        let hl = sizes[first][2];
+        if z + hl > hmax {
+            close(&mut used, &mut atlases);
+            z = 0;
+        }
+        // Skyline: segment s covers x in [sky[s].0, sky[s+1].0) (the last up to w) at
+        // depth sky[s].1.
+        let mut sky: Vec<(u32, u32)> = vec![(0, 0)];
+        let mut left = Vec::new();
+        let mut misses = 0;
+        for (n, &i) in rest.iter().enumerate() {
+            if misses > LAYER_MISSES {
+                left.extend_from_slice(&rest[n..]);
+                break;
+            }
+            let [bw, bd, bh] = sizes[i];
+            let Some((x, y)) = skyline_fit(&sky, w, d, bw, bd) else {
+                left.push(i);
+                misses += 1;
+                continue;
+            };
+            misses = 0;
+            skyline_raise(&mut sky, w, x, bw, y + bd);
+            placements[i] = Placement {
+                atlas: atlases.len() as u32,
+                offset: [x, y, z],
+            };
+            used = [
+                used[0].max(x + bw),
+                used[1].max(y + bd),
+                used[2].max(z + bh),
+            ];
+        }
+        z += hl;
+        rest = left;
+    }
+    close(&mut used, &mut atlases);
+    AtlasLayout {
+        atlases,
+        placements,
+        texel_bytes: opts.texel_bytes,
+    }
+}
+
+/// The lowest (then leftmost) place for a `bw × bd` footprint on the skyline.
+fn skyline_fit(sky: &[(u32, u32)], w: u32, d: u32, bw: u32, bd: u32) -> Option<(u32, u32)> {
+    let mut best: Option<(u32, u32)> = None; // (y, x)
+    for s in 0..sky.len() {
+        let x = sky[s].0;
+        if x + bw > w {
+            break;
+        }
+        let mut y = 0;
+        for seg in &sky[s..] {
+            if seg.0 >= x + bw {
+                break;
+            }
+            y = y.max(seg.1);
+        }
+        if y + bd <= d && best.is_none_or(|b| (y, x) < b) {
+            best = Some((y, x));
+        }
+    }
+    best.map(|(y, x)| (x, y))
+}
+
+/// Raises the skyline over `[x, x + bw)` to depth `top`.
+fn skyline_raise(sky: &mut Vec<(u32, u32)>, w: u32, x: u32, bw: u32, top: u32) {
+    let end = x + bw;
+    // Depth of the skyline just right of `end`, to restore after the raised segment.
+    let after = sky
+        .iter()
+        .take_while(|s| s.0 <= end)
+        .last()
+        .map_or(0, |s| s.1);
+    sky.retain(|s| s.0 < x || s.0 > end);
+    let at = sky.iter().position(|s| s.0 > x).unwrap_or(sky.len());
+    let mut ins = vec![(x, top)];
+    if end < w && sky.get(at).is_none_or(|s| s.0 != end) {
+        ins.push((end, after));
+    }
+    sky.splice(at..at, ins);
+    sky.dedup_by(|b, a| a.1 == b.1);
 }
 
 /// Next-fit decreasing height into atlases of base `w × d` and at most `hmax` layers.
@@ -269,6 +444,44 @@ mod tests {
             assert_eq!(l.atlases.len(), 1);
             assert!(l.occupancy(&bricks) > 0.3, "{}", l.occupancy(&bricks));
         }
+    }
+
+    #[test]
+    fn skyline_layers_are_disjoint_for_every_base() {
+        for seed in 0..12 {
+            let bricks = random_bricks(80, 100 + seed, 24);
+            let sizes: Vec<[u32; 3]> = bricks.iter().map(|b| b.cells.sample_size()).collect();
+            let mut order: Vec<usize> = (0..sizes.len()).collect();
+            order.sort_by_key(|&i| std::cmp::Reverse((sizes[i][2], sizes[i][1], sizes[i][0])));
+            for (w, d, h) in [(32, 32, 4096), (64, 32, 4096), (25, 40, 60)] {
+                let l = skyline_layers(&sizes, &order, [w, d], h, PackOptions::default());
+                check_layout(&bricks, &l, 4096);
+                assert!(
+                    l.atlases
+                        .iter()
+                        .all(|a| a[0] <= w && a[1] <= d && a[2] <= h)
+                );
+                if h == 60 {
+                    assert!(l.atlases.len() > 1, "seed {seed}: expected a spill");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn skyline_beats_rows_on_mixed_footprints() {
+        // Tall-and-deep bricks beside shallow ones: rows waste the depth the shallow
+        // bricks leave, a skyline fills it.
+        let mut bricks = Vec::new();
+        for i in 0..40u32 {
+            let (x, y) = if i % 4 == 0 { (15, 31) } else { (15, 7) };
+            bricks.push(Brick {
+                cells: CellBox::new([0; 3], [x, y, 15]),
+            });
+        }
+        let l = pack(&bricks, PackOptions::default()).unwrap();
+        check_layout(&bricks, &l, 4096);
+        assert!(l.occupancy(&bricks) > 0.9, "{}", l.occupancy(&bricks));
     }
 
     #[test]
