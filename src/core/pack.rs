@@ -164,13 +164,15 @@ fn pack_sizes(sizes: &[[u32; 3]], opts: PackOptions) -> Option<AtlasLayout> {
         .iter()
         .map(|s| s.iter().map(|&n| n as u64).product::<u64>())
         .sum();
-    for &w in &bases(need[0]) {
-        for &d in &bases(need[1]) {
+    let (wb, db) = (bases(need[0]), bases(need[1]));
+    for &w in &wb {
+        for &d in &db {
             // Bases that are not square rarely win unless a brick forces them; and a base whose
             // one layer of the highest brick already holds 4× the bricks' texels cannot
             // win (trimming aside), so both are skipped to keep packing in milliseconds.
             let square = d == w;
-            let forced = w == need[0].next_power_of_two() && d == need[1].next_power_of_two();
+            // The smallest base is always tried, so some base is.
+            let forced = w == wb[0] && d == db[0];
             // A near-cubic atlas has side about ∛texels: bases far from it are skipped.
             let side = (total as f64).cbrt();
             let near = (w as f64) >= side / 4.0 && (w as f64) <= side * 4.0;
