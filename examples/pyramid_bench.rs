@@ -41,12 +41,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         prep_ms.push(t.elapsed().as_secs_f64() * 1e3);
         std::hint::black_box(p);
     }
+    // The first build of this process is cold: its output pages are touched for the
+    // first time (the samples were, when the volume was generated).
+    let cold = pyr_ms[0];
     let pm = median(pyr_ms);
     // Memory-bandwidth yardsticks on this machine: a parallel read of the samples, and a
     // parallel write of as many bytes as the finest level holds.
     use rayon::prelude::*;
     let (mut read_ms, mut write_ms) = (Vec::new(), Vec::new());
-    let level_bytes = pyramid.finest().minmax.len() * 4;
+    let level_bytes = (pyramid.bytes() as usize).max(1);
     let mut sink = vec![0u8; level_bytes];
     for _ in 0..repeat {
         let t = Instant::now();
@@ -66,15 +69,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let (rm, wm) = (median(read_ms), median(write_ms));
     println!(
-        "yardsticks: parallel read of the samples {rm:.1} ms ({:.2} GB/s); parallel write of {} MB (finest level size) {wm:.1} ms ({:.2} GB/s)",
+        "yardsticks: parallel read of the samples {rm:.1} ms ({:.2} GB/s); parallel write of {} MB (the pyramid's size) {wm:.1} ms ({:.2} GB/s)",
         bytes / (rm * 1e-3) / 1e9,
         level_bytes / 1_000_000,
         level_bytes as f64 / (wm * 1e-3) / 1e9
     );
     println!(
-        "{name} {:?}: pyramid {pm:.1} ms ({:.2} GB/s of samples), colormap change {:.2} ms (median of {repeat})",
+        "{name} {:?}: pyramid cold {cold:.1} ms ({:.2} GB/s), warm {pm:.1} ms ({:.2} GB/s of samples), {} bytes; colormap change {:.2} ms (median of {repeat})",
         volume.dims(),
+        bytes / (cold * 1e-3) / 1e9,
         bytes / (pm * 1e-3) / 1e9,
+        pyramid.bytes(),
         median(prep_ms)
     );
     Ok(())

@@ -166,7 +166,7 @@ fn every_relevant_cell_in_exactly_one_brick() {
         let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
         for opts in strategies() {
             let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
-            let cov = bricking::coverage(&pyr, &rel, &p.tree);
+            let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
             assert!(
                 cov.relevant_cells > 0,
                 "seed {seed}: no relevant cells, test is vacuous"
@@ -397,7 +397,7 @@ fn oversized_bricks_are_split_to_the_device_limit() {
                 "{method:?} {s:?}"
             );
         }
-        let cov = bricking::coverage(&pyr, &rel, &p.tree);
+        let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
         assert_eq!(
             (cov.uncovered_relevant_cells, cov.overlapping_cells),
             (0, 0),
@@ -423,7 +423,7 @@ fn builtin_data_sets_are_covered_exactly_once() {
         // The pyramid-based relevance agrees with the brute-force per-cell definition.
         let brute = datasets::relevant_cells(&v, &tf, 0.03);
         assert_eq!(
-            rel.all(pyr.finest()),
+            rel.all(&pyr, &v, pyr.levels.len() - 1),
             brute,
             "{name}: relevance differs from brute force"
         );
@@ -450,7 +450,7 @@ fn builtin_data_sets_are_covered_exactly_once() {
             },
         ] {
             let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
-            let cov = bricking::coverage(&pyr, &rel, &p.tree);
+            let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
             assert!(cov.relevant_cells > 0, "{name}: nothing relevant");
             assert_eq!(cov.uncovered_relevant_cells, 0, "{name} {:?}", opts.method);
             assert_eq!(cov.overlapping_cells, 0, "{name} {:?}", opts.method);

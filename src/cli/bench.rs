@@ -187,7 +187,7 @@ fn bench_rows(
             let incremental_ms = incremental_change(&volume, &pyramid, &tf, &edits, &o)?;
             let (geo, slice_ms) = timed_slicing(&p, &volume, &cam, delta, args.repeat);
             let rel = Relevance::new(&tf, &pyramid, volume.spacing(), o.alpha_thres);
-            let cov = bricking::coverage(&pyramid, &rel, &p.tree);
+            let cov = bricking::coverage(&pyramid, &volume, &rel, &p.tree);
             let bricks = p.tree.bricks.len();
             let predicted = model.predict(
                 bricks as u64,

@@ -50,7 +50,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
         v.spacing(),
         scene.options.alpha_thres,
     );
-    let cov = bricking::coverage(&scene.pyramid, &rel, &p.tree);
+    let cov = bricking::coverage(&scene.pyramid, v, &rel, &p.tree);
     pb.finish_and_clear();
 
     let cam = Camera::orbit(v.world_bounds(), orbit, 764.0 / 793.0);

@@ -26,6 +26,7 @@ use super::brick::{BrickTree, CellBox, Node};
 use super::cost::BoxCost;
 use super::pyramid::{Level, Pyramid};
 use super::relevance::{Changes, Relevance};
+use super::volume::Volume;
 
 /// Clustering parameters.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -530,6 +531,7 @@ fn same_opts(a: &AmrOptions, b: &AmrOptions) -> bool {
 /// may be reused.
 struct Ctx<'a> {
     pyramid: &'a Pyramid,
+    volume: &'a Volume,
     relevance: &'a Relevance,
     opts: AmrOptions,
     reuse: Option<(&'a CacheState, Changes)>,
@@ -545,8 +547,13 @@ impl Ctx<'_> {
 
 /// Builds the AMR hierarchy for a colormap's relevance over the pyramid. Independent
 /// boxes are refined in parallel (rayon); the result does not depend on the thread count.
-pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: AmrOptions) -> AmrResult {
-    build_cached(pyramid, relevance, opts, &mut AmrCache::new())
+pub fn build(
+    pyramid: &Pyramid,
+    volume: &Volume,
+    relevance: &Relevance,
+    opts: AmrOptions,
+) -> AmrResult {
+    build_cached(pyramid, volume, relevance, opts, &mut AmrCache::new())
 }
 
 /// [`build`] reusing the subtrees of `cache` (the previous colormap's hierarchy) that
@@ -554,13 +561,14 @@ pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: AmrOptions) -> AmrR
 /// result equals [`build`]'s exactly.
 pub fn build_cached(
     pyramid: &Pyramid,
+    volume: &Volume,
     relevance: &Relevance,
     opts: AmrOptions,
     cache: &mut AmrCache,
 ) -> AmrResult {
     let coarsest = &pyramid.levels[0];
     let domain = CellBox::new([0; 3], coarsest.dims);
-    let root_range = level_range(coarsest, &domain);
+    let root_range = pyramid.range(volume, 0, &domain);
     let key = pyramid_key(pyramid);
     let prev = cache.state.take();
     let reuse = prev
@@ -569,6 +577,7 @@ pub fn build_cached(
         .and_then(|s| relevance.changes(&s.relevance).map(|c| (s, c)));
     let ctx = Ctx {
         pyramid,
+        volume,
         relevance,
         opts,
         reuse,
@@ -722,29 +731,30 @@ fn flatten(s: &Sub, tree: &mut BrickTree) -> u32 {
     }
 }
 
-/// `[min of mins, max of maxes]` of the cells of `b` at `level`.
-fn level_range(level: &Level, b: &CellBox) -> [u16; 2] {
-    let mut r = [u16::MAX, 0];
-    for k in b.lo[2]..b.hi[2] {
-        for j in b.lo[1]..b.hi[1] {
-            let start = level.index(b.lo[0], j, k);
-            for m in &level.minmax[start..start + b.size()[0] as usize] {
-                r = [r[0].min(m[0]), r[1].max(m[1])];
-            }
-        }
-    }
-    r
-}
-
 /// Clusters `region` at level `l` and refines every accepted box at the finer levels.
 fn refine(ctx: &Ctx, l: usize, region: CellBox) -> (Option<Arc<Sub>>, AmrCounters) {
     let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let t = Instant::now();
     let sx = region.size()[0] as usize;
+    // Levels that are not stored are read from the samples, one z-layer at a time.
+    let mut layer: (u32, Vec<[u16; 2]>) = (u32::MAX, Vec::new());
     let grid = TagGrid::from_rows(region, |j, k, row| {
-        let start = level.index(region.lo[0], j, k);
-        for (t, &m) in row.iter_mut().zip(&level.minmax[start..start + sx]) {
+        let cells: &[[u16; 2]] = if level.is_stored() {
+            let start = level.index(region.lo[0], j, k);
+            &level.minmax[start..start + sx]
+        } else {
+            if layer.0 != k {
+                let b = CellBox::new(
+                    [region.lo[0], region.lo[1], k],
+                    [region.hi[0], region.hi[1], k + 1],
+                );
+                layer = (k, pyramid.cells(ctx.volume, l, &b));
+            }
+            let start = (j - region.lo[1]) as usize * sx;
+            &layer.1[start..start + sx]
+        };
+        for (t, &m) in row.iter_mut().zip(cells) {
             *t = ctx.relevance.test(m);
         }
     });
@@ -788,7 +798,7 @@ fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCoun
                 return (Some(Arc::new(Sub::Leaf(region))), AmrCounters::default());
             }
             let key = map_to_finer(level, &pyramid.levels[l + 1], b);
-            let range = level_range(level, b);
+            let range = pyramid.range(ctx.volume, l, b);
             let (child, counters) = match ctx.lookup(l as u32 + 1, &key, range) {
                 Some(sub) => (
                     Some(sub),

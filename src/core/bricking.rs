@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use super::amr::{self, AmrCache, AmrCounters, AmrOptions};
-use super::brick::BrickTree;
+use super::brick::{BrickTree, CellBox};
 use super::error::Result;
 use super::full;
 use super::octree::{self, OctreeOptions};
@@ -129,7 +129,7 @@ pub fn prepare_cached(
     let mut amr_counters = None;
     let mut tree = match opts.method {
         Method::Amr => {
-            let r = amr::build_cached(pyramid, &relevance, opts.amr, cache);
+            let r = amr::build_cached(pyramid, volume, &relevance, opts.amr, cache);
             // Wall time split between the stages in proportion to their CPU time.
             let wall = t.elapsed().as_secs_f64() * 1e3;
             let cpu = r.counters.relevance_ms + r.counters.cluster_ms;
@@ -141,7 +141,7 @@ pub fn prepare_cached(
             amr_counters = Some(r.counters);
             r.tree
         }
-        Method::Octree => octree::build(pyramid, &relevance, opts.octree)?,
+        Method::Octree => octree::build(pyramid, volume, &relevance, opts.octree)?,
         Method::Full => full::build(pyramid.finest().dims, limit),
     };
     full::split_oversized(&mut tree, limit);
@@ -170,32 +170,60 @@ pub struct Coverage {
     pub overlapping_cells: u64,
 }
 
-/// Whole-volume coverage statistics (a separate pass, outside the colormap-change path).
-pub fn coverage(pyramid: &Pyramid, relevance: &Relevance, tree: &BrickTree) -> Coverage {
+/// Whole-volume coverage statistics (a separate pass, outside the colormap-change path),
+/// one z-layer of finest cells at a time so that it needs memory for a layer, not the
+/// volume.
+pub fn coverage(
+    pyramid: &Pyramid,
+    volume: &Volume,
+    relevance: &Relevance,
+    tree: &BrickTree,
+) -> Coverage {
+    use rayon::prelude::*;
     let finest = pyramid.finest();
-    let tags = relevance.all(finest);
-    let mut count = vec![0u8; tags.len()];
-    for b in &tree.bricks {
-        let c = &b.cells;
-        for k in c.lo[2]..c.hi[2] {
-            for j in c.lo[1]..c.hi[1] {
-                let row = finest.index(c.lo[0], j, k);
-                for x in &mut count[row..row + c.size()[0] as usize] {
-                    *x = x.saturating_add(1);
+    let [nx, ny, nz] = finest.dims;
+    let last = pyramid.levels.len() - 1;
+    let per_layer: Vec<Coverage> = (0..nz)
+        .into_par_iter()
+        .map(|k| {
+            let layer = CellBox::new([0, 0, k], [nx, ny, k + 1]);
+            let tags = relevance.tags(pyramid, volume, last, &layer);
+            let mut count = vec![0u8; tags.len()];
+            for b in tree
+                .bricks
+                .iter()
+                .filter(|b| b.cells.lo[2] <= k && k < b.cells.hi[2])
+            {
+                let c = &b.cells;
+                for j in c.lo[1]..c.hi[1] {
+                    let row = (c.lo[0] + nx * j) as usize;
+                    for x in &mut count[row..row + c.size()[0] as usize] {
+                        *x = x.saturating_add(1);
+                    }
                 }
             }
-        }
-    }
-    let mut cov = Coverage {
-        cells: tags.len() as u64,
-        ..Default::default()
-    };
-    for (&t, &n) in tags.iter().zip(&count) {
-        cov.relevant_cells += t as u64;
-        cov.covered_cells += (n > 0) as u64;
-        cov.uncovered_relevant_cells += (t && n == 0) as u64;
-        cov.irrelevant_covered_cells += (!t && n > 0) as u64;
-        cov.overlapping_cells += (n > 1) as u64;
+            let mut cov = Coverage {
+                cells: tags.len() as u64,
+                ..Default::default()
+            };
+            for (&t, &n) in tags.iter().zip(&count) {
+                cov.relevant_cells += t as u64;
+                cov.covered_cells += (n > 0) as u64;
+                cov.uncovered_relevant_cells += (t && n == 0) as u64;
+                cov.irrelevant_covered_cells += (!t && n > 0) as u64;
+                cov.overlapping_cells += (n > 1) as u64;
+            }
+            cov
+        })
+        .collect();
+    let mut cov = Coverage::default();
+    for c in per_layer {
+        cov.cells += c.cells;
+        cov.relevant_cells += c.relevant_cells;
+        cov.covered_cells += c.covered_cells;
+        cov.uncovered_relevant_cells += c.uncovered_relevant_cells;
+        cov.irrelevant_covered_cells += c.irrelevant_covered_cells;
+        cov.overlapping_cells += c.overlapping_cells;
     }
     cov.covered_fraction = cov.covered_cells as f64 / cov.cells.max(1) as f64;
     cov

@@ -8,6 +8,7 @@ use super::brick::{BrickTree, CellBox, Node};
 use super::error::{Error, Result};
 use super::pyramid::Pyramid;
 use super::relevance::Relevance;
+use super::volume::Volume;
 
 /// Octree parameters.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -28,7 +29,12 @@ impl Default for OctreeOptions {
 }
 
 /// Builds the octree bricks for a colormap's relevance.
-pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: OctreeOptions) -> Result<BrickTree> {
+pub fn build(
+    pyramid: &Pyramid,
+    volume: &Volume,
+    relevance: &Relevance,
+    opts: OctreeOptions,
+) -> Result<BrickTree> {
     let s = opts.leaf_size;
     if s == 0 || !s.is_power_of_two() {
         return Err(Error::invalid(
@@ -45,7 +51,7 @@ pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: OctreeOptions) -> R
     let finest = pyramid.finest();
     let cells = finest.dims;
     let blocks: [u32; 3] = cells.map(|n| n.div_ceil(s));
-    let occupied = block_relevance(pyramid, relevance, s, blocks);
+    let occupied = block_relevance(pyramid, volume, relevance, s, blocks);
     let side = blocks
         .iter()
         .copied()
@@ -72,16 +78,18 @@ pub fn build(pyramid: &Pyramid, relevance: &Relevance, opts: OctreeOptions) -> R
 /// level whose cells tile the blocks exactly (scale dividing `s` on every axis).
 fn block_relevance(
     pyramid: &Pyramid,
+    volume: &Volume,
     relevance: &Relevance,
     s: u32,
     blocks: [u32; 3],
 ) -> Vec<bool> {
-    let level = pyramid
+    let li = pyramid
         .levels
         .iter()
-        .find(|l| l.scale.iter().all(|&f| s.is_multiple_of(f)))
-        .unwrap_or(pyramid.finest());
-    let tags = relevance.all(level);
+        .position(|l| l.scale.iter().all(|&f| s.is_multiple_of(f)))
+        .unwrap_or(pyramid.levels.len() - 1);
+    let level = &pyramid.levels[li];
+    let tags = relevance.all(pyramid, volume, li);
     if level.dims == blocks {
         return tags;
     }

@@ -7,6 +7,7 @@
 
 use rayon::prelude::*;
 
+use super::brick::CellBox;
 use super::error::{Error, Result};
 use super::volume::{Volume, VoxelData};
 
@@ -31,7 +32,8 @@ impl Codec {
 pub struct Level {
     pub dims: [u32; 3],
     pub scale: [u32; 3],
-    /// `[min, max]` codes per cell, x fastest.
+    /// `[min, max]` codes per cell, x fastest; empty for a level that is not stored
+    /// (see [`Level::is_stored`]): its ranges are read from the samples when needed.
     pub minmax: Vec<[u16; 2]>,
 }
 
@@ -44,12 +46,17 @@ impl Level {
 
     /// Number of cells.
     pub fn len(&self) -> usize {
-        self.minmax.len()
+        self.dims.iter().map(|&n| n as usize).product()
     }
 
     /// True when the level has no cells.
     pub fn is_empty(&self) -> bool {
-        self.minmax.is_empty()
+        self.len() == 0
+    }
+
+    /// True when the ranges are stored (else computed from the samples on demand).
+    pub fn is_stored(&self) -> bool {
+        !self.minmax.is_empty() || self.is_empty()
     }
 }
 
@@ -74,16 +81,48 @@ impl Default for PyramidOptions {
     }
 }
 
+/// Finest cells per stored cell at least: levels finer than this are not stored, so
+/// the pyramid of a u8 volume takes at most 4/32 byte per cell (factor 2: the levels of
+/// scale 1 and 2 are virtual, the first stored one has scale 4, 1/16 byte per cell).
+pub const MIN_STORED_CELLS: u64 = 32;
+
 /// Min/max per cell at every level; `levels[0]` is the coarsest (Λ₀), the last the
-/// finest (Λ_max, one entry per cell of the volume).
+/// finest (Λ_max, one entry per cell of the volume). Fine levels (fewer than
+/// [`MIN_STORED_CELLS`] finest cells per cell) are not stored: [`Pyramid::cells`] reads
+/// their ranges from the samples, which is what keeps the pyramid at a fraction of the
+/// volume's bytes.
 #[derive(Clone, Debug)]
 pub struct Pyramid {
     pub levels: Vec<Level>,
     pub codec: Codec,
 }
 
+/// Level shapes (dims, scale) of a pyramid over `cells`, coarsest first.
+fn shapes(cells: [u32; 3], opts: &PyramidOptions) -> Vec<([u32; 3], [u32; 3])> {
+    let mut out = vec![(cells, [1u32; 3])];
+    loop {
+        let (dims, scale) = out[out.len() - 1];
+        let next: [u32; 3] = [0, 1, 2].map(|a| dims[a].div_ceil(opts.factor[a]));
+        if out.len() as u32 >= opts.max_levels
+            || next.iter().any(|&n| n < opts.min_extent.max(1))
+            || next == dims
+        {
+            break;
+        }
+        out.push((next, [0, 1, 2].map(|a| scale[a] * opts.factor[a])));
+    }
+    out.reverse();
+    out
+}
+
+/// True when a level of `scale` is stored; the coarsest always is.
+fn stored(scale: [u32; 3], coarsest: bool) -> bool {
+    coarsest || scale.iter().map(|&s| s as u64).product::<u64>() >= MIN_STORED_CELLS
+}
+
 impl Pyramid {
-    /// Builds the pyramid in parallel over z-slabs. `progress(done, total)` is called as
+    /// Builds the pyramid in parallel over z-slabs: the finest stored level straight
+    /// from the samples, the coarser ones from it. `progress(done, total)` is called as
     /// levels complete.
     pub fn build(
         volume: &Volume,
@@ -102,23 +141,52 @@ impl Pyramid {
                 "at least one level is needed",
             ));
         }
-        let (finest, codec) = finest_level(volume);
-        let mut levels = vec![finest];
-        loop {
-            let last = &levels[levels.len() - 1];
-            let next: [u32; 3] = [0, 1, 2].map(|a| last.dims[a].div_ceil(opts.factor[a]));
-            if levels.len() as u32 >= opts.max_levels
-                || next.iter().any(|&n| n < opts.min_extent.max(1))
-                || next == last.dims
-            {
-                break;
-            }
-            let coarser = coarsen(last, opts.factor);
-            levels.push(coarser);
-            progress(levels.len() as u64, opts.max_levels as u64);
+        let d = volume.dims();
+        let cells = [0, 1, 2].map(|a| (d[a] - 1) as u32);
+        let codec = codec_of(volume);
+        let shapes = shapes(cells, &opts);
+        let n = shapes.len();
+        let mut levels: Vec<Level> = Vec::with_capacity(n);
+        // Finest first: virtual levels, then the first stored one from the samples,
+        // then coarsening.
+        for (idx, &(dims, scale)) in shapes.iter().enumerate().rev() {
+            let level = if !stored(scale, idx == 0) {
+                Level {
+                    dims,
+                    scale,
+                    minmax: Vec::new(),
+                }
+            } else if let Some(prev) = levels.last().filter(|l| l.is_stored()) {
+                let f = [0, 1, 2].map(|a| scale[a] / prev.scale[a]);
+                coarsen(prev, f)
+            } else {
+                let region = CellBox::new([0; 3], dims);
+                Level {
+                    dims,
+                    scale,
+                    minmax: from_samples(volume, codec, scale, &region, true),
+                }
+            };
+            levels.push(level);
+            progress(levels.len() as u64, n as u64);
         }
         levels.reverse();
         Ok(Pyramid { levels, codec })
+    }
+
+    /// Bytes [`Pyramid::build`] allocates for a volume of `dims` samples: the stored
+    /// levels (the memory gate before loading counts this).
+    pub fn estimated_bytes(dims: [usize; 3], opts: &PyramidOptions) -> u64 {
+        if dims.iter().any(|&n| n < 2) || opts.factor.iter().any(|&f| f < 2) {
+            return 0;
+        }
+        let cells = dims.map(|n| (n - 1) as u32);
+        shapes(cells, opts)
+            .iter()
+            .enumerate()
+            .filter(|(i, (_, s))| stored(*s, *i == 0))
+            .map(|(_, (d, _))| d.iter().map(|&n| n as u64).product::<u64>() * 4)
+            .sum()
     }
 
     /// The finest level.
@@ -130,16 +198,75 @@ impl Pyramid {
     pub fn bytes(&self) -> u64 {
         self.levels.iter().map(|l| l.minmax.len() as u64 * 4).sum()
     }
+
+    /// `[min, max]` codes of the cells of `region` (level coordinates) at level `l`,
+    /// x fastest: copied from a stored level, read from `volume`'s samples otherwise.
+    pub fn cells(&self, volume: &Volume, l: usize, region: &CellBox) -> Vec<[u16; 2]> {
+        let level = &self.levels[l];
+        if !level.is_stored() {
+            return from_samples(volume, self.codec, level.scale, region, false);
+        }
+        let sx = region.size()[0] as usize;
+        let mut out = Vec::with_capacity(region.volume() as usize);
+        for k in region.lo[2]..region.hi[2] {
+            for j in region.lo[1]..region.hi[1] {
+                let start = level.index(region.lo[0], j, k);
+                out.extend_from_slice(&level.minmax[start..start + sx]);
+            }
+        }
+        out
+    }
+
+    /// `[min of mins, max of maxes]` over `region` at level `l`.
+    pub fn range(&self, volume: &Volume, l: usize, region: &CellBox) -> [u16; 2] {
+        let level = &self.levels[l];
+        let fold = |r: [u16; 2], m: &[u16; 2]| [r[0].min(m[0]), r[1].max(m[1])];
+        if !level.is_stored() {
+            // The union of the cells' ranges is the range of the samples they span.
+            let d = volume.dims();
+            let lo = [0, 1, 2].map(|a| region.lo[a] as usize * level.scale[a] as usize);
+            let hi =
+                [0, 1, 2].map(|a| (region.hi[a] as usize * level.scale[a] as usize).min(d[a] - 1));
+            if (0..3).any(|a| region.hi[a] <= region.lo[a]) {
+                return [u16::MAX, 0];
+            }
+            let (mut l, mut h) = (
+                vec![u16::MAX; hi[0] - lo[0] + 1],
+                vec![0u16; hi[0] - lo[0] + 1],
+            );
+            for z in lo[2]..=hi[2] {
+                for y in lo[1]..=hi[1] {
+                    fold_row(
+                        volume.data(),
+                        self.codec,
+                        volume.index(lo[0], y, z),
+                        &mut l,
+                        &mut h,
+                    );
+                }
+            }
+            return [
+                l.iter().copied().fold(u16::MAX, u16::min),
+                h.iter().copied().fold(0, u16::max),
+            ];
+        }
+        let mut r = [u16::MAX, 0];
+        for k in region.lo[2]..region.hi[2] {
+            for j in region.lo[1]..region.hi[1] {
+                let start = level.index(region.lo[0], j, k);
+                r = level.minmax[start..start + region.size()[0] as usize]
+                    .iter()
+                    .fold(r, fold);
+            }
+        }
+        r
+    }
 }
 
-/// The codec of a volume and a function that encodes one sample as `[min, max]` codes.
-fn finest_level(volume: &Volume) -> (Level, Codec) {
-    let [nx, ny, nz] = volume.dims();
-    let cdims = [nx - 1, ny - 1, nz - 1];
-    let cells_per_layer = cdims[0] * cdims[1];
-    let mut minmax = huge_vec(cells_per_layer * cdims[2]);
+/// The codec of a volume: identity for integers, the value range over 16 bits for f32.
+fn codec_of(volume: &Volume) -> Codec {
     let (lo, hi) = volume.range();
-    let codec = match volume.data() {
+    match volume.data() {
         VoxelData::F32(_) => Codec {
             offset: lo,
             scale: if hi > lo { (hi - lo) / 65535.0 } else { 1.0 },
@@ -148,57 +275,96 @@ fn finest_level(volume: &Volume) -> (Level, Codec) {
             offset: 0.0,
             scale: 1.0,
         },
-    };
-    // Per cell layer k: min/max over the four sample rows (j, j+1) × (k, k+1), then over
-    // (i, i+1). Samples are turned into [lo, hi] codes first.
-    minmax
-        .par_chunks_mut(cells_per_layer)
-        .enumerate()
-        .for_each(|(k, out)| {
-            let mut row_lo = vec![0u16; nx];
-            let mut row_hi = vec![0u16; nx];
-            for j in 0..cdims[1] {
-                row_lo.iter_mut().for_each(|x| *x = u16::MAX);
-                row_hi.iter_mut().for_each(|x| *x = 0);
-                for (dj, dk) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let start = volume.index(0, j + dj, k + dk);
-                    // Zipped iterators (no indexing) so the loops vectorise.
-                    let rows = row_lo.iter_mut().zip(row_hi.iter_mut());
-                    match volume.data() {
-                        VoxelData::U8(v) => {
-                            for ((lo, hi), &s) in rows.zip(&v[start..start + nx]) {
-                                *lo = (*lo).min(s as u16);
-                                *hi = (*hi).max(s as u16);
-                            }
-                        }
-                        VoxelData::U16(v) => {
-                            for ((lo, hi), &s) in rows.zip(&v[start..start + nx]) {
-                                *lo = (*lo).min(s);
-                                *hi = (*hi).max(s);
-                            }
-                        }
-                        VoxelData::F32(v) => {
-                            let inv = 1.0 / codec.scale;
-                            for ((lo, hi), &s) in rows.zip(&v[start..start + nx]) {
-                                let t = ((s - codec.offset) * inv).clamp(0.0, 65535.0);
-                                *lo = (*lo).min(t.floor() as u16);
-                                *hi = (*hi).max(t.ceil() as u16);
-                            }
-                        }
-                    }
-                }
-                let dst = &mut out[j * cdims[0]..(j + 1) * cdims[0]];
-                for ((d, lo), hi) in dst.iter_mut().zip(row_lo.windows(2)).zip(row_hi.windows(2)) {
-                    *d = [lo[0].min(lo[1]), hi[0].max(hi[1])];
+    }
+}
+
+/// `[min, max]` codes of the cells of `region` at a level of `scale`, read from the
+/// samples: cell `(i, j, k)` spans samples `i·s ..= min((i+1)·s, n−1)` per axis. Per
+/// output row, the sample rows below it are folded element-wise (vectorised), then
+/// each cell's window along x. `parallel`: over output layers (whole-level builds).
+fn from_samples(
+    volume: &Volume,
+    codec: Codec,
+    scale: [u32; 3],
+    region: &CellBox,
+    parallel: bool,
+) -> Vec<[u16; 2]> {
+    let [sx, sy, _] = region.size().map(|n| n as usize);
+    let layer = sx * sy;
+    let mut out = huge_vec(region.volume() as usize);
+    if layer == 0 {
+        return out;
+    }
+    let dims = volume.dims();
+    let s = scale.map(|v| v as usize);
+    let x0 = region.lo[0] as usize * s[0];
+    let x1 = (region.hi[0] as usize * s[0]).min(dims[0] - 1);
+    let width = x1 - x0 + 1;
+    let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
+        let k = region.lo[2] as usize + kk;
+        let mut lo = vec![0u16; width];
+        let mut hi = vec![0u16; width];
+        for jj in 0..sy {
+            let j = region.lo[1] as usize + jj;
+            lo.fill(u16::MAX);
+            hi.fill(0);
+            for z in k * s[2]..=((k + 1) * s[2]).min(dims[2] - 1) {
+                for y in j * s[1]..=((j + 1) * s[1]).min(dims[1] - 1) {
+                    let start = volume.index(x0, y, z);
+                    fold_row(volume.data(), codec, start, &mut lo, &mut hi);
                 }
             }
-        });
-    let level = Level {
-        dims: cdims.map(|n| n as u32),
-        scale: [1; 3],
-        minmax,
+            let row = &mut dst[jj * sx..(jj + 1) * sx];
+            for (ii, d) in row.iter_mut().enumerate() {
+                let a = ii * s[0];
+                let b = ((ii + 1) * s[0]).min(width - 1);
+                *d = [
+                    lo[a..=b].iter().copied().fold(u16::MAX, u16::min),
+                    hi[a..=b].iter().copied().fold(0, u16::max),
+                ];
+            }
+        }
     };
-    (level, codec)
+    if parallel {
+        out.par_chunks_mut(layer)
+            .enumerate()
+            .for_each(|(kk, dst)| one_layer(kk, dst));
+    } else {
+        for (kk, dst) in out.chunks_mut(layer).enumerate() {
+            one_layer(kk, dst);
+        }
+    }
+    out
+}
+
+/// Folds one sample row starting at `start` into per-sample `[lo, hi]` codes.
+#[inline]
+fn fold_row(data: &VoxelData, codec: Codec, start: usize, lo: &mut [u16], hi: &mut [u16]) {
+    let n = lo.len();
+    // Zipped iterators (no indexing) so the loops vectorise.
+    let rows = lo.iter_mut().zip(hi.iter_mut());
+    match data {
+        VoxelData::U8(v) => {
+            for ((l, h), &x) in rows.zip(&v[start..start + n]) {
+                *l = (*l).min(x as u16);
+                *h = (*h).max(x as u16);
+            }
+        }
+        VoxelData::U16(v) => {
+            for ((l, h), &x) in rows.zip(&v[start..start + n]) {
+                *l = (*l).min(x);
+                *h = (*h).max(x);
+            }
+        }
+        VoxelData::F32(v) => {
+            let inv = 1.0 / codec.scale;
+            for ((l, h), &x) in rows.zip(&v[start..start + n]) {
+                let t = ((x - codec.offset) * inv).clamp(0.0, 65535.0);
+                *l = (*l).min(t.floor() as u16);
+                *h = (*h).max(t.ceil() as u16);
+            }
+        }
+    }
 }
 
 /// A zeroed vector of `n` entries. Large levels are hundreds of MB: on Linux the
@@ -297,7 +463,10 @@ mod tests {
         assert!(p.levels.len() >= 3);
         let finest = p.finest();
         assert_eq!(finest.dims, [22, 16, 19]);
-        for level in &p.levels {
+        // Stored and virtual levels alike.
+        assert!(p.levels.iter().any(|l| !l.is_stored()) && p.levels.iter().any(|l| l.is_stored()));
+        for (li, level) in p.levels.iter().enumerate() {
+            let all = p.cells(&v, li, &CellBox::new([0; 3], level.dims));
             for k in 0..level.dims[2] {
                 for j in 0..level.dims[1] {
                     for i in 0..level.dims[0] {
@@ -313,8 +482,10 @@ mod tests {
                                 }
                             }
                         }
+                        let b = CellBox::new([i, j, k], [i + 1, j + 1, k + 1]);
+                        assert_eq!(p.range(&v, li, &b), [lo, hi]);
                         assert_eq!(
-                            level.minmax[level.index(i, j, k)],
+                            all[level.index(i, j, k)],
                             [lo, hi],
                             "cell {i},{j},{k} scale {s:?}"
                         );
@@ -325,15 +496,32 @@ mod tests {
     }
 
     #[test]
+    fn estimated_bytes_match_and_stay_small() {
+        for dims in [[23, 17, 20], [65, 40, 33], [2, 2, 2], [200, 9, 130]] {
+            let v = random_volume(dims, 3);
+            let opts = PyramidOptions {
+                min_extent: 2,
+                ..Default::default()
+            };
+            let p = Pyramid::build(&v, opts, &|_, _| {}).unwrap();
+            assert_eq!(p.bytes(), Pyramid::estimated_bytes(dims, &opts), "{dims:?}");
+        }
+        // A u8 volume of 10⁶ samples: pyramid under 1/4 of the samples' bytes.
+        let opts = PyramidOptions::default();
+        assert!(Pyramid::estimated_bytes([100, 100, 100], &opts) * 4 <= 1_000_000);
+    }
+
+    #[test]
     fn float_codes_contain_the_true_range() {
         let data: Vec<f32> = (0..27).map(|i| (i as f32 * 0.37).sin()).collect();
         let v = Volume::new([3, 3, 3], [1.0; 3], VoxelData::F32(data)).unwrap();
         let p = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
         let l = p.finest();
+        let all = p.cells(&v, p.levels.len() - 1, &CellBox::new([0; 3], l.dims));
         for k in 0..2 {
             for j in 0..2 {
                 for i in 0..2 {
-                    let [lo, hi] = l.minmax[l.index(i, j, k)];
+                    let [lo, hi] = all[l.index(i, j, k)];
                     for c in 0..8u32 {
                         let x = v.value(
                             (i + (c & 1)) as usize,

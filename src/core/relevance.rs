@@ -7,8 +7,9 @@
 //! coarse cell is relevant iff some finest cell under it is.
 
 use super::brick::CellBox;
-use super::pyramid::{Codec, Level, Pyramid};
+use super::pyramid::{Codec, Pyramid};
 use super::transfer::TransferFunction;
+use super::volume::Volume;
 
 /// Default opacity threshold.
 pub const DEFAULT_ALPHA_THRES: f32 = 0.03;
@@ -97,28 +98,43 @@ impl Relevance {
         Some(Changes { units, points })
     }
 
-    /// Tags of the cells of `region` (level coordinates) at `level`, x fastest.
-    pub fn tags(&self, level: &Level, region: &CellBox) -> Vec<bool> {
-        let [sx, sy, sz] = region.size();
-        let mut tags = Vec::with_capacity((sx * sy * sz) as usize);
-        for k in region.lo[2]..region.hi[2] {
-            for j in region.lo[1]..region.hi[1] {
-                let start = level.index(region.lo[0], j, k);
-                tags.extend(
-                    level.minmax[start..start + sx as usize]
-                        .iter()
-                        .map(|&m| self.test(m)),
-                );
-            }
-        }
-        tags
+    /// Tags of the cells of `region` (level coordinates) at level `l`, x fastest
+    /// (levels that are not stored are read from `volume`'s samples).
+    pub fn tags(
+        &self,
+        pyramid: &Pyramid,
+        volume: &Volume,
+        l: usize,
+        region: &CellBox,
+    ) -> Vec<bool> {
+        pyramid
+            .cells(volume, l, region)
+            .iter()
+            .map(|&m| self.test(m))
+            .collect()
     }
 
-    /// Relevance of every cell of `level`, in parallel (statistics and tests; the
-    /// colormap-change path never calls this on the finest level).
-    pub fn all(&self, level: &Level) -> Vec<bool> {
+    /// Relevance of every cell of level `l`, in parallel over z-layers (statistics and
+    /// tests; the colormap-change path never calls this on the finest level).
+    pub fn all(&self, pyramid: &Pyramid, volume: &Volume, l: usize) -> Vec<bool> {
         use rayon::prelude::*;
-        level.minmax.par_iter().map(|&m| self.test(m)).collect()
+        let level = &pyramid.levels[l];
+        if level.is_stored() {
+            return level.minmax.par_iter().map(|&m| self.test(m)).collect();
+        }
+        let d = level.dims;
+        let layers: Vec<Vec<bool>> = (0..d[2])
+            .into_par_iter()
+            .map(|k| {
+                self.tags(
+                    pyramid,
+                    volume,
+                    l,
+                    &CellBox::new([0, 0, k], [d[0], d[1], k + 1]),
+                )
+            })
+            .collect();
+        layers.concat()
     }
 }
 
