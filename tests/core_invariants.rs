@@ -5,6 +5,7 @@ use glam::Vec3;
 use proptest::prelude::*;
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method};
+use sparsevol::core::cost::BoxCost;
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::relevance::Relevance;
@@ -100,7 +101,16 @@ fn strategies() -> Vec<BrickingOptions> {
             amr: AmrOptions {
                 efficiency: eff,
                 min_extent: m,
+                cost: None,
             },
+            ..Default::default()
+        });
+    }
+    // The frame-cost model and its merge post-pass, one brick worth 100 and 10 cells.
+    for (cells_per_brick, m) in [(100.0, 4), (10.0, 2)] {
+        v.push(BrickingOptions {
+            method: Method::Amr,
+            amr: AmrOptions::cost_model(cost_weights(cells_per_brick), m),
             ..Default::default()
         });
     }
@@ -125,6 +135,15 @@ fn strategies() -> Vec<BrickingOptions> {
     v
 }
 
+/// Cost weights where one brick costs as much as `cells_per_brick` covered cells.
+fn cost_weights(cells_per_brick: f64) -> BoxCost {
+    BoxCost {
+        per_brick: cells_per_brick,
+        per_width: 0.5,
+        per_cell: 1.0,
+    }
+}
+
 fn assert_bricks_disjoint_and_inside(tree: &BrickTree, cells: [u32; 3]) {
     for (i, a) in tree.bricks.iter().enumerate() {
         assert!(!a.cells.is_empty());
@@ -147,7 +166,7 @@ fn every_relevant_cell_in_exactly_one_brick() {
         let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
         for opts in strategies() {
             let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
-            let cov = bricking::coverage(&pyr, &rel, &p.tree);
+            let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
             assert!(
                 cov.relevant_cells > 0,
                 "seed {seed}: no relevant cells, test is vacuous"
@@ -270,6 +289,7 @@ fn orthographic_order_is_back_to_front() {
             amr: AmrOptions {
                 min_extent: 2,
                 efficiency: 0.9,
+                cost: None,
             },
             ..Default::default()
         },
@@ -359,6 +379,7 @@ fn oversized_bricks_are_split_to_the_device_limit() {
             amr: AmrOptions {
                 efficiency: 0.1,
                 min_extent: 8,
+                cost: None,
             },
             pack: sparsevol::core::PackOptions {
                 max_extent: 9,
@@ -376,7 +397,7 @@ fn oversized_bricks_are_split_to_the_device_limit() {
                 "{method:?} {s:?}"
             );
         }
-        let cov = bricking::coverage(&pyr, &rel, &p.tree);
+        let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
         assert_eq!(
             (cov.uncovered_relevant_cells, cov.overlapping_cells),
             (0, 0),
@@ -402,7 +423,7 @@ fn builtin_data_sets_are_covered_exactly_once() {
         // The pyramid-based relevance agrees with the brute-force per-cell definition.
         let brute = datasets::relevant_cells(&v, &tf, 0.03);
         assert_eq!(
-            rel.all(pyr.finest()),
+            rel.all(&pyr, &v, pyr.levels.len() - 1),
             brute,
             "{name}: relevance differs from brute force"
         );
@@ -411,7 +432,12 @@ fn builtin_data_sets_are_covered_exactly_once() {
                 amr: AmrOptions {
                     efficiency: 0.85,
                     min_extent: 4,
+                    cost: None,
                 },
+                ..Default::default()
+            },
+            BrickingOptions {
+                amr: AmrOptions::cost_model(cost_weights(100.0), 4),
                 ..Default::default()
             },
             BrickingOptions {
@@ -424,7 +450,7 @@ fn builtin_data_sets_are_covered_exactly_once() {
             },
         ] {
             let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
-            let cov = bricking::coverage(&pyr, &rel, &p.tree);
+            let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
             assert!(cov.relevant_cells > 0, "{name}: nothing relevant");
             assert_eq!(cov.uncovered_relevant_cells, 0, "{name} {:?}", opts.method);
             assert_eq!(cov.overlapping_cells, 0, "{name} {:?}", opts.method);

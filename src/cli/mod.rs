@@ -3,6 +3,7 @@
 
 mod bench;
 mod bench_upload;
+mod calibrate;
 mod convert;
 mod plot;
 mod prepare;
@@ -40,6 +41,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Sweep the staging knobs (chunk size, count, gather) for upload bandwidth.
     BenchUpload(bench_upload::BenchUploadArgs),
+    /// Measure this device's frame-cost coefficients for the bricking (writes them to
+    /// ~/.config/sparsevol/cost.json).
+    Calibrate(calibrate::CalibrateArgs),
     /// Write a data source to a file (.nrrd, or .mha MetaImage).
     Convert(convert::ConvertArgs),
 }
@@ -63,6 +67,7 @@ pub fn main() -> ExitCode {
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
         Command::BenchUpload(args) => bench_upload::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Convert(args) => convert::run(&args),
     };
     match result {

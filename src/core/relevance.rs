@@ -7,8 +7,9 @@
 //! coarse cell is relevant iff some finest cell under it is.
 
 use super::brick::CellBox;
-use super::pyramid::{Codec, Level, Pyramid};
+use super::pyramid::{Codec, Pyramid};
 use super::transfer::TransferFunction;
+use super::volume::Volume;
 
 /// Default opacity threshold.
 pub const DEFAULT_ALPHA_THRES: f32 = 0.03;
@@ -70,28 +71,93 @@ impl Relevance {
         (self.relevant_units[hi] > self.relevant_units[lo]) | self.relevant_point[lo]
     }
 
-    /// Tags of the cells of `region` (level coordinates) at `level`, x fastest.
-    pub fn tags(&self, level: &Level, region: &CellBox) -> Vec<bool> {
-        let [sx, sy, sz] = region.size();
-        let mut tags = Vec::with_capacity((sx * sy * sz) as usize);
-        for k in region.lo[2]..region.hi[2] {
-            for j in region.lo[1]..region.hi[1] {
-                let start = level.index(region.lo[0], j, k);
-                tags.extend(
-                    level.minmax[start..start + sx as usize]
-                        .iter()
-                        .map(|&m| self.test(m)),
-                );
-            }
+    /// Where this test and `other` (built for the same pyramid) disagree, as prefix
+    /// counts over codes: a cell whose `[min, max]` range holds no changed unit interval
+    /// and no changed point has the same tag under both, and so does every cell whose
+    /// range lies inside it.
+    pub fn changes(&self, other: &Relevance) -> Option<Changes> {
+        if self.relevant_units.len() != other.relevant_units.len() {
+            return None;
         }
-        tags
+        let n = self.relevant_units.len();
+        let mut units = Vec::with_capacity(n);
+        let mut points = Vec::with_capacity(n + 1);
+        let (mut u, mut p) = (0u32, 0u32);
+        units.push(0);
+        points.push(0);
+        for c in 0..n {
+            if c + 1 < n {
+                let a = self.relevant_units[c + 1] - self.relevant_units[c];
+                let b = other.relevant_units[c + 1] - other.relevant_units[c];
+                u += (a != b) as u32;
+                units.push(u);
+            }
+            p += (self.relevant_point[c] != other.relevant_point[c]) as u32;
+            points.push(p);
+        }
+        Some(Changes { units, points })
     }
 
-    /// Relevance of every cell of `level`, in parallel (statistics and tests; the
-    /// colormap-change path never calls this on the finest level).
-    pub fn all(&self, level: &Level) -> Vec<bool> {
+    /// Tags of the cells of `region` (level coordinates) at level `l`, x fastest
+    /// (levels that are not stored are read from `volume`'s samples).
+    pub fn tags(
+        &self,
+        pyramid: &Pyramid,
+        volume: &Volume,
+        l: usize,
+        region: &CellBox,
+    ) -> Vec<bool> {
+        pyramid
+            .cells(volume, l, region)
+            .iter()
+            .map(|&m| self.test(m))
+            .collect()
+    }
+
+    /// Relevance of every cell of level `l`, in parallel over z-layers (statistics and
+    /// tests; the colormap-change path never calls this on the finest level).
+    pub fn all(&self, pyramid: &Pyramid, volume: &Volume, l: usize) -> Vec<bool> {
         use rayon::prelude::*;
-        level.minmax.par_iter().map(|&m| self.test(m)).collect()
+        let level = &pyramid.levels[l];
+        if level.is_stored() {
+            return level.minmax.par_iter().map(|&m| self.test(m)).collect();
+        }
+        let d = level.dims;
+        let layers: Vec<Vec<bool>> = (0..d[2])
+            .into_par_iter()
+            .map(|k| {
+                self.tags(
+                    pyramid,
+                    volume,
+                    l,
+                    &CellBox::new([0, 0, k], [d[0], d[1], k + 1]),
+                )
+            })
+            .collect();
+        layers.concat()
+    }
+}
+
+/// Where two relevance tests differ ([`Relevance::changes`]).
+#[derive(Clone, Debug)]
+pub struct Changes {
+    /// `units[c]`: changed unit intervals among `[0,1] .. [c−1, c]`.
+    units: Vec<u32>,
+    /// `points[c]`: changed points among codes `0 .. c−1`.
+    points: Vec<u32>,
+}
+
+impl Changes {
+    /// True when some cell with a range inside `[lo, hi]` may have changed its tag.
+    #[inline]
+    pub fn affects(&self, [lo, hi]: [u16; 2]) -> bool {
+        let (lo, hi) = (lo as usize, hi as usize);
+        self.units[hi] > self.units[lo] || self.points[hi + 1] > self.points[lo]
+    }
+
+    /// True when nothing changed at all.
+    pub fn is_empty(&self) -> bool {
+        self.units.last() == Some(&0) && self.points.last() == Some(&0)
     }
 }
 
