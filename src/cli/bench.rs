@@ -131,7 +131,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     };
     let result = bench_rows(&args, &methods, ctx.as_ref(), &model);
     if let Some(c) = ctx {
-        c.destroy();
+        // SAFETY: every renderer and offscreen host made in `bench_rows` is destroyed.
+        unsafe { c.destroy() };
     }
     let rows = result?;
     if let Some(dir) = &args.plots {

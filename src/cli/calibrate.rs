@@ -16,8 +16,9 @@ use serde_json::json;
 use sparsevol::core::brick::BrickTree;
 use sparsevol::core::bricking::Prepared;
 use sparsevol::core::cost::{self, CostModel, FrameShape};
+use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::full::{self, BrickLimit};
-use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
+use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{
     Camera, Interpolation, Orbit, PackOptions, TransferFunction, Volume, VoxelData, pack,
 };
@@ -74,13 +75,18 @@ pub fn gpu_frame_ms(
     let result = (|| -> Result<(f64, u64)> {
         let p = prepared;
         off.load(ctx, volume.clone(), tf, &p.tree.bricks, &p.layout)?;
-        let s = volume.spacing();
+        let scene = FrameScene {
+            tree: &p.tree,
+            layout: &p.layout,
+            voxel_spacing: volume.spacing(),
+            bounds: volume.world_bounds(),
+            drawable: None,
+        };
         let mut times = Vec::new();
         let mut polygons = 0;
         for _ in 0..frames.max(1) {
             let t = std::time::Instant::now();
-            let order = p.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
-            let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, s, cam, delta);
+            let geo = slice_frame(&scene, cam, Slicing::Spacing(delta));
             polygons = geo.polygons as u64;
             off.draw(ctx, &geo, cam.view_projection(), [0.0; 3])?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -106,7 +112,8 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     let ctx = open_device(args.device.clone())?;
     let device = ctx.device_name();
     let result = measure(&ctx, &args);
-    ctx.destroy();
+    // SAFETY: `measure` destroys every offscreen host it makes before it returns.
+    unsafe { ctx.destroy() };
     let samples = result?;
     let rows: Vec<(f64, f64, f64, f64)> = samples
         .iter()

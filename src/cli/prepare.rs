@@ -10,8 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method, Prepared};
-use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::cost::{self, CostModel, FrameShape};
+use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::{Camera, PackOptions, SliceGeometry, TransferFunction, Volume};
