@@ -163,3 +163,138 @@ fn mutated_files_never_panic() {
         mutations(&std::fs::read(&m).unwrap(), "mha", 700);
     }
 }
+
+// ---- Issue 12: colormap readers, NIfTI and TIFF headers, the small flag parsers ----
+
+use sparsevol::core::io::{colormap as cmap, nifti};
+use sparsevol::core::{ControlPoint, TransferFunction};
+
+/// Numbers as a hostile colormap or header writes them.
+fn hostile_float() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        any::<f32>(),
+        Just(f32::MAX),
+        Just(-f32::MAX),
+        Just(f32::MIN_POSITIVE),
+        Just(1e-45),
+        Just(16_777_216.0),
+        Just(0.0),
+        -1e3f32..1e3,
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 400, ..Default::default() })]
+
+    /// Any control points: a table or an error, and every lookup and range-max of a
+    /// table is finite (the panic of issue 12 was a span beyond f32).
+    #[test]
+    fn colormap_from_any_points_is_finite(
+        values in prop::collection::vec(hostile_float(), 1..6),
+        alpha in prop::collection::vec(0.0f32..=1.0, 6),
+        entries in 2usize..300,
+        probes in prop::collection::vec(hostile_float(), 4),
+    ) {
+        let points: Vec<ControlPoint> = values
+            .iter()
+            .zip(&alpha)
+            .map(|(&value, &a)| ControlPoint { value, rgba: [a, 1.0 - a, 0.5, a] })
+            .collect();
+        if let Ok(tf) = TransferFunction::from_points(&points, entries) {
+            let (lo, hi) = tf.domain();
+            prop_assert!(lo.is_finite() && hi.is_finite() && hi > lo);
+            for &v in probes.iter().chain(&[f32::NAN, lo, hi]) {
+                prop_assert!(tf.lookup(v).iter().all(|c| c.is_finite()));
+                for &w in &probes {
+                    prop_assert!(tf.max_alpha(v, w).is_finite());
+                }
+            }
+        }
+    }
+
+    /// CSV, ParaView JSON and LUT readers on any text or bytes.
+    #[test]
+    fn colormap_readers_never_panic(
+        text in "\\PC{0,300}",
+        lines in prop::collection::vec(
+            (hostile_float(), hostile_float(), 0.0f32..=1.0)
+                .prop_map(|(v, c, a)| format!("{v:e},{c},{a},{a},{a}")),
+            0..6,
+        ),
+        bytes in prop::collection::vec(any::<u8>(), 0..900),
+    ) {
+        let csv = lines.join("\n");
+        for t in [&text, &csv] {
+            if let Ok(points) = TransferFunction::parse_csv(t, "f.csv") {
+                let _ = TransferFunction::from_points(&points, 64);
+            }
+        }
+        let json = format!(
+            "[{{\"Name\":\"x\",\"RGBPoints\":[{}]}}]",
+            lines.join(",").replace(',', ", ")
+        );
+        let _ = cmap::parse_paraview_json(&json, "f.json");
+        let _ = cmap::parse_paraview_json(&text, "f.json");
+        let _ = cmap::parse_lut(&bytes, "f.lut");
+        let _ = cmap::parse_lut(text.as_bytes(), "f.lut");
+        let _ = cmap::OpacityRamp::parse(&text);
+        let _ = sparsevol::core::Orbit::parse(&text);
+        let _ = sparsevol::core::io::raw::parse_triple::<f32>(&text, "--spacing");
+        let _ = sparsevol::core::io::raw::parse_triple::<usize>(&text, "--dims");
+    }
+
+    /// NIfTI-1 and NIfTI-2 headers with random fields: a header or an error.
+    #[test]
+    fn nifti_header_never_panics(
+        mut head in prop::collection::vec(any::<u8>(), 348..=540),
+        v2 in any::<bool>(),
+        dims in prop::collection::vec(any::<i16>(), 8),
+        datatype in prop::sample::select(vec![0i16, 2, 4, 8, 16, 32, 64, 128, 256, 512, 768, 1024, -1]),
+        vox in hostile_float(),
+        slope in hostile_float(),
+    ) {
+        if v2 {
+            head.resize(540, 0);
+            head[0..4].copy_from_slice(&540i32.to_le_bytes());
+            head[4..8].copy_from_slice(b"n+2\0");
+        } else {
+            head.truncate(348);
+            head[0..4].copy_from_slice(&348i32.to_le_bytes());
+            for (i, d) in dims.iter().enumerate() {
+                head[40 + 2 * i..42 + 2 * i].copy_from_slice(&d.to_le_bytes());
+            }
+            head[70..72].copy_from_slice(&datatype.to_le_bytes());
+            head[108..112].copy_from_slice(&vox.to_le_bytes());
+            head[112..116].copy_from_slice(&slope.to_le_bytes());
+            head[344..348].copy_from_slice(b"n+1\0");
+        }
+        let _ = nifti::parse_header(Path::new("f.nii"), &head);
+    }
+}
+
+/// A small NIfTI-1 file (4x4x4 u8) for mutation.
+fn nifti_seed() -> Vec<u8> {
+    let mut h = vec![0u8; 352];
+    h[0..4].copy_from_slice(&348i32.to_le_bytes());
+    for (i, d) in [3i16, 4, 4, 4, 1, 1, 1, 1].iter().enumerate() {
+        h[40 + 2 * i..42 + 2 * i].copy_from_slice(&d.to_le_bytes());
+    }
+    h[70..72].copy_from_slice(&2i16.to_le_bytes());
+    h[72..74].copy_from_slice(&8i16.to_le_bytes());
+    for i in 0..4 {
+        h[76 + 4 * i..80 + 4 * i].copy_from_slice(&1f32.to_le_bytes());
+    }
+    h[108..112].copy_from_slice(&352f32.to_le_bytes());
+    h[112..116].copy_from_slice(&1f32.to_le_bytes());
+    h[344..348].copy_from_slice(b"n+1\0");
+    h.extend((0..64u8).map(|x| x * 3));
+    h
+}
+
+#[test]
+fn mutated_nifti_and_tiff_never_panic() {
+    mutations(&nifti_seed(), "nii", 700);
+    let tif = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/hostile/imagej-5000000-slices.tif");
+    mutations(&std::fs::read(tif).unwrap(), "tif", 700);
+}

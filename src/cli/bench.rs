@@ -27,10 +27,10 @@ pub struct BenchArgs {
     )]
     pub methods: String,
     /// Shrink the data sets by this factor per axis.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = super::args::scale, value_name = super::args::SCALE.text)]
     pub scale: f32,
     /// Repetitions per measurement; medians are reported.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = super::args::repeat, value_name = super::args::REPEAT.text)]
     pub repeat: u32,
     /// Write the rows as JSON to this file.
     #[arg(long)]
@@ -81,6 +81,8 @@ pub fn parse_method(spec: &str) -> Result<(String, BrickingOptions)> {
         }
         _ => bail!("strategy `{spec}`: expected amr[:η:m], octree:LEAF[:r] or full"),
     }
+    // The same ranges as the flags of `stats` (a spec is flags in short).
+    super::args::validate_bricking(&o, &format!("strategy `{spec}`"))?;
     Ok((spec.to_string(), o))
 }
 
@@ -150,8 +152,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
         write_plots(dir, &rows)?;
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&rows)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        let text = serde_json::to_string_pretty(&rows)?;
+        sparsevol::core::output::write_atomic(path, |w| {
+            use std::io::Write;
+            w.write_all(text.as_bytes())
+        })?;
     }
     Ok(())
 }
@@ -187,8 +192,11 @@ fn write_plots(dir: &std::path::Path, rows: &[Value]) -> Result<()> {
             })
             .collect();
         let path = dir.join(file);
-        std::fs::write(&path, bar_chart(title, unit, &bars))
-            .with_context(|| format!("writing {}", path.display()))?;
+        let svg = bar_chart(title, unit, &bars);
+        sparsevol::core::output::write_atomic(&path, |w| {
+            use std::io::Write;
+            w.write_all(svg.as_bytes())
+        })?;
     }
     Ok(())
 }

@@ -1,8 +1,10 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod args;
 mod bench;
 mod convert;
+mod message;
 mod plot;
 mod prepare;
 mod raycast;
@@ -64,7 +66,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", message::render(&e));
             ExitCode::FAILURE
         }
     }

@@ -15,6 +15,7 @@ use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::slice::slice_bricks;
 use sparsevol::core::{Camera, PackOptions, SliceGeometry, TransferFunction, Volume};
 
+use super::args;
 use super::source::Loaded;
 
 /// Bricking and packing knobs.
@@ -24,28 +25,28 @@ pub struct BrickingArgs {
     #[arg(long, default_value = "amr")]
     pub method: Method,
     /// Opacity threshold of relevance.
-    #[arg(long, default_value_t = 0.03)]
+    #[arg(long, default_value_t = 0.03, value_parser = args::alpha_thres, value_name = args::ALPHA_THRES.text)]
     pub alpha_thres: f32,
     /// AMR: accept a box when tagged/total cells reaches this.
-    #[arg(long, default_value_t = 0.85)]
+    #[arg(long, default_value_t = 0.85, value_parser = args::efficiency, value_name = args::EFFICIENCY.text)]
     pub efficiency: f32,
     /// AMR: minimum extent of a box created by a cut, and of the coarsest pyramid level.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = args::min_extent, value_name = args::MIN_EXTENT.text)]
     pub min_extent: u32,
     /// Octree: leaf block edge in cells (power of two).
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 16, value_parser = args::leaf_size, value_name = args::LEAF_SIZE.text)]
     pub leaf_size: u32,
     /// Octree: merge leaves covering at least this fraction of their parent.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = args::merge_ratio, value_name = args::MERGE_RATIO.text)]
     pub merge_ratio: f32,
     /// Round atlas heights up to powers of two.
     #[arg(long)]
     pub pow2: bool,
     /// Largest atlas extent per axis (the device's maxImageDimension3D).
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = 4096, value_parser = args::max_extent, value_name = args::MAX_EXTENT.text)]
     pub max_extent: u32,
     /// Largest bytes of one atlas, in MiB.
-    #[arg(long)]
+    #[arg(long, value_parser = args::budget_mib, value_name = args::BUDGET_MIB.text)]
     pub budget_mib: Option<u64>,
 }
 
@@ -64,7 +65,7 @@ impl BrickingArgs {
         );
         anyhow::ensure!(self.min_extent >= 1, "--min-extent must be at least 1");
         anyhow::ensure!(self.max_extent >= 2, "--max-extent must be at least 2");
-        Ok(BrickingOptions {
+        let o = BrickingOptions {
             method: self.method,
             alpha_thres: self.alpha_thres,
             amr: AmrOptions {
@@ -77,11 +78,13 @@ impl BrickingArgs {
             },
             pack: PackOptions {
                 max_extent: self.max_extent,
-                budget_bytes: self.budget_mib.map(|m| m << 20),
+                budget_bytes: self.budget_mib.map(|m| m.saturating_mul(1 << 20)),
                 pow2: self.pow2,
                 texel_bytes,
             },
-        })
+        };
+        args::validate_bricking(&o, "bricking flags")?;
+        Ok(o)
     }
 }
 
@@ -141,6 +144,9 @@ pub fn prepare(
 
 /// Builds the pyramid `repeat` times (at least once); the pyramid and the median ms.
 pub fn timed_pyramid(volume: &Volume, opts: PyramidOptions, repeat: u32) -> Result<(Pyramid, f64)> {
+    // The memory gate for everything preparation allocates, before the pyramid.
+    sparsevol::core::budget::preparation(volume.dims(), volume.voxel_type().texel_size(), &opts)
+        .check("preparing the pyramid, tags and atlas")?;
     let mut times = Vec::new();
     let mut pyramid = None;
     for _ in 0..repeat.max(1) {
@@ -203,4 +209,50 @@ pub fn timed_slicing(
 pub fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+}
+
+/// Refuses a slice count (given, or implied by a slice spacing in voxels) above the
+/// volume's cap ([`sparsevol::core::budget::slice_cap`]) or whose geometry does not
+/// fit in memory, before slicing.
+pub fn check_slices(
+    volume: &Volume,
+    prepared: &Prepared,
+    slices: u32,
+    spacing_voxels: Option<f32>,
+) -> Result<()> {
+    use sparsevol::core::budget;
+    let dims = volume.dims();
+    let cap = budget::slice_cap(dims);
+    let s = volume.spacing();
+    let (lo, hi) = volume.world_bounds();
+    let diag = (0..3)
+        .map(|a| ((hi[a] - lo[a]) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    // Slice distance in world units, and the slices through the diagonal: the most
+    // that any view cuts.
+    let delta = match spacing_voxels {
+        Some(sp) => sp as f64 * s.iter().copied().fold(f32::INFINITY, f32::min) as f64,
+        None => diag / slices.max(1) as f64,
+    };
+    let n = (diag / delta).ceil() as u64;
+    anyhow::ensure!(
+        n <= cap as u64,
+        "{n} slices exceed the cap of {cap} for a {}x{}x{} volume ({} per voxel of its \
+         diagonal): give fewer --slices or a larger --slice-spacing",
+        dims[0],
+        dims[1],
+        dims[2],
+        budget::SLICES_PER_VOXEL
+    );
+    // A brick is cut by at most ⌈its diagonal / delta⌉ + 1 slices.
+    let polygons = prepared.tree.bricks.iter().fold(0u64, |acc, b| {
+        let d = (0..3)
+            .map(|a| ((b.cells.hi[a] - b.cells.lo[a]) as f64 * s[a] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        acc.saturating_add((d / delta).ceil() as u64 + 1)
+    });
+    budget::slice_geometry(polygons).check(&format!("slicing {n} slices"))?;
+    Ok(())
 }

@@ -5,7 +5,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde_json::json;
@@ -14,6 +14,7 @@ use sparsevol::core::camera::{Camera, Orbit};
 use sparsevol::core::metrics;
 use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Rendered, Scene};
 
+use super::args;
 use super::prepare::{self, BrickingArgs};
 use super::source::{SourceArgs, TfArgs};
 
@@ -31,28 +32,39 @@ pub struct RaycastArgs {
     #[arg(long, default_value = "adaptive", value_parser = ["standard", "adaptive"])]
     pub mode: String,
     /// Adaptive mode: relative tolerance of the global error.
-    #[arg(long, default_value_t = 1e-2)]
+    #[arg(long, default_value_t = 1e-2, value_parser = args::ctol, value_name = args::CTOL.text)]
     pub ctol: f64,
     /// Standard mode: step in voxels (units of the smallest spacing).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = args::step, value_name = args::STEP.text)]
     pub step: f32,
     /// Adaptive mode: interval length of the initial discretisation, in voxels.
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, value_parser = args::step, value_name = args::STEP.text)]
     pub initial_step: f32,
     /// Early ray termination below this accumulated transparency (0: off).
-    #[arg(long, default_value_t = 1e-2)]
+    #[arg(
+        long,
+        default_value_t = 1e-2,
+        value_parser = args::early_termination,
+        value_name = args::EARLY_TERMINATION.text
+    )]
     pub early_termination: f64,
     /// Adaptive mode: most bisections of one initial interval.
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 12, value_parser = args::max_depth, value_name = args::MAX_DEPTH.text)]
     pub max_depth: u8,
     /// Image size WxH.
-    #[arg(long, default_value = "400x400")]
+    #[arg(long, default_value = "400x400", value_parser = args::size, value_name = args::SIZE_TEXT)]
     pub size: String,
     /// Orbit camera AZ,EL,DIST (degrees, degrees, multiples of the bounds' diagonal).
-    #[arg(long, default_value = "30,20,1.6")]
+    #[arg(
+        long,
+        default_value = "30,20,1.6",
+        allow_hyphen_values = true,
+        value_parser = args::camera,
+        value_name = args::CAMERA_TEXT
+    )]
     pub camera: String,
     /// Background colour R,G,B in 0..1.
-    #[arg(long, default_value = "0,0,0")]
+    #[arg(long, default_value = "0,0,0", value_parser = args::background, value_name = args::RGB_TEXT)]
     pub background: String,
     /// Write the image as PNG (with --compare: the adaptive image here and the standard
     /// one next to it as NAME-standard.png).
@@ -65,11 +77,11 @@ pub struct RaycastArgs {
     #[arg(long)]
     pub compare: bool,
     /// Render each mode this many times and report the median times.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = args::repeat, value_name = args::REPEAT.text)]
     pub repeat: u32,
     /// With --compare: also render a standard reference with this step (voxels) and no
     /// early termination, and report each mode's PSNR against it.
-    #[arg(long)]
+    #[arg(long, value_parser = args::step, value_name = args::STEP.text)]
     pub reference_step: Option<f32>,
     /// Compare the rendered image (the adaptive one with --compare) with this PNG and
     /// report PSNR and SSIM (e.g. a GPU rendering, or a rendering without --skip).
@@ -81,28 +93,16 @@ pub struct RaycastArgs {
     #[arg(long)]
     pub skip: bool,
     /// With --skip: edge of the occupancy blocks in cells.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = args::skip_block, value_name = args::SKIP_BLOCK.text)]
     pub skip_block: u32,
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let parsed = s.split_once(['x', 'X']).and_then(|(w, h)| {
-        let (w, h) = (w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?);
-        (w > 0 && h > 0 && w <= 16384 && h <= 16384).then_some((w, h))
-    });
-    parsed.with_context(|| format!("--size `{s}`: expected WxH with 1 ≤ W, H ≤ 16384"))
+    args::parse_size(s).map_err(|e| anyhow::anyhow!("--size {e}"))
 }
 
 fn parse_rgb(s: &str) -> Result<[f32; 3]> {
-    let parts: Vec<f32> = s
-        .split(',')
-        .map(|p| p.trim().parse::<f32>())
-        .collect::<std::result::Result<_, _>>()
-        .with_context(|| format!("--background `{s}`: expected R,G,B"))?;
-    match parts[..] {
-        [r, g, b] if parts.iter().all(|c| (0.0..=1.0).contains(c)) => Ok([r, g, b]),
-        _ => bail!("--background `{s}`: expected three numbers R,G,B in 0..1"),
-    }
+    args::parse_rgb(s).map_err(|e| anyhow::anyhow!("--background {e}"))
 }
 
 fn progress_bar(total: u64, label: &str) -> ProgressBar {
@@ -164,11 +164,12 @@ fn render(scene: &Scene, opts: &RenderOptions, repeat: u32) -> Result<(Rendered,
     Ok((r, cpu))
 }
 
+/// Writes the image as PNG, atomically (a failed write leaves no partial file).
 fn save(r: &Rendered, path: &Path) -> Result<()> {
-    r.image
-        .to_rgba8()
-        .save(path)
-        .with_context(|| format!("writing {}", path.display()))
+    Ok(sparsevol::core::output::save_png(
+        &r.image.to_rgba8(),
+        path,
+    )?)
 }
 
 fn summary(
@@ -209,6 +210,9 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let (width, height) = parse_size(&args.size)?;
     let orbit = Orbit::parse(&args.camera)?;
     let background = parse_rgb(&args.background)?;
+    // The f32 RGBA image, its RGBA8 copy, and (with --compare) a second mode's pair.
+    sparsevol::core::budget::image(width, height, if args.compare { 12 } else { 6 })
+        .check(&format!("a {width}x{height} image"))?;
     let t = Instant::now();
     let loaded = args.source.load()?;
     let load_ms = t.elapsed().as_secs_f64() * 1e3;

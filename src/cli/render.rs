@@ -10,7 +10,7 @@ use serde_json::json;
 
 use sparsevol::core::slice::{slice_bricks, spacing_for_slices};
 use sparsevol::core::{Camera, Orbit};
-use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, save_png};
+use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation};
 
 use super::prepare::{BrickingArgs, median, prepare, spinner};
 use super::source::{SourceArgs, TfArgs};
@@ -24,25 +24,25 @@ pub struct RenderArgs {
     #[command(flatten)]
     pub bricking: BrickingArgs,
     /// Image size WxH.
-    #[arg(long, default_value = "764x793")]
+    #[arg(long, default_value = "764x793", value_parser = super::args::size, value_name = super::args::SIZE_TEXT)]
     pub size: String,
     /// View-aligned slices through the volume's depth.
-    #[arg(long, default_value_t = 1200, conflicts_with = "slice_spacing")]
+    #[arg(long, default_value_t = 1200, conflicts_with = "slice_spacing", value_parser = super::args::slices, value_name = super::args::SLICES.text)]
     pub slices: u32,
     /// Slice distance in units of the smallest voxel spacing (instead of --slices).
-    #[arg(long = "slice-spacing")]
+    #[arg(long = "slice-spacing", value_parser = super::args::slice_spacing, value_name = super::args::SLICE_SPACING.text)]
     pub slice_spacing: Option<f32>,
     /// Camera: azimuth, elevation (degrees), distance (bounds diagonals).
-    #[arg(long, default_value = "30,20,1.6")]
+    #[arg(long, default_value = "30,20,1.6", allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
     pub camera: String,
     /// Background colour R,G,B in 0..1.
-    #[arg(long, default_value = "0,0,0")]
+    #[arg(long, default_value = "0,0,0", value_parser = super::args::background, value_name = super::args::RGB_TEXT)]
     pub background: String,
     /// Output PNG (top row is the camera's up).
     #[arg(long, default_value = "sparsevol.png")]
     pub out: PathBuf,
     /// Render this many frames, turning the azimuth by 1° each, and report the median.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::args::frames, value_name = super::args::FRAMES.text)]
     pub frames: u32,
     /// Vulkan device: a substring of its name (default: the first usable one).
     #[arg(long)]
@@ -84,6 +84,8 @@ pub fn parse_background(s: &str) -> Result<[f32; 3]> {
 
 pub fn run(args: RenderArgs) -> Result<()> {
     let (width, height) = parse_size(&args.size)?;
+    // The readback image and the PNG encoder's copy.
+    sparsevol::core::budget::image(width, height, 1).check(&format!("a {width}x{height} image"))?;
     anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
     anyhow::ensure!(args.frames > 0, "--frames must be at least 1");
     if let Some(s) = args.slice_spacing {
@@ -141,6 +143,7 @@ fn render_with(
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let volume = Arc::new(loaded.volume);
     let p = &scene.prepared;
+    super::prepare::check_slices(&volume, p, args.slices, args.slice_spacing)?;
 
     let mut off = Offscreen::new(ctx, w, h)?;
     let frames = (|| -> Result<_> {
@@ -174,7 +177,7 @@ fn render_with(
         let t = Instant::now();
         let image = off.read_image(ctx)?;
         let readback_ms = t.elapsed().as_secs_f64() * 1e3;
-        save_png(&image, &args.out)?;
+        sparsevol::core::output::save_png(&image, &args.out)?;
         Ok((
             upload,
             median(&mut slice_ms),

@@ -6,6 +6,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use super::args;
+use super::message::escape;
 use sparsevol::core::io::colormap::{OpacityRamp, load_colormap};
 use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
 use sparsevol::core::volume::VoxelType;
@@ -21,8 +23,8 @@ pub struct SourceArgs {
     /// (.mha, .mhd) or a TIFF stack (.tif); dims, spacing and type come from the file.
     #[arg(long, conflicts_with_all = ["raw", "dataset"])]
     pub input: Option<PathBuf>,
-    /// Shrink the built-in data set by this factor per axis (0 < F <= 1).
-    #[arg(long, default_value_t = 1.0)]
+    /// Shrink the built-in data set by this factor per axis.
+    #[arg(long, default_value_t = 1.0, value_parser = args::scale, value_name = args::SCALE.text)]
     pub scale: f32,
     /// Seed of the built-in generator.
     #[arg(long, default_value_t = 1)]
@@ -56,7 +58,11 @@ impl SourceArgs {
         if let Some(path) = &self.input {
             let (volume, notes) = sparsevol::core::io::read_volume(path)?;
             for n in notes {
-                eprintln!("note: {}: {n}", path.display());
+                eprintln!(
+                    "note: {}: {}",
+                    escape(&path.display().to_string()),
+                    escape(&n)
+                );
             }
             let name = file_label(path);
             return Ok(Loaded {
@@ -164,7 +170,7 @@ impl TfArgs {
         if let Some(spec) = self.tf.as_deref().or(opacity.map(|_| "grays")) {
             let (tf, notes) = load_colormap(spec, loaded.volume.range(), entries, opacity)?;
             for n in notes {
-                eprintln!("note: colormap {spec}: {n}");
+                eprintln!("note: colormap {}: {}", escape(spec), escape(&n));
             }
             return Ok(tf);
         }

@@ -21,13 +21,13 @@ pub struct StatsArgs {
     #[command(flatten)]
     pub bricking: BrickingArgs,
     /// Slices through the volume for the slicing figures.
-    #[arg(long, default_value_t = 1200)]
+    #[arg(long, default_value_t = 1200, value_parser = super::args::slices, value_name = super::args::SLICES.text)]
     pub slices: u32,
     /// Camera for the slicing figures: azimuth, elevation (degrees), distance (diagonals).
-    #[arg(long, default_value = "30,20,1.6")]
+    #[arg(long, default_value = "30,20,1.6", allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
     pub camera: String,
     /// Run pyramid and colormap change this many times and report medians.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = super::args::repeat, value_name = super::args::REPEAT.text)]
     pub repeat: u32,
     /// Print JSON instead of a table.
     #[arg(long)]
@@ -42,6 +42,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
     let scene = prepare(&loaded, tf, &args.bricking, args.repeat)?;
     let v = &loaded.volume;
     let p = &scene.prepared;
+    super::prepare::check_slices(v, p, args.slices, None)?;
 
     let pb = spinner("coverage statistics");
     let rel = Relevance::new(

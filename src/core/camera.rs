@@ -28,8 +28,13 @@ impl Default for Orbit {
     }
 }
 
+/// Camera distances we accept, in bounds diagonals. Below the minimum the eye sits
+/// on the focal point (a degenerate view: black images); above the maximum the f32
+/// depth range loses the volume.
+pub const DISTANCE_RANGE: (f32, f32) = (0.01, 1e4);
+
 impl Orbit {
-    /// Parses `AZ,EL,DIST`.
+    /// Parses `AZ,EL,DIST` (DIST within [`DISTANCE_RANGE`]).
     pub fn parse(s: &str) -> Result<Self> {
         let parts: Vec<f32> = s
             .split(',')
@@ -37,13 +42,25 @@ impl Orbit {
             .collect::<std::result::Result<_, _>>()
             .map_err(|_| Error::invalid("camera", format!("`{s}` is not AZ,EL,DIST")))?;
         match parts[..] {
-            [az, el, d] if az.is_finite() && el.is_finite() && d.is_finite() && d > 0.0 => {
+            [az, el, d]
+                if az.is_finite()
+                    && el.is_finite()
+                    && (DISTANCE_RANGE.0..=DISTANCE_RANGE.1).contains(&d) =>
+            {
                 Ok(Orbit {
                     azimuth_deg: az,
                     elevation_deg: el,
                     distance: d,
                 })
             }
+            [_, _, d] if d.is_finite() && d > 0.0 => Err(Error::invalid(
+                "camera",
+                format!(
+                    "`{s}`: distance {d} diagonals is a degenerate view (the eye on the focal \
+                     point, or beyond the depth range); DIST must lie in {}..={}",
+                    DISTANCE_RANGE.0, DISTANCE_RANGE.1
+                ),
+            )),
             _ => Err(Error::invalid(
                 "camera",
                 format!("`{s}`: expected three finite numbers AZ,EL,DIST with DIST > 0"),
@@ -149,6 +166,9 @@ mod tests {
         assert!((cam.eye - Vec3::new(1.0 + diag, 1.0, 1.0)).length() < 1e-5);
         assert!(Orbit::parse("1,2").is_err());
         assert!(Orbit::parse("1,2,0").is_err());
+        let e = Orbit::parse("30,20,1e-8").unwrap_err().to_string();
+        assert!(e.contains("degenerate"), "{e}");
+        assert!(Orbit::parse("30,-20,0.01").is_ok());
         assert_eq!(Orbit::parse("10, 20, 3").unwrap().distance, 3.0);
     }
 

@@ -4,11 +4,13 @@
 //! Nothing here imports `ash`; a test keeps it that way.
 
 pub mod brick;
+pub mod budget;
 pub mod camera;
 pub mod datasets;
 pub mod error;
 pub mod io;
 pub mod metrics;
+pub mod output;
 pub mod pack;
 pub mod raycast;
 pub mod slice;

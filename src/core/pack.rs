@@ -109,7 +109,11 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
         let mut w = n.next_power_of_two();
         while w <= opts.max_extent {
             v.push(w);
-            w *= 2;
+            // Guard: at max_extent >= 2^31 the doubling would wrap to 0 (endless loop).
+            match w.checked_mul(2) {
+                Some(next) => w = next,
+                None => break,
+            }
         }
         if v.is_empty() {
             v.push(opts.max_extent);

@@ -130,6 +130,24 @@ impl Pyramid {
     pub fn bytes(&self) -> u64 {
         self.levels.iter().map(|l| l.minmax.len() as u64 * 4).sum()
     }
+
+    /// Bytes [`Pyramid::build`] allocates for a volume of `dims` samples, without
+    /// building it (the memory gate's estimate): 4 bytes per cell of every level, the
+    /// levels following the same stopping rule as `build`.
+    pub fn estimated_bytes(dims: [usize; 3], opts: &PyramidOptions) -> u64 {
+        let mut level: [u64; 3] = dims.map(|n| n.saturating_sub(1) as u64);
+        let mut total = level.iter().product::<u64>().saturating_mul(4);
+        let factor = opts.factor.map(|f| f.max(2) as u64);
+        for _ in 1..opts.max_levels.max(1) {
+            let next: [u64; 3] = [0, 1, 2].map(|a| level[a].div_ceil(factor[a]));
+            if next.iter().any(|&n| n < opts.min_extent.max(1) as u64) || next == level {
+                break;
+            }
+            total = total.saturating_add(next.iter().product::<u64>().saturating_mul(4));
+            level = next;
+        }
+        total
+    }
 }
 
 /// The codec of a volume and a function that encodes one sample as `[min, max]` codes.

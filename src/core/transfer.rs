@@ -65,15 +65,13 @@ impl TransferFunction {
             }
         }
         pts.sort_by(|a, b| a.value.total_cmp(&b.value));
-        let lo = pts[0].value;
-        let mut hi = pts[pts.len() - 1].value;
-        if hi <= lo {
-            hi = lo + 1.0;
-        }
+        let (lo, hi) = domain_of(pts[0].value, pts[pts.len() - 1].value)?;
+        // In f64: the entries lie between lo and hi, so each one is a finite f32.
+        let (lo64, span) = (lo as f64, hi as f64 - lo as f64);
         let table = (0..entries)
             .map(|i| {
-                let v = lo + (hi - lo) * i as f32 / (entries - 1) as f32;
-                eval_points(&pts, v)
+                let v = (lo64 + span * i as f64 / (entries - 1) as f64) as f32;
+                eval_points(&pts, v.clamp(lo, hi))
             })
             .collect();
         Ok(Self::from_table((lo, hi), table, Interpolation::Linear))
@@ -179,8 +177,11 @@ impl TransferFunction {
     #[inline]
     pub fn position(&self, v: f32) -> f32 {
         let (lo, hi) = self.domain;
-        let t = (v - lo) / (hi - lo);
-        (t * (self.table.len() - 1) as f32).clamp(0.0, (self.table.len() - 1) as f32)
+        // f64: `hi − lo` of two finite f32 never overflows here.
+        let t = (v as f64 - lo as f64) / (hi as f64 - lo as f64);
+        let last = (self.table.len() - 1) as f64;
+        let x = (t * last).clamp(0.0, last);
+        if x.is_nan() { 0.0 } else { x as f32 }
     }
 
     /// Straight RGBA at data value `v` (alpha per reference distance).
@@ -243,6 +244,31 @@ impl TransferFunction {
     }
 }
 
+/// The table's domain for control points spanning `lo..=hi`: refused when the span
+/// overflows f32 (the GPU computes `(v − lo)/(hi − lo)` in f32); a single value gets
+/// the smallest representable width above it (at least 1).
+pub fn domain_of(lo: f32, hi: f32) -> Result<(f32, f32)> {
+    if !(lo.is_finite() && hi.is_finite()) || !(hi - lo).is_finite() {
+        return Err(Error::invalid(
+            "colormap",
+            format!(
+                "control point values span {lo:e}..={hi:e}, wider than f32 can represent \
+                 (hi − lo overflows); use values within ±1.7e38 of each other"
+            ),
+        ));
+    }
+    if hi > lo {
+        return Ok((lo, hi));
+    }
+    // At |lo| ≥ 2^24, lo + 1 == lo in f32: step to the next representable value.
+    let up = (lo + 1.0).max(lo.next_up());
+    if up.is_finite() {
+        Ok((lo, up))
+    } else {
+        Ok((lo.next_down(), lo))
+    }
+}
+
 fn eval_points(pts: &[ControlPoint], v: f32) -> [f32; 4] {
     if v <= pts[0].value {
         return pts[0].rgba;
@@ -251,7 +277,10 @@ fn eval_points(pts: &[ControlPoint], v: f32) -> [f32; 4] {
     if v >= last.value {
         return last.rgba;
     }
-    let i = pts.partition_point(|p| p.value <= v);
+    // Between the first and last point here, so 1 ≤ i < len (clamped all the same).
+    let i = pts
+        .partition_point(|p| p.value <= v)
+        .clamp(1, pts.len() - 1);
     let (a, b) = (pts[i - 1], pts[i]);
     let span = b.value - a.value;
     let f = if span > 0.0 {
@@ -327,6 +356,31 @@ mod tests {
         assert_eq!(tf.lookup(30.0), [1.0, 0.5, 0.0, 1.0]);
         let m = tf.lookup(15.0);
         assert!((m[3] - 0.5).abs() < 1e-6 && (m[1] - 0.25).abs() < 1e-6);
+    }
+
+    #[test]
+    fn extreme_spans_are_refused_or_exact_never_a_panic() {
+        let pt = |value| ControlPoint {
+            value,
+            rgba: [value.signum().max(0.0), 0.0, 0.0, 1.0],
+        };
+        let e = TransferFunction::from_points(&[pt(-2e38), pt(2e38)], 16).unwrap_err();
+        assert!(e.to_string().contains("overflows"), "{e}");
+        // The widest span that fits f32 works, with finite entries at both ends.
+        let tf = TransferFunction::from_points(&[pt(-1.7e38), pt(1.7e38)], 16).unwrap();
+        assert_eq!(tf.lookup(-3e38)[0], 0.0);
+        assert_eq!(tf.lookup(3e38)[0], 1.0);
+        assert!(tf.lookup(f32::NAN).iter().all(|c| c.is_finite()));
+        // A single point at 2^24 and at f32::MAX still gives a non-empty domain.
+        for v in [16_777_216.0f32, f32::MAX, -f32::MAX] {
+            let tf = TransferFunction::from_points(&[pt(v)], 8).unwrap();
+            let (lo, hi) = tf.domain();
+            assert!(
+                hi > lo && lo.is_finite() && hi.is_finite(),
+                "{v}: {lo}..{hi}"
+            );
+            assert!(tf.position(v).is_finite());
+        }
     }
 
     #[test]

@@ -128,8 +128,18 @@ pub fn validate_dims(dims: [usize; 3]) -> Result<u64> {
     Ok(count)
 }
 
-/// Checks that every spacing component is finite and positive.
+/// Smallest and largest spacing component we accept. The geometry (bounds, camera,
+/// slicing, ray caster) is f32 in world units: squared lengths of volumes up to 2^16
+/// samples per axis must stay normal and finite, and depth precision must hold, so
+/// 1e-12..=1e12 keeps every product well inside f32 (real data: nanometres to
+/// kilometres in any unit).
+pub const SPACING_RANGE: (f32, f32) = (1e-12, 1e12);
+
+/// Checks that every spacing component is finite and within [`SPACING_RANGE`], and
+/// that the components are within a factor 1e6 of each other (a thinner voxel makes
+/// the volume a plane for the f32 camera).
 pub fn validate_spacing(spacing: [f32; 3]) -> Result<()> {
+    let (min, max) = SPACING_RANGE;
     for (axis, &s) in ["x", "y", "z"].iter().zip(&spacing) {
         if !(s.is_finite() && s > 0.0) {
             return Err(Error::invalid(
@@ -137,6 +147,24 @@ pub fn validate_spacing(spacing: [f32; 3]) -> Result<()> {
                 format!("{s}; spacing must be finite and positive"),
             ));
         }
+        if !(min..=max).contains(&s) {
+            return Err(Error::invalid(
+                format!("spacing.{axis}"),
+                format!(
+                    "{s:e}; spacing must lie in {min:e}..={max:e} (f32 geometry); \
+                     rescale the unit"
+                ),
+            ));
+        }
+    }
+    let (lo, hi) = spacing
+        .iter()
+        .fold((f32::INFINITY, 0f32), |(a, b), &s| (a.min(s), b.max(s)));
+    if hi / lo > 1e6 {
+        return Err(Error::invalid(
+            "spacing",
+            format!("{spacing:?}: components differ by more than a factor 1e6"),
+        ));
     }
     Ok(())
 }
@@ -339,10 +367,42 @@ fn scalar_range(data: &VoxelData) -> Result<(f32, f32)> {
                     ),
                 ));
             }
-            fold(v, |x| x)
+            let (lo, hi) = fold(v, |x| x);
+            check_span(lo, hi)?;
+            (lo, hi)
         }
     };
     Ok(range)
+}
+
+/// Smallest non-zero value span of f32 data we accept: the GPU maps the range to
+/// 65535 unorm steps and back in f32, which must stay in the normal range.
+pub const MIN_F32_SPAN: f32 = f32::MIN_POSITIVE * 65536.0;
+
+/// Refuses f32 data whose value span `hi − lo` is not a finite f32 (every consumer
+/// computes `(v − lo)/(hi − lo)` in f32: relevance, GPU and ray caster would disagree)
+/// or is positive but below [`MIN_F32_SPAN`] (subnormal arithmetic: black images).
+pub fn check_span(lo: f32, hi: f32) -> Result<()> {
+    let span = hi - lo;
+    if !span.is_finite() {
+        return Err(Error::invalid(
+            "data",
+            format!(
+                "sample values span {lo:e}..={hi:e}, wider than f32 arithmetic allows \
+                 (hi − lo overflows); rescale the data to within ±1.7e38"
+            ),
+        ));
+    }
+    if span > 0.0 && span < MIN_F32_SPAN {
+        return Err(Error::invalid(
+            "data",
+            format!(
+                "sample values span only {span:e} ({lo:e}..={hi:e}), below f32's normal \
+                 range ({MIN_F32_SPAN:e} needed); rescale the data"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -363,6 +423,32 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("sample 1"), "{e}");
+    }
+
+    #[test]
+    fn f32_spans_that_break_f32_arithmetic_are_refused() {
+        let f = |a: f32, b: f32| {
+            let mut v = vec![a; 8];
+            v[7] = b;
+            Volume::new([2, 2, 2], [1.0; 3], VoxelData::F32(v))
+        };
+        let e = f(-3e38, 3e38).unwrap_err().to_string();
+        assert!(e.contains("overflows"), "{e}");
+        let e = f(0.0, 1e-39).unwrap_err().to_string();
+        assert!(e.contains("normal"), "{e}");
+        assert!(f(-1.7e38, 1.7e38).is_ok());
+        assert!(
+            f(16_777_216.0, 16_777_216.0).is_ok(),
+            "a constant volume is fine"
+        );
+        assert!(f(1e-39, 1e-39).is_ok(), "a constant volume is fine");
+        for s in [1e18f32, 1e-30, 1e-13] {
+            let e = Volume::new([2, 2, 2], [s, 1.0, 1.0], VoxelData::U8(vec![0; 8]));
+            let e = e.unwrap_err().to_string();
+            assert!(e.contains("spacing.x") && e.contains("rescale"), "{s}: {e}");
+        }
+        assert!(Volume::new([2, 2, 2], [1e-9; 3], VoxelData::U8(vec![0; 8])).is_ok());
+        assert!(Volume::new([2, 2, 2], [1e9; 3], VoxelData::U8(vec![0; 8])).is_ok());
     }
 
     #[test]

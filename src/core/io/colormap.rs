@@ -322,9 +322,10 @@ fn sample_points<const N: usize>(pts: &[(f64, [f32; N])], x: f64) -> [f32; N] {
     pts[pts.len() - 1].1
 }
 
+/// The table domain over a volume's range (whose span is finite: `Volume` refuses
+/// others); a constant volume gets the next representable value as its top.
 fn domain_of(range: (f32, f32)) -> (f32, f32) {
-    let (lo, hi) = range;
-    if hi > lo { (lo, hi) } else { (lo, lo + 1.0) }
+    crate::core::transfer::domain_of(range.0, range.1).unwrap_or(range)
 }
 
 /// A table over the volume's `range` from a colour function of t in 0..1 and an

@@ -17,13 +17,14 @@
 //! | `f64` | `f32` | always (rounded to nearest) |
 //!
 //! Values are never rescaled: a sample keeps its value in data units, so the data
-//! range is the file's range. Every conversion is returned as a note. Non-finite floats
-//! (NaN, ±Inf) are replaced by the smallest finite sample (0 when there is none), also
-//! with a note. NIfTI's `scl_slope`/`scl_inter` turn any type into `f32`.
+//! range is the file's range. Every conversion is returned as a note. NaN is replaced
+//! by the smallest finite sample (0 when there is none); ±Inf and values beyond the f32
+//! range are clamped to ±`f32::MAX`, also with a note. NIfTI's `scl_slope`/`scl_inter` turn any type into `f32`.
 
 use std::io::Read;
 use std::path::Path;
 
+use crate::core::budget;
 use crate::core::error::{Error, Result};
 use crate::core::volume::{VoxelData, validate_dims};
 
@@ -96,25 +97,10 @@ pub enum Samples {
     F64(Vec<f64>),
 }
 
-/// Bytes of memory available to a load: `MemAvailable` from `/proc/meminfo`, or
-/// `SPARSEVOL_MAX_BYTES` when set (tests, or machines without `/proc`), or 16 GiB.
+/// Bytes of memory available to a load: the smallest of `MemAvailable`, the cgroup
+/// limit, `RLIMIT_AS` and `SPARSEVOL_MAX_BYTES` (see [`budget::available`]).
 pub fn memory_limit() -> u64 {
-    if let Some(v) = std::env::var("SPARSEVOL_MAX_BYTES")
-        .ok()
-        .and_then(|s| s.trim().parse::<u64>().ok())
-    {
-        return v;
-    }
-    std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|text| {
-            text.lines()
-                .find(|l| l.starts_with("MemAvailable:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|kb| kb.parse::<u64>().ok())
-                .map(|kb| kb * 1024)
-        })
-        .unwrap_or(16 << 30)
+    budget::available().bytes
 }
 
 /// Checks `dims` (at least 2 samples per axis, at most `MAX_SAMPLES`) and that the
@@ -123,22 +109,13 @@ pub fn check_size(path: &Path, dims: [usize; 3], ty: SampleType) -> Result<usize
     let count = validate_dims(dims).map_err(|e| Error::format(path, "dims", e.to_string()))?;
     // Peak: one copy of the stored samples (see `read_stored`).
     let peak = count.saturating_mul(peak_bytes_per_sample(ty));
-    let limit = memory_limit();
-    if peak > limit {
-        return Err(Error::format(
-            path,
-            "dims",
-            format!(
-                "{}x{}x{} {ty} samples need {} MiB of memory to load, more than the {} MiB \
-                 available (MemAvailable or SPARSEVOL_MAX_BYTES); refusing before allocating",
-                dims[0],
-                dims[1],
-                dims[2],
-                peak >> 20,
-                limit >> 20
-            ),
-        ));
-    }
+    budget::Estimate::default()
+        .with("samples", peak)
+        .check(&format!(
+            "loading {}x{}x{} {ty} samples",
+            dims[0], dims[1], dims[2]
+        ))
+        .map_err(|e| Error::format(path, "dims", e.to_string()))?;
     usize::try_from(count).map_err(|_| {
         Error::format(
             path,
@@ -174,7 +151,8 @@ fn read_into<T: bytemuck::Pod + Default>(
     path: &Path,
     what: &str,
 ) -> Result<Vec<T>> {
-    let mut v = vec![T::default(); count];
+    let mut v = budget::try_vec(count, T::default(), "the samples")
+        .map_err(|e| Error::format(path, "data", e.to_string()))?;
     let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut v);
     let want = bytes.len();
     let got = fill(r, bytes)
@@ -344,7 +322,8 @@ pub fn read_stored(
     let mut r = open()?;
     if ty == SampleType::I8 && to_u16 {
         notes.push("i8 samples are all >= 0: stored as u8 (values unchanged)".into());
-        let mut out: Vec<u8> = Vec::with_capacity(count);
+        let mut out: Vec<u8> = budget::try_with_capacity(count, "the samples")
+            .map_err(|e| Error::format(path, "data", e.to_string()))?;
         stream(&mut r, ty, count, swap, path, what, |c| {
             out.extend(c.iter().map(|&x| x as u8))
         })?;
@@ -354,7 +333,8 @@ pub fn read_stored(
         notes.push(format!(
             "{ty} samples lie in {lo}..={hi}: stored as u16 (values unchanged)"
         ));
-        let mut out: Vec<u16> = Vec::with_capacity(count);
+        let mut out: Vec<u16> = budget::try_with_capacity(count, "the samples")
+            .map_err(|e| Error::format(path, "data", e.to_string()))?;
         stream(&mut r, ty, count, swap, path, what, |c| {
             out.extend(c.iter().map(|&x| x as u16))
         })?;
@@ -368,7 +348,8 @@ pub fn read_stored(
     notes.push(format!(
         "{ty} samples (range {lo}..={hi}) stored as f32 ({exact})"
     ));
-    let mut out: Vec<f32> = Vec::with_capacity(count);
+    let mut out: Vec<f32> = budget::try_with_capacity(count, "the samples")
+        .map_err(|e| Error::format(path, "data", e.to_string()))?;
     stream(&mut r, ty, count, swap, path, what, |c| {
         out.extend(c.iter().map(|&x| x as f32))
     })?;
@@ -511,8 +492,9 @@ pub fn to_storage(samples: Samples, notes: &mut Vec<String>) -> VoxelData {
     }
 }
 
-/// Replaces NaN and ±Inf (including f64 values beyond the f32 range) by the smallest
-/// finite sample, or 0 when no sample is finite; adds a note when any were found.
+/// Replaces NaN by the smallest finite sample (0 when no sample is finite) and clamps
+/// ±Inf (including f64 values and scaled values beyond the f32 range) to ±`f32::MAX`,
+/// the largest finite value of the stored type; adds a note when any were found.
 pub fn replace_non_finite(v: &mut [f32], notes: &mut Vec<String>) {
     let (mut nan, mut pinf, mut ninf) = (0u64, 0u64, 0u64);
     let mut min = f32::INFINITY;
@@ -532,31 +514,50 @@ pub fn replace_non_finite(v: &mut [f32], notes: &mut Vec<String>) {
     }
     let (fill_value, which) = if min.is_finite() {
         (min, "the smallest finite sample")
+    } else if pinf + ninf > 0 {
+        (
+            if ninf > 0 { f32::MIN } else { f32::MAX },
+            "the clamped infinities",
+        )
     } else {
         (0.0, "0 (no sample is finite)")
     };
     for x in v.iter_mut() {
-        if !x.is_finite() {
+        if x.is_nan() {
             *x = fill_value;
+        } else if x.is_infinite() {
+            *x = x.signum() * f32::MAX;
         }
     }
-    notes.push(format!(
-        "{} non-finite samples (NaN: {nan}, +Inf: {pinf}, -Inf: {ninf}) replaced by {fill_value}, {which}",
-        nan + pinf + ninf
-    ));
+    if pinf + ninf > 0 {
+        notes.push(format!(
+            "{} samples beyond the f32 range (+: {pinf}, -: {ninf}) clamped to ±{:e}, the \
+             largest finite f32",
+            pinf + ninf,
+            f32::MAX
+        ));
+    }
+    if nan > 0 {
+        notes.push(format!(
+            "{nan} NaN samples replaced by {fill_value}, {which}"
+        ));
+    }
 }
 
 /// Applies `value · slope + inter` (NIfTI's `scl_slope`, `scl_inter`), giving f32.
+/// Computed in f64, so only the result is clamped (see [`replace_non_finite`]).
 pub fn apply_scale(data: VoxelData, slope: f32, inter: f32, notes: &mut Vec<String>) -> VoxelData {
     notes.push(format!(
         "scl_slope {slope}, scl_inter {inter} applied: stored as f32 in scaled units"
     ));
+    let (s, i) = (slope as f64, inter as f64);
+    let f = |x: f64| (x * s + i) as f32;
     let mut out: Vec<f32> = match data {
-        VoxelData::U8(v) => v.into_iter().map(|x| x as f32 * slope + inter).collect(),
-        VoxelData::U16(v) => v.into_iter().map(|x| x as f32 * slope + inter).collect(),
+        VoxelData::U8(v) => v.into_iter().map(|x| f(x as f64)).collect(),
+        VoxelData::U16(v) => v.into_iter().map(|x| f(x as f64)).collect(),
         VoxelData::F32(mut v) => {
             for x in v.iter_mut() {
-                *x = *x * slope + inter;
+                *x = f(*x as f64);
             }
             v
         }
@@ -600,8 +601,9 @@ mod tests {
         let mut notes = Vec::new();
         let mut v = vec![2.0, f32::NAN, -1.0, f32::INFINITY, f32::NEG_INFINITY];
         replace_non_finite(&mut v, &mut notes);
-        assert_eq!(v, vec![2.0, -1.0, -1.0, -1.0, -1.0]);
-        assert!(notes[0].contains("NaN: 1, +Inf: 1, -Inf: 1"), "{notes:?}");
+        assert_eq!(v, vec![2.0, -1.0, -1.0, f32::MAX, f32::MIN]);
+        assert!(notes[0].contains("(+: 1, -: 1) clamped"), "{notes:?}");
+        assert!(notes[1].contains("1 NaN samples"), "{notes:?}");
         let mut v = vec![f32::NAN; 3];
         replace_non_finite(&mut v, &mut notes);
         assert_eq!(v, vec![0.0; 3]);
@@ -654,11 +656,11 @@ mod tests {
             .collect();
         let (d, notes) = stored(f, SampleType::F64, 4, Endian::Little);
         match d {
-            VoxelData::F32(v) => assert_eq!(v, vec![2.5, -4.0, -4.0, -4.0]),
+            VoxelData::F32(v) => assert_eq!(v, vec![2.5, -4.0, f32::MAX, -4.0]),
             other => panic!("{other:?}"),
         }
         assert!(
-            notes.iter().any(|n| n.contains("NaN: 1, +Inf: 1")),
+            notes.iter().any(|n| n.contains("(+: 1, -: 0)")),
             "{notes:?}"
         );
         // Length checks: short and long streams.

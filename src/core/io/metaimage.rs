@@ -7,8 +7,7 @@
 //! The header parser ([`parse_header`]) is a pure function over text so that it can
 //! be fuzzed.
 
-use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, Write};
 use std::path::Path;
 
 use super::decode::{Endian, SampleType};
@@ -230,7 +229,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
 
 /// Reads a MetaImage file (`.mha` or `.mhd`).
 pub fn read(path: &Path) -> Result<Loaded> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = super::open_file(path)?;
     let mut r = BufReader::new(file);
     let mut text = String::new();
     let mut offset = 0u64;
@@ -310,8 +309,9 @@ fn met_type(data: &VoxelData) -> &'static str {
 /// LOCAL`), optionally zlib-compressed (`CompressedData = True`).
 pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
     let io = |e| Error::io(path, e);
-    let f = File::create(path).map_err(io)?;
-    let mut w = BufWriter::with_capacity(1 << 20, f);
+    // Atomic (see `crate::core::output`): a failed write leaves no partial file.
+    let mut out = crate::core::output::AtomicFile::create(path)?;
+    let w = out.writer();
     let [x, y, z] = volume.dims();
     let [sx, sy, sz] = volume.spacing();
     write!(
@@ -328,10 +328,9 @@ pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
         super::nrrd::write_samples(&mut enc, volume.data()).map_err(io)?;
         enc.finish().map_err(io)?.flush().map_err(io)?;
     } else {
-        super::nrrd::write_samples(&mut w, volume.data()).map_err(io)?;
-        w.flush().map_err(io)?;
+        super::nrrd::write_samples(w, volume.data()).map_err(io)?;
     }
-    Ok(())
+    out.commit()
 }
 
 #[cfg(test)]

@@ -38,11 +38,42 @@ pub enum Format {
     Raw,
 }
 
+/// Opens a volume or data file for reading. Only regular files: a directory is
+/// refused by name, and a FIFO, pipe (`<(cmd)`), socket or device is refused with
+/// "not seekable" *before* opening it (opening a FIFO blocks until a writer comes;
+/// the readers seek and reopen). `--raw` streams instead (see [`raw`]).
+pub fn open_file(path: &Path) -> Result<File> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    check_regular(path, &meta)?;
+    File::open(path).map_err(|e| Error::io(path, e))
+}
+
+/// The refusal of [`open_file`] for `meta`.
+pub(crate) fn check_regular(path: &Path, meta: &std::fs::Metadata) -> Result<()> {
+    if meta.is_dir() {
+        return Err(Error::format(
+            path,
+            "file",
+            "is a directory; expected a volume file",
+        ));
+    }
+    if !meta.is_file() {
+        return Err(Error::format(
+            path,
+            "file",
+            "is not a regular file (a pipe, FIFO, socket or device) and volume files are \
+             read with seeks: save it to a file first (headerless data can be streamed \
+             with --raw)",
+        ));
+    }
+    Ok(())
+}
+
 /// Decides the format of `path` from its first bytes, else its extension.
 pub fn detect_format(path: &Path) -> Result<Format> {
     let mut head = [0u8; 352];
     let n = {
-        let mut f = File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut f = open_file(path)?;
         let mut n = 0;
         while n < head.len() {
             match f.read(&mut head[n..]) {
@@ -208,7 +239,13 @@ pub(crate) fn load_described(
     validate_spacing(d.spacing).map_err(|e| Error::format(header, "spacing", e.to_string()))?;
     let count = decode::check_size(header, dims, d.ty)?;
     let path = &d.file;
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = open_file(path).map_err(|e| {
+        if path == header {
+            e
+        } else {
+            Error::format(header, "data file", format!("the header's data file {e}"))
+        }
+    })?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let size = d.ty.size() as u64;
     let mut r = BufReader::with_capacity(1 << 16, file);
@@ -242,16 +279,25 @@ pub(crate) fn load_described(
         Start::Skip { lines, bytes } => {
             let mut pos = d.offset;
             seek_to(pos, &mut r)?;
-            for _ in 0..lines {
-                let mut line = Vec::new();
-                let n = r
-                    .read_until(b'\n', &mut line)
-                    .map_err(|e| Error::io(path, e))?;
+            for done in 0..lines {
+                // Capped like header lines: binary data has no newlines.
+                let (n, line) = header_line(&mut r, path)?;
                 if n == 0 {
                     return Err(Error::format(
                         path,
                         "line skip",
                         format!("the file ends before the {lines} lines to skip"),
+                    ));
+                }
+                if n > MAX_HEADER && !line.ends_with('\n') {
+                    return Err(Error::format(
+                        path,
+                        "line skip",
+                        format!(
+                            "line {} of the {lines} to skip is longer than {MAX_HEADER} bytes \
+                             (binary data, not text lines)",
+                            done + 1
+                        ),
                     ));
                 }
                 pos += n as u64;
@@ -271,7 +317,7 @@ pub(crate) fn load_described(
     };
     let (compression, start) = (d.compression, d.start);
     let mut open = || -> Result<Box<dyn Read>> {
-        let mut f = File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut f = open_file(path)?;
         f.seek(SeekFrom::Start(data_pos))
             .map_err(|e| Error::io(path, e))?;
         let r = BufReader::with_capacity(1 << 16, f);

@@ -5,7 +5,6 @@
 //! 4-D and higher files give their first 3-D volume with a note. Spacing is
 //! `|pixdim[1..=3]|`; the orientation (qform/sform) is not used.
 
-use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
@@ -209,8 +208,11 @@ fn parse_header_2(path: &Path, b: &[u8]) -> Result<NiftiInfo> {
     })
 }
 
-fn open(path: &Path) -> Result<Box<dyn Read>> {
-    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+/// The file's stream (through gzip when compressed) and, when uncompressed, its
+/// length (so that a header's promise is checked before allocating).
+fn open_with_len(path: &Path) -> Result<(Box<dyn Read>, Option<u64>)> {
+    let f = super::open_file(path)?;
+    let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut r = BufReader::with_capacity(1 << 16, f);
     let gz = {
         use std::io::BufRead;
@@ -218,10 +220,14 @@ fn open(path: &Path) -> Result<Box<dyn Read>> {
         head.starts_with(&[0x1f, 0x8b])
     };
     Ok(if gz {
-        Box::new(flate2::bufread::MultiGzDecoder::new(r))
+        (Box::new(flate2::bufread::MultiGzDecoder::new(r)), None)
     } else {
-        Box::new(r)
+        (Box::new(r), Some(len))
     })
+}
+
+fn open(path: &Path) -> Result<Box<dyn Read>> {
+    open_with_len(path).map(|(r, _)| r)
 }
 
 fn read_up_to(r: &mut impl Read, n: usize, path: &Path) -> Result<Vec<u8>> {
@@ -285,7 +291,6 @@ pub fn read(path: &Path) -> Result<Loaded> {
     } else {
         spacing
     };
-    let count = decode::check_size(path, dims, info.ty)?;
     drop(r);
     let (data_path, skip) = if info.pair {
         (image_file(path), info.vox_offset)
@@ -303,6 +308,26 @@ pub fn read(path: &Path) -> Result<Loaded> {
         }
         (path.to_path_buf(), info.vox_offset)
     };
+    // An uncompressed file must hold the samples before they are allocated (a header
+    // claiming 17 GB is refused here, not after allocating).
+    let (_, data_len) = open_with_len(&data_path)?;
+    if let Some(len) = data_len {
+        let samples = crate::core::volume::validate_dims(dims)
+            .map_err(|e| Error::format(path, "dim", e.to_string()))?;
+        let need = samples.saturating_mul(info.ty.size() as u64);
+        let have = len.saturating_sub(skip);
+        if have < need {
+            return Err(Error::format(
+                &data_path,
+                "data",
+                format!(
+                    "file is {len} bytes: {have} bytes of data after vox_offset {skip}, but \
+                     the header's dims and datatype need {need} bytes (file truncated)"
+                ),
+            ));
+        }
+    }
+    let count = decode::check_size(path, dims, info.ty)?;
     let mut open_data = || -> Result<Box<dyn Read>> {
         let mut data = open(&data_path)?;
         let skipped = std::io::copy(&mut (&mut data).take(skip), &mut std::io::sink())
@@ -328,8 +353,16 @@ pub fn read(path: &Path) -> Result<Loaded> {
         false,
         &mut notes,
     )?;
+    // NIfTI: scl_slope 0 means "no scaling". A slope or intercept that is not a
+    // finite f32 cannot be applied: skipped, but never silently.
     let (slope, inter) = (info.slope as f32, info.inter as f32);
-    if slope.is_finite() && slope != 0.0 && inter.is_finite() && (slope != 1.0 || inter != 0.0) {
+    if slope != 0.0 && !(slope.is_finite() && inter.is_finite()) {
+        notes.push(format!(
+            "scl_slope {} / scl_inter {} is not a finite f32: scaling skipped, values in \
+             stored units",
+            info.slope, info.inter
+        ));
+    } else if slope != 0.0 && (slope != 1.0 || inter != 0.0) {
         data = decode::apply_scale(data, slope, inter, &mut notes);
     }
     let vol =

@@ -7,8 +7,7 @@
 //! The header parser ([`parse_header`]) is a pure function over text so that it can
 //! be fuzzed.
 
-use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, Write};
 use std::path::Path;
 
 use super::decode::{Endian, SampleType};
@@ -33,7 +32,13 @@ pub struct NrrdHeader {
     pub line_skip: u64,
     /// −1 means "the data are the last bytes of the file".
     pub byte_skip: i64,
+    /// `kinds:` per axis, lower case (None when absent).
+    pub kinds: Option<Vec<String>>,
 }
+
+/// NRRD kinds of axes that hold positions (or nothing): the only kinds our three
+/// spatial axes may have. `???` and `none` are "unknown", taken as spatial.
+const SPATIAL_KINDS: [&str; 5] = ["domain", "space", "time", "???", "none"];
 
 fn parse_type(path: &Path, s: &str) -> Result<SampleType> {
     let t = s.trim().to_ascii_lowercase();
@@ -118,6 +123,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
     let mut data_file = None;
     let mut line_skip = 0u64;
     let mut byte_skip = 0i64;
+    let mut kinds: Option<Vec<String>> = None;
     for line in lines {
         let line = line.trim_end_matches('\r');
         if line.starts_with('#') || line.trim().is_empty() {
@@ -231,7 +237,15 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
                         Error::format(path, "byte skip", format!("`{value}`; expected -1 or >= 0"))
                     })?
             }
-            _ => {} // content, kinds, space, space origin, units, ...: not needed
+            "kinds" => {
+                kinds = Some(
+                    value
+                        .split_whitespace()
+                        .map(|k| k.to_ascii_lowercase())
+                        .collect(),
+                )
+            }
+            _ => {} // content, space, space origin, units, ...: not needed
         }
     }
     let ty =
@@ -260,6 +274,33 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
         }
     };
     let spacings = per_axis(spacings, "spacings")?;
+    if let Some(k) = &kinds {
+        if k.len() != dimension {
+            return Err(Error::format(
+                path,
+                "kinds",
+                format!("{} kinds for dimension {dimension}", k.len()),
+            ));
+        }
+        // Our x, y, z are the file's first three axes: a vector or colour axis there
+        // (e.g. `kinds: vector domain domain domain`) would load the wrong axes.
+        if let Some(a) =
+            (0..dimension.min(3)).find(|&a| sizes[a] > 1 && !SPATIAL_KINDS.contains(&k[a].as_str()))
+        {
+            return Err(Error::format(
+                path,
+                "kinds",
+                format!(
+                    "axis {a} is `{}` (size {}), not a spatial axis; only files whose first \
+                     three axes are spatial (domain, space) are supported: reorder the axes \
+                     (e.g. unu permute) so that the {} axis comes last",
+                    truncate(&k[a]),
+                    sizes[a],
+                    truncate(&k[a])
+                ),
+            ));
+        }
+    }
     let directions = per_axis(directions, "space directions")?;
     let spacing = directions
         .or(spacings)
@@ -273,6 +314,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
         data_file,
         line_skip,
         byte_skip,
+        kinds,
     })
 }
 
@@ -282,7 +324,7 @@ fn truncate(s: &str) -> String {
 
 /// Reads an NRRD file (`.nrrd` attached or `.nhdr` detached).
 pub fn read(path: &Path) -> Result<Loaded> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = super::open_file(path)?;
     let mut r = BufReader::new(file);
     let mut text = String::new();
     let mut offset = 0u64;
@@ -396,11 +438,12 @@ pub(crate) fn write_samples(w: &mut impl Write, data: &VoxelData) -> std::io::Re
 }
 
 /// Writes `volume` as an attached NRRD (`.nrrd`), raw or gzip-compressed. Spacing is
-/// written with `spacings` in the shortest form that reads back bit-exact.
+/// written with `spacings` in the shortest form that reads back bit-exact. Written
+/// atomically (see [`crate::core::output`]): a failed write leaves no partial file.
 pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
     let io = |e| Error::io(path, e);
-    let f = File::create(path).map_err(io)?;
-    let mut w = BufWriter::with_capacity(1 << 20, f);
+    let mut out = crate::core::output::AtomicFile::create(path)?;
+    let w = out.writer();
     let [x, y, z] = volume.dims();
     let [sx, sy, sz] = volume.spacing();
     write!(
@@ -416,10 +459,9 @@ pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
         write_samples(&mut enc, volume.data()).map_err(io)?;
         enc.finish().map_err(io)?.flush().map_err(io)?;
     } else {
-        write_samples(&mut w, volume.data()).map_err(io)?;
-        w.flush().map_err(io)?;
+        write_samples(w, volume.data()).map_err(io)?;
     }
-    Ok(())
+    out.commit()
 }
 
 #[cfg(test)]

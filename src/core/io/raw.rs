@@ -57,7 +57,17 @@ pub fn read_raw_with_notes(path: &Path, desc: RawDesc) -> Result<super::Loaded> 
         .file_name()
         .is_some_and(|n| n.to_string_lossy().to_lowercase().ends_with(".gz"));
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if !gz && meta.len() != expected {
+    if meta.is_dir() {
+        return Err(Error::format(
+            path,
+            "file",
+            "is a directory; expected a raw data file",
+        ));
+    }
+    // A pipe or FIFO is streamed once (its length is unknown until the end): the
+    // stream must then hold exactly the samples, as a gzip stream must.
+    let stream = !meta.is_file();
+    if !gz && !stream && meta.len() != expected {
         let d = desc.dims;
         return Err(Error::format(
             path,
@@ -78,7 +88,7 @@ pub fn read_raw_with_notes(path: &Path, desc: RawDesc) -> Result<super::Loaded> 
             ),
         ));
     }
-    if gz && meta.len() == 0 {
+    if gz && !stream && meta.len() == 0 {
         return Err(Error::format(
             path,
             "size",
@@ -96,7 +106,12 @@ pub fn read_raw_with_notes(path: &Path, desc: RawDesc) -> Result<super::Loaded> 
         s
     } else {
         let mut r = r;
-        read_samples(&mut r, ty, count, Endian::Little, path, "the file")?
+        let what = if stream { "the stream" } else { "the file" };
+        let s = read_samples(&mut r, ty, count, Endian::Little, path, what)?;
+        if stream {
+            expect_end(&mut r, path, "the stream")?;
+        }
+        s
     };
     let data = to_storage(samples, &mut notes);
     let v = Volume::new(desc.dims, desc.spacing, data)

@@ -62,7 +62,14 @@ fn limits() -> Limits {
 }
 
 fn tiff_err(path: &Path, page: usize, e: ::tiff::TiffError) -> Error {
-    Error::format(path, format!("page {page}"), e.to_string())
+    let msg = match &e {
+        ::tiff::TiffError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            "truncated: the file ends inside this page's directory or pixel data".to_string()
+        }
+        ::tiff::TiffError::IoError(io) => format!("reading failed: {io}"),
+        _ => e.to_string(),
+    };
+    Error::format(path, format!("page {page}"), msg)
 }
 
 fn resolution(dec: &mut Decoder<BufReader<File>>, tag: Tag) -> Option<f64> {
@@ -90,7 +97,7 @@ fn type_of(r: &DecodingResult) -> Option<SampleType> {
 
 /// Reads a multi-page grey TIFF as a volume (page = z slice).
 pub fn read(path: &Path) -> Result<Loaded> {
-    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    let f = super::open_file(path)?;
     let mut dec = Decoder::new(BufReader::new(f))
         .map_err(|e| tiff_err(path, 0, e))?
         .with_limits(limits());
@@ -135,24 +142,32 @@ pub fn read(path: &Path) -> Result<Loaded> {
         ::tiff::ColorType::Gray(b) if b <= 16 => SampleType::U16,
         _ => SampleType::F32,
     };
-    decode::check_size(path, [w, h, slices.unwrap_or(2).max(2)], guess)?;
+    decode::check_size(path, [w, h, 2], guess)?;
     let page_len = w * h;
     let mut out: Option<Samples> = None;
     let mut page = 0usize;
     let mut z = 0usize;
-    // Without ImageJ's count, count the pages (directories only, no pixel data) so
-    // that the volume is allocated once at its final size.
+    // Count the pages (directories only, no pixel data) so that the volume is
+    // allocated once at its final size, from what the file holds: ImageJ's
+    // `slices=` is a claim (a corrupt one said 5000000) and only caps the count.
+    let mut pages = 1usize;
+    while dec.more_images() {
+        dec.next_image().map_err(|e| tiff_err(path, pages, e))?;
+        pages += 1;
+    }
+    dec.seek_to_image(0).map_err(|e| tiff_err(path, 0, e))?;
+    let held = pages.div_ceil(channels);
     let want_z = match slices {
-        Some(n) => n,
-        None => {
-            let mut pages = 1usize;
-            while dec.more_images() {
-                dec.next_image().map_err(|e| tiff_err(path, pages, e))?;
-                pages += 1;
+        Some(n) if n < held => n.max(1),
+        Some(n) => {
+            if n > held {
+                notes.push(format!(
+                    "ImageJ says {n} slices but the file holds {held}: {held} used"
+                ));
             }
-            dec.seek_to_image(0).map_err(|e| tiff_err(path, 0, e))?;
-            pages.div_ceil(channels)
+            held
         }
+        None => held,
     };
     loop {
         let (pw, ph) = dec.dimensions().map_err(|e| tiff_err(path, page, e))?;
@@ -207,9 +222,7 @@ pub fn read(path: &Path) -> Result<Loaded> {
         page += 1;
     }
     if z < want_z {
-        notes.push(format!(
-            "ImageJ says {want_z} slices but the file holds {z}: {z} used"
-        ));
+        notes.push(format!("{want_z} slices expected but {z} read: {z} used"));
     }
     let samples = out.ok_or_else(|| Error::format(path, "pages", "no pages"))?;
     finish(path, [w, h, z], spacing, samples, notes)
@@ -242,7 +255,11 @@ fn append(
             match (out.as_mut(), img) {
                 $(
                     (None, DecodingResult::$v(p)) => {
-                        let mut v = Vec::with_capacity(capacity.max(p.len()));
+                        let mut v = crate::core::budget::try_with_capacity(
+                            capacity.max(p.len()),
+                            "the TIFF stack",
+                        )
+                        .map_err(|e| Error::format(path, "pages", e.to_string()))?;
                         v.extend_from_slice(&p);
                         *out = Some(Samples::$v(v));
                     }

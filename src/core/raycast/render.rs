@@ -20,6 +20,14 @@ const TILE: u32 = 16;
 /// Step of [`reference_image`] in voxels.
 pub const REFERENCE_STEP: f32 = 0.1;
 
+/// Smallest step (standard) and initial interval (adaptive), in voxels.
+pub const MIN_STEP: f32 = 0.01;
+/// Largest step, in voxels (a ray then takes one step per span).
+pub const MAX_STEP: f32 = 1e6;
+/// Most bisections of an initial interval (2^-24 of an interval is below f32
+/// resolution along any ray).
+pub const MAX_DEPTH: u8 = 24;
+
 /// How rays are integrated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -102,6 +110,22 @@ impl RenderOptions {
         pos("step", self.step as f64)?;
         pos("initial step", self.initial_step as f64)?;
         pos("ctol", self.ctol)?;
+        // Steps are in voxels: below MIN_STEP a ray of a 1000-voxel diagonal takes
+        // 10^5 steps and an image minutes; a smaller step only repeats samples.
+        for (name, x) in [("step", self.step), ("initial step", self.initial_step)] {
+            if !(MIN_STEP..=MAX_STEP).contains(&x) {
+                return Err(Error::invalid(
+                    name,
+                    format!("{x} voxels; must lie in {MIN_STEP}..={MAX_STEP} voxels"),
+                ));
+            }
+        }
+        if self.max_depth > MAX_DEPTH {
+            return Err(Error::invalid(
+                "max depth",
+                format!("{}; must be at most {MAX_DEPTH}", self.max_depth),
+            ));
+        }
         if !(0.0..1.0).contains(&self.min_transparency) {
             return Err(Error::invalid(
                 "early termination threshold",
