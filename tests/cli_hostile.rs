@@ -407,7 +407,8 @@ fn family6_values_beyond_f32_are_clamped_or_refused_never_silent() {
 
 #[test]
 fn family6_extreme_but_accepted_spacing_renders_the_same_image() {
-    // Spacing is a unit: 1e-9 and 1e9 must give the image of spacing 1 (not black).
+    // Spacing is a unit: the accepted extremes 1e-12 and 1e12 must give the image of
+    // spacing 1 (not black).
     let dir = scratch("hostile-spacing");
     let mut bytes = Vec::new();
     for k in 0..16 {
@@ -444,17 +445,25 @@ fn family6_extreme_but_accepted_spacing_renders_the_same_image() {
         &["--spacing", "1,1,1", "--out", s(&reference)],
     ))
     .expect(0);
-    for sp in ["1e-9,1e-9,1e-9", "1e9,1e9,1e9"] {
+    let img = image::open(&reference).unwrap().to_rgba8();
+    let lit = img
+        .pixels()
+        .filter(|p| p[0] > 16 || p[1] > 16 || p[2] > 16)
+        .count();
+    assert!(lit > 24, "the reference image is black ({lit} lit pixels)");
+    for sp in ["1e-12,1e-12,1e-12", "1e12,1e12,1e12"] {
         let r = run(&with(
             &base,
             &["--spacing", sp, "--json", "--against", s(&reference)],
         ));
         r.expect(0);
         let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).expect("json");
-        let psnr = v["against"]["psnr_db"].as_f64().unwrap_or(0.0);
+        // PSNR is null when the images are identical (infinite).
+        let psnr = v["against"]["psnr_db"].as_f64().unwrap_or(f64::INFINITY);
+        let ssim = v["against"]["ssim"].as_f64().unwrap_or(0.0);
         assert!(
-            psnr > 40.0,
-            "spacing {sp}: PSNR {psnr} dB against spacing 1"
+            psnr > 40.0 && ssim > 0.99,
+            "spacing {sp}: PSNR {psnr} dB, SSIM {ssim} against spacing 1: {v}"
         );
     }
 }
@@ -499,7 +508,7 @@ fn family7_messages_name_the_problem_once_and_escape_controls() {
         "1,2,3",
     ])
     .one_error()
-    .expect(2);
+    .says(&["--dims", "would be ignored"]);
 }
 
 /// Every numeric flag of every command, for the property tests.

@@ -150,34 +150,55 @@ fn unknown_encoding_and_types() {
 #[test]
 fn non_finite_floats_are_reported_and_mapped() {
     let dir = scratch("bad-nan");
+    // NaN becomes the smallest finite sample; +Inf is clamped to f32::MAX (the
+    // largest finite value of the stored type), each with a note.
     let vals = [
         1.5f32,
         f32::NAN,
         -2.0,
         f32::INFINITY,
         3.0,
-        f32::NEG_INFINITY,
+        f32::NAN,
         0.0,
         7.0,
     ];
     let le: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let p = nrrd_file(
-        &dir,
-        "n.nrrd",
-        "NRRD0004\ntype: float\ndimension: 3\nsizes: 2 2 2\nendian: little\nencoding: raw\n\n",
-        &le,
-    );
+    let header =
+        "NRRD0004\ntype: float\ndimension: 3\nsizes: 2 2 2\nendian: little\nencoding: raw\n\n";
+    let p = nrrd_file(&dir, "n.nrrd", header, &le);
     let (v, notes) = std::panic::catch_unwind(|| io::read_volume(&p))
         .expect("no panic")
         .expect("non-finite floats load");
-    assert_eq!(values(&v), vec![1.5, -2.0, -2.0, -2.0, 3.0, -2.0, 0.0, 7.0]);
-    assert_eq!(v.range(), (-2.0, 7.0));
+    assert_eq!(
+        values(&v),
+        vec![1.5, -2.0, -2.0, f32::MAX, 3.0, -2.0, 0.0, 7.0]
+    );
+    assert_eq!(v.range(), (-2.0, f32::MAX));
     assert!(
-        notes.iter().any(|n| n.contains("3 non-finite")
+        notes.iter().any(|n| n.contains("2 NaN samples")
             && n.contains("replaced by -2")
             && n.contains("smallest finite")),
         "{notes:?}"
     );
+    assert!(
+        notes.iter().any(|n| n.contains("clamped to ±3.4028235e38")),
+        "{notes:?}"
+    );
+    // +Inf and -Inf together clamp to ±f32::MAX, whose span no f32 holds: refused
+    // by name, never loaded as a wrong range.
+    let vals = [
+        1.5f32,
+        f32::NEG_INFINITY,
+        -2.0,
+        f32::INFINITY,
+        3.0,
+        0.0,
+        0.0,
+        7.0,
+    ];
+    let le: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let p = nrrd_file(&dir, "pm.nrrd", header, &le);
+    assert_msg(&err(&p), &["pm.nrrd", "overflows"]);
 }
 
 #[test]
@@ -233,7 +254,13 @@ fn absurd_dims_are_refused_before_allocating() {
         let p = nrrd_file(&dir, name, header, &[0x78, 0x9c, 0, 0]);
         assert_msg(
             &err(&p),
-            &[name, "dims:", "MiB of memory", "refusing before allocating"],
+            &[
+                name,
+                "dims:",
+                "MiB",
+                "available",
+                "refusing before allocating",
+            ],
         );
     }
     // Beyond MAX_SAMPLES.

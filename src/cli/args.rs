@@ -44,7 +44,9 @@ impl FloatRange {
             .trim()
             .parse()
             .map_err(|_| format!("`{s}` is not a number; expected {}", self.text))?;
+        // Name the value as written (1e-30, not its 31-digit decimal expansion).
         self.validate(x)
+            .map_err(|_| format!("{} is outside {}", s.trim(), self.text))
     }
 
     /// Checks a value (from a flag or a strategy spec).

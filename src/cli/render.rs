@@ -145,7 +145,8 @@ fn render_with(
     let p = &scene.prepared;
     super::prepare::check_slices(&volume, p, args.slices, args.slice_spacing)?;
 
-    let mut off = Offscreen::new(ctx, w, h)?;
+    let mut off = Offscreen::new(ctx, w, h)
+        .with_context(|| format!("creating the {w}x{h} offscreen target (try a smaller --size)"))?;
     let frames = (|| -> Result<_> {
         let pb = spinner("uploading bricks");
         let (_, upload) = off.load(ctx, volume.clone(), &scene.tf, &p.tree.bricks, &p.layout)?;

@@ -55,6 +55,22 @@ pub struct Loaded {
 impl SourceArgs {
     /// Loads or generates the volume.
     pub fn load(&self) -> Result<Loaded> {
+        // clap's `requires = "raw"` is not enforced for flattened groups: check here
+        // that --dims, --type and --spacing are not silently ignored.
+        if self.raw.is_none() {
+            for (flag, given) in [
+                ("--dims", self.dims.is_some()),
+                ("--type", self.voxel_type.is_some()),
+                ("--spacing", self.spacing.is_some()),
+            ] {
+                if given {
+                    bail!(
+                        "{flag} describes a headerless --raw file; with --input or --dataset \
+                         dims, type and spacing come from the source, so {flag} would be ignored"
+                    );
+                }
+            }
+        }
         if let Some(path) = &self.input {
             let (volume, notes) = sparsevol::core::io::read_volume(path)?;
             for n in notes {

@@ -114,6 +114,7 @@ fn address_space_room() -> Option<u64> {
             .ok()
             .and_then(|t| kb_field(&t, "VmSize:"))
             .unwrap_or(0);
+        #[allow(clippy::unnecessary_cast)] // rlim_t is not u64 on every target
         Some((r.rlim_cur as u64).saturating_sub(used))
     }
     #[cfg(not(target_os = "linux"))]

@@ -56,7 +56,7 @@ impl Orbit {
             [_, _, d] if d.is_finite() && d > 0.0 => Err(Error::invalid(
                 "camera",
                 format!(
-                    "`{s}`: distance {d} diagonals is a degenerate view (the eye on the focal \
+                    "`{s}`: distance {d:e} diagonals is a degenerate view (the eye on the focal \
                      point, or beyond the depth range); DIST must lie in {}..={}",
                     DISTANCE_RANGE.0, DISTANCE_RANGE.1
                 ),

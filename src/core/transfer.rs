@@ -248,7 +248,7 @@ impl TransferFunction {
 /// overflows f32 (the GPU computes `(v − lo)/(hi − lo)` in f32); a single value gets
 /// the smallest representable width above it (at least 1).
 pub fn domain_of(lo: f32, hi: f32) -> Result<(f32, f32)> {
-    if !(lo.is_finite() && hi.is_finite()) || !(hi - lo).is_finite() {
+    if !(lo.is_finite() && hi.is_finite() && (hi - lo).is_finite()) {
         return Err(Error::invalid(
             "colormap",
             format!(

@@ -454,7 +454,8 @@ pub fn load_colormap(
         _ => {
             let text = String::from_utf8_lossy(&bytes);
             let points = TransferFunction::parse_csv(&text, spec)?;
-            let tf = TransferFunction::from_points(&points, entries)?;
+            let tf = TransferFunction::from_points(&points, entries)
+                .map_err(|e| Error::format(path, "control points", e.to_string()))?;
             match opacity {
                 None => Ok((tf, notes)),
                 Some(r) => {
