@@ -24,6 +24,7 @@ test: test-deps
 check:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	@sh scripts/deny.sh
 
 clean:
 	$(CARGO) clean
