@@ -231,6 +231,32 @@ fn family3_memory_gate_counts_the_pyramid_and_header_claims_are_checked_first() 
     run_env(&args, &limit, Duration::from_secs(60))
         .one_error()
         .says(&["pyramid"]);
+    // The address-space limit (RLIMIT_AS, as `ulimit -v` sets it) is one of the
+    // limits: a 64 MB volume whose preparation needs ~460 MiB under a 450 MB limit is
+    // refused by name instead of aborting in the allocator.
+    let big_raw = dir.join("v400.raw");
+    std::fs::write(&big_raw, vec![7u8; 400 * 400 * 400]).unwrap();
+    let t = Instant::now();
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v 450000 && exec '{BIN}' stats --raw '{}' --dims 400,400,400 --type u8",
+            big_raw.display()
+        ))
+        .output()
+        .unwrap();
+    let r = Run {
+        code: out.status.code(),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        elapsed: t.elapsed(),
+    };
+    r.one_error().says(&[
+        "not enough memory",
+        "RLIMIT_AS",
+        "refusing before allocating",
+    ]);
+    std::fs::remove_file(&big_raw).ok();
     // A 352-byte NIfTI claiming 17.6 GB: refused by its length, before allocating,
     // even when the memory limit would allow it.
     let big = [("SPARSEVOL_MAX_BYTES", "1000000000000000")];
@@ -667,4 +693,38 @@ proptest::proptest! {
             r.one_error();
         }
     }
+}
+
+#[test]
+fn family2_and_6_render_reports_failed_writes_and_renders_a_constant_f32_volume() {
+    // Needs Vulkan (lavapipe): without a device the render fails and so does this
+    // test, with the device error in the message.
+    let dir = scratch("hostile-render");
+    let r = run(&with(
+        &with(&["render"], &PEAK),
+        &["--size", "32x32", "--slices", "64", "--out", "/dev/full"],
+    ));
+    r.one_error().says(&["/dev/full", "No space left"]);
+    assert!(!r.stdout.contains("wrote"), "{r:#?}");
+    // A constant f32 volume at 2^24, where lo + 1 == lo in f32: used to fail in
+    // render only ("non-empty domain").
+    let png = dir.join("c.png");
+    let raw = fixture("constant-2p24-f32.raw");
+    run(&[
+        "render",
+        "--raw",
+        s(&raw),
+        "--dims",
+        "8,8,8",
+        "--type",
+        "f32",
+        "--size",
+        "32x32",
+        "--slices",
+        "64",
+        "--out",
+        s(&png),
+    ])
+    .expect(0);
+    assert!(png.is_file());
 }

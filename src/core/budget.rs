@@ -158,17 +158,14 @@ impl Estimate {
             .iter()
             .map(|(n, b)| format!("{n} {}", mib(*b)))
             .collect();
-        Err(Error::invalid(
-            "memory",
-            format!(
-                "{what} needs about {} ({}), more than the {} available ({}); refusing \
+        Err(Error::Memory(format!(
+            "{what} needs about {} ({}), more than the {} available ({}); refusing \
                  before allocating",
-                mib(total),
-                parts.join(" + "),
-                mib(avail.bytes),
-                avail.limit
-            ),
-        ))
+            mib(total),
+            parts.join(" + "),
+            mib(avail.bytes),
+            avail.limit
+        )))
     }
 }
 
@@ -241,13 +238,10 @@ pub fn try_with_capacity<T>(n: usize, what: &str) -> Result<Vec<T>> {
 }
 
 fn out_of_memory<T>(n: usize, what: &str) -> Error {
-    Error::invalid(
-        "memory",
-        format!(
-            "allocating {} for {what} failed (out of memory or address space)",
-            mib((n as u64).saturating_mul(std::mem::size_of::<T>() as u64))
-        ),
-    )
+    Error::Memory(format!(
+        "allocating {} for {what} failed (out of memory or address space)",
+        mib((n as u64).saturating_mul(std::mem::size_of::<T>() as u64))
+    ))
 }
 
 #[cfg(test)]

@@ -19,6 +19,10 @@ pub enum Error {
         field: String,
         message: String,
     },
+    /// A planned allocation does not fit the memory available (see
+    /// [`crate::core::budget`]); refused before allocating.
+    #[error("not enough memory: {0}")]
+    Memory(String),
     /// A parameter given by the caller is out of its valid range.
     #[error("invalid {field}: {message}")]
     Invalid { field: String, message: String },
