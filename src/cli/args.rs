@@ -216,7 +216,7 @@ pub fn size(s: &str) -> std::result::Result<String, String> {
 }
 
 /// `--camera` as shown in `--help`.
-pub const CAMERA_TEXT: &str = "AZ,EL,DIST";
+pub const CAMERA_TEXT: &str = "AZ,EL,DIST (DIST 0.01..=1e4)";
 
 /// Clap value parser of `--camera`: checks it ([`Orbit::parse`]), keeps the text.
 pub fn camera(s: &str) -> std::result::Result<String, String> {
