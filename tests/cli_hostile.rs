@@ -188,8 +188,9 @@ fn family2_failed_writes_are_errors_and_keep_the_old_file() {
 #[test]
 fn family3_memory_gate_counts_the_pyramid_and_header_claims_are_checked_first() {
     let dir = scratch("hostile-memory");
-    // A 128^3 u8 volume (2 MiB) loads under a 4 MiB limit, but its pyramid (4 bytes
-    // a cell, 8 MiB) does not fit: refused before the pyramid, naming it.
+    // A 128^3 u8 volume (2 MiB) would load under a 4 MiB limit, but its pyramid (4
+    // bytes a cell, 8 MiB) does not fit: refused before its samples are read, naming
+    // the pyramid.
     let raw = dir.join("v.raw");
     std::fs::write(&raw, vec![7u8; 128 * 128 * 128]).unwrap();
     let limit = [("SPARSEVOL_MAX_BYTES", "4194304")];
@@ -206,10 +207,22 @@ fn family3_memory_gate_counts_the_pyramid_and_header_claims_are_checked_first() 
         .one_error()
         .expect(1)
         .says(&[
+            "loading and preparing 128x128x128 u8",
             "pyramid",
             "SPARSEVOL_MAX_BYTES",
             "refusing before allocating",
         ]);
+    // `info` prepares nothing: the same volume loads under the same limit.
+    let info = [
+        "info",
+        "--raw",
+        s(&raw),
+        "--dims",
+        "128,128,128",
+        "--type",
+        "u8",
+    ];
+    run_env(&info, &limit, Duration::from_secs(60)).expect(0);
     // The same through gzip (a tiny file that declares a large volume).
     let gz = dir.join("zeros.raw.gz");
     {

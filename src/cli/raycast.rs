@@ -214,7 +214,11 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     sparsevol::core::budget::image(width, height, if args.compare { 12 } else { 6 })
         .check(&format!("a {width}x{height} image"))?;
     let t = Instant::now();
-    let loaded = args.source.load()?;
+    let loaded = if args.skip {
+        args.source.load_for_bricking(&args.bricking)?
+    } else {
+        args.source.load()?
+    };
     let load_ms = t.elapsed().as_secs_f64() * 1e3;
     let tf = args.tf.resolve(&loaded)?;
     let volume = &loaded.volume;

@@ -132,7 +132,7 @@ fn render_with(
     background: [f32; 3],
 ) -> Result<serde_json::Value> {
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
-    let loaded = args.source.load()?;
+    let loaded = args.source.load_for_bricking(&args.bricking)?;
     let tf = args.tf.resolve(&loaded)?;
     let mut bricking = args.bricking.clone();
     bricking.max_extent = bricking

@@ -53,6 +53,21 @@ pub struct Loaded {
 }
 
 impl SourceArgs {
+    /// Loads the volume for a command that then builds the pyramid and bricks with
+    /// `bricking`: the memory gate of every reader counts that preparation too, so a
+    /// volume whose preparation cannot fit is refused before its samples are read.
+    pub fn load_for_bricking(&self, bricking: &super::prepare::BrickingArgs) -> Result<Loaded> {
+        let pyr = sparsevol::core::pyramid::PyramidOptions {
+            min_extent: bricking.min_extent,
+            ..Default::default()
+        };
+        // The texel size is not known before the header: 2 bytes (u16, f32) bounds it.
+        sparsevol::core::budget::with_plan(
+            move |dims| sparsevol::core::budget::preparation(dims, 2, &pyr),
+            || self.load(),
+        )
+    }
+
     /// Loads or generates the volume.
     pub fn load(&self) -> Result<Loaded> {
         // clap's `requires = "raw"` is not enforced for flattened groups: check here

@@ -37,7 +37,7 @@ pub struct StatsArgs {
 pub fn run(args: StatsArgs) -> Result<()> {
     anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
     let orbit = Orbit::parse(&args.camera)?;
-    let loaded = args.source.load()?;
+    let loaded = args.source.load_for_bricking(&args.bricking)?;
     let tf = args.tf.resolve(&loaded)?;
     let scene = prepare(&loaded, tf, &args.bricking, args.repeat)?;
     let v = &loaded.volume;

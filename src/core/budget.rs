@@ -121,6 +121,34 @@ fn address_space_room() -> Option<u64> {
     None
 }
 
+type PlanFn = Box<dyn Fn([usize; 3]) -> Estimate>;
+
+thread_local! {
+    /// What the caller will allocate after loading, per volume size (see [`with_plan`]).
+    static PLAN: std::cell::RefCell<Option<PlanFn>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` (a load) with `plan` telling the readers what will be allocated after the
+/// samples for a volume of the dims they find in the header (e.g. [`preparation`]), so
+/// that a volume whose *preparation* cannot fit is refused before its samples are read.
+/// Scoped to this thread and to `f`.
+pub fn with_plan<R>(plan: impl Fn([usize; 3]) -> Estimate + 'static, f: impl FnOnce() -> R) -> R {
+    struct Reset;
+    impl Drop for Reset {
+        fn drop(&mut self) {
+            PLAN.with(|p| p.borrow_mut().take());
+        }
+    }
+    PLAN.with(|p| *p.borrow_mut() = Some(Box::new(plan)));
+    let _reset = Reset;
+    f()
+}
+
+/// The parts the current [`with_plan`] adds for `dims` (none outside one).
+pub fn planned(dims: [usize; 3]) -> Estimate {
+    PLAN.with(|p| p.borrow().as_ref().map(|f| f(dims)).unwrap_or_default())
+}
+
 /// Named parts of an allocation plan, in bytes.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Estimate {
@@ -128,6 +156,12 @@ pub struct Estimate {
 }
 
 impl Estimate {
+    /// Adds the parts of `other`.
+    pub fn and(mut self, other: Estimate) -> Self {
+        self.parts.extend(other.parts);
+        self
+    }
+
     /// Adds a part.
     pub fn with(mut self, name: &'static str, bytes: u64) -> Self {
         self.parts.push((name, bytes));
@@ -299,6 +333,17 @@ mod tests {
     fn slice_cap_grows_with_the_volume() {
         assert_eq!(slice_cap([10, 10, 10]), MIN_SLICE_CAP);
         assert!(slice_cap([2048, 2048, 2048]) > 50_000);
+    }
+
+    #[test]
+    fn a_plan_applies_only_inside_its_scope() {
+        assert!(planned([10, 10, 10]).parts.is_empty());
+        let inside = with_plan(
+            |d| preparation(d, 1, &PyramidOptions::default()),
+            || planned([10, 10, 10]),
+        );
+        assert_eq!(inside.parts.len(), 3);
+        assert!(planned([10, 10, 10]).parts.is_empty());
     }
 
     #[test]

@@ -109,12 +109,21 @@ pub fn check_size(path: &Path, dims: [usize; 3], ty: SampleType) -> Result<usize
     let count = validate_dims(dims).map_err(|e| Error::format(path, "dims", e.to_string()))?;
     // Peak: one copy of the stored samples (see `read_stored`).
     let peak = count.saturating_mul(peak_bytes_per_sample(ty));
+    // Plus what the caller will allocate for this volume afterwards (pyramid, tags,
+    // atlas: `budget::with_plan`), so that it is refused before reading the samples.
+    let plan = budget::planned(dims);
+    let what = if plan.parts.is_empty() {
+        format!("loading {}x{}x{} {ty} samples", dims[0], dims[1], dims[2])
+    } else {
+        format!(
+            "loading and preparing {}x{}x{} {ty} samples",
+            dims[0], dims[1], dims[2]
+        )
+    };
     budget::Estimate::default()
         .with("samples", peak)
-        .check(&format!(
-            "loading {}x{}x{} {ty} samples",
-            dims[0], dims[1], dims[2]
-        ))
+        .and(plan)
+        .check(&what)
         .map_err(|e| Error::format(path, "dims", e.to_string()))?;
     usize::try_from(count).map_err(|_| {
         Error::format(
