@@ -741,3 +741,36 @@ fn family2_and_6_render_reports_failed_writes_and_renders_a_constant_f32_volume(
     .expect(0);
     assert!(png.is_file());
 }
+
+#[test]
+fn family2_a_closed_stdout_ends_quietly_not_with_a_panic() {
+    // `sparsevol bench | head -1`: the reader goes away; the next println used to
+    // panic (exit 101, "failed printing to stdout").
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = Command::new(BIN)
+        .args([
+            "bench",
+            "--datasets",
+            "peak,peak,peak,peak",
+            "--scale",
+            "0.1",
+            "--methods",
+            "full,amr",
+            "--repeat",
+            "1",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(
+        out.status.success() || out.status.signal() == Some(13),
+        "expected exit 0 or SIGPIPE: {:?} {stderr}",
+        out.status
+    );
+}
