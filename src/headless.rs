@@ -7,16 +7,12 @@ use std::time::Instant;
 
 use crate::core::{AtlasLayout, Brick, SliceGeometry, TransferFunction, Volume};
 use crate::gpu::offscreen::{FrameReport, Offscreen, UploadReport};
-use crate::gpu::{Context, Error, Result};
+use crate::gpu::{Context, Result};
 
-/// Writes `image` as PNG.
+/// Writes `image` as PNG, atomically (a temporary file renamed on success, so a failed
+/// write leaves the previous file): [`crate::core::output::save_png`].
 pub fn save_png(image: &image::RgbaImage, path: &Path) -> Result<()> {
-    image
-        .save_with_format(path, image::ImageFormat::Png)
-        .map_err(|source| Error::Image {
-            path: path.to_path_buf(),
-            source,
-        })
+    Ok(crate::core::output::save_png(image, path)?)
 }
 
 /// Timings of [`render_to_image`].

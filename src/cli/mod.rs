@@ -1,10 +1,12 @@
 //! Command-line front end: one module per subcommand, shared data-source arguments in
 //! `source`.
 
+mod args;
 mod bench;
 mod bench_upload;
 mod calibrate;
 mod convert;
+mod message;
 mod plot;
 mod prepare;
 mod raycast;
@@ -49,6 +51,7 @@ enum Command {
 }
 
 pub fn main() -> ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
         Command::Raycast(args) => raycast::run(&args),
@@ -73,8 +76,20 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", message::render(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Rust ignores SIGPIPE, so `println!` into a closed pipe (`sparsevol bench | head -1`)
+/// panics (exit 101). Restore the default: the process ends quietly when its reader
+/// is gone, as every Unix filter does.
+fn restore_sigpipe() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: called first thing in main, before any other thread exists; SIG_DFL is
+    // a valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

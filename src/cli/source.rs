@@ -6,6 +6,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
+use super::args;
+use super::message::escape;
 use sparsevol::core::io::colormap::{OpacityRamp, load_colormap};
 use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
 use sparsevol::core::volume::VoxelType;
@@ -21,8 +23,8 @@ pub struct SourceArgs {
     /// (.mha, .mhd) or a TIFF stack (.tif); dims, spacing and type come from the file.
     #[arg(long, conflicts_with_all = ["raw", "dataset"])]
     pub input: Option<PathBuf>,
-    /// Shrink the built-in data set by this factor per axis (0 < F <= 1).
-    #[arg(long, default_value_t = 1.0)]
+    /// Shrink the built-in data set by this factor per axis.
+    #[arg(long, default_value_t = 1.0, value_parser = args::scale, value_name = args::SCALE.text)]
     pub scale: f32,
     /// Seed of the built-in generator.
     #[arg(long, default_value_t = 1)]
@@ -51,12 +53,44 @@ pub struct Loaded {
 }
 
 impl SourceArgs {
+    /// Loads the volume for a command that then builds the pyramid and bricks with
+    /// `bricking`: the memory gate of every reader counts that preparation too, so a
+    /// volume whose preparation cannot fit is refused before its samples are read.
+    pub fn load_for_bricking(&self, bricking: &super::prepare::BrickingArgs) -> Result<Loaded> {
+        let pyr = bricking.pyramid_options();
+        // The texel size is not known before the header: 2 bytes (u16, f32) bounds it.
+        sparsevol::core::budget::with_plan(
+            move |dims| sparsevol::core::budget::preparation(dims, 2, &pyr),
+            || self.load(),
+        )
+    }
+
     /// Loads or generates the volume.
     pub fn load(&self) -> Result<Loaded> {
+        // clap's `requires = "raw"` is not enforced for flattened groups: check here
+        // that --dims, --type and --spacing are not silently ignored.
+        if self.raw.is_none() {
+            for (flag, given) in [
+                ("--dims", self.dims.is_some()),
+                ("--type", self.voxel_type.is_some()),
+                ("--spacing", self.spacing.is_some()),
+            ] {
+                if given {
+                    bail!(
+                        "{flag} describes a headerless --raw file; with --input or --dataset \
+                         dims, type and spacing come from the source, so {flag} would be ignored"
+                    );
+                }
+            }
+        }
         if let Some(path) = &self.input {
             let (volume, notes) = sparsevol::core::io::read_volume(path)?;
             for n in notes {
-                eprintln!("note: {}: {n}", path.display());
+                eprintln!(
+                    "note: {}: {}",
+                    escape(&path.display().to_string()),
+                    escape(&n)
+                );
             }
             let name = file_label(path);
             return Ok(Loaded {
@@ -164,7 +198,7 @@ impl TfArgs {
         if let Some(spec) = self.tf.as_deref().or(opacity.map(|_| "grays")) {
             let (tf, notes) = load_colormap(spec, loaded.volume.range(), entries, opacity)?;
             for n in notes {
-                eprintln!("note: colormap {spec}: {n}");
+                eprintln!("note: colormap {}: {}", escape(spec), escape(&n));
             }
             return Ok(tf);
         }

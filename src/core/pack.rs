@@ -152,7 +152,11 @@ fn pack_sizes(sizes: &[[u32; 3]], opts: PackOptions) -> Option<AtlasLayout> {
         let mut w = n.next_power_of_two();
         while w <= opts.max_extent {
             v.push(w);
-            w *= 2;
+            // Guard: at max_extent >= 2^31 the doubling would wrap to 0 (endless loop).
+            match w.checked_mul(2) {
+                Some(next) => w = next,
+                None => break,
+            }
         }
         if v.is_empty() {
             v.push(opts.max_extent);

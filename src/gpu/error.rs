@@ -45,13 +45,6 @@ pub enum Error {
     /// The CPU core refused something (packing a brick set, say).
     #[error(transparent)]
     Core(#[from] crate::core::Error),
-    /// Writing an image file failed.
-    #[error("{path}: {source}")]
-    Image {
-        path: std::path::PathBuf,
-        #[source]
-        source: image::ImageError,
-    },
 }
 
 impl Error {
