@@ -134,7 +134,17 @@ fn frames_and_orbit_keep_the_requested_camera_and_upload_nothing_per_frame() {
         .map(|k| m[*k].as_u64().unwrap_or(0))
         .sum();
     assert_eq!(parts, m["total"].as_u64().unwrap(), "{m}");
-    assert!(m["atlas"].as_u64().unwrap() > 0 && m["staging"].as_u64().unwrap() > 0);
+    assert!(m["atlas"].as_u64().unwrap() > 0);
+    // Staging is allocated while the set uploads and released once it finished.
+    assert_eq!(m["staging"].as_u64(), Some(0), "{m}");
+    let peak = j["staging_peak_bytes"]
+        .as_u64()
+        .expect("staging_peak_bytes");
+    let bytes = j["upload_bytes"].as_u64().expect("upload_bytes");
+    assert!(
+        peak > 0 && peak >= bytes.min(8 << 20),
+        "peak {peak}, bytes {bytes}"
+    );
 }
 
 #[test]

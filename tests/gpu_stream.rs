@@ -2,7 +2,7 @@
 //! uploads finished, with frames drawn in between from the bricks the renderer reports
 //! drawable. Afterwards every brick's atlas region is byte-exact, the frame equals a
 //! fresh render of the same layout, and validation stayed silent. Orbiting uploads
-//! nothing.
+//! nothing. Staging chunks are sized to the upload and released when it finished.
 
 mod gpu_common;
 
@@ -190,6 +190,62 @@ fn atlases_replaced_in_flight_are_released_after_the_timeline_passes() {
     assert_eq!(off.renderer().parked(), 0);
     let layout = off.renderer().layout().clone();
     assert_atlas_holds_bricks(&ctx, &mut off, &volume, &big.bricks, &layout);
+    off.destroy(&ctx);
+    finish(ctx);
+}
+
+#[test]
+fn staging_is_sized_to_the_upload_and_released_when_it_finishes() {
+    let ctx = context();
+    // A small set under the default knobs (3 x 8 MiB): one chunk of the smallest size
+    // that holds it, not the whole ring.
+    let small = smooth_u8([33, 31, 29]);
+    let (tree, layout) = full_bricks(&small, 12, 4096);
+    let small = arc(small);
+    let mut off = Offscreen::new(&ctx, 16, 16).expect("offscreen");
+    assert_eq!(
+        off.renderer().staging_bytes(),
+        0,
+        "staging before any upload"
+    );
+    let (_, up) = off
+        .load(&ctx, small.clone(), &ramp_tf(), &tree.bricks, &layout)
+        .expect("upload");
+    assert!(up.bytes < 64 << 10, "{} bytes", up.bytes);
+    assert_eq!(up.staging_peak_bytes, 64 << 10, "{up:?}");
+    assert_eq!(
+        off.renderer().staging_bytes(),
+        0,
+        "staging kept after the set"
+    );
+    off.destroy(&ctx);
+
+    // A set larger than the ring: `chunk_count` chunks of `chunk_bytes` at most.
+    let big = smooth_u8([64, 64, 48]);
+    let (tree, layout) = full_bricks(&big, 24, 4096);
+    let big = arc(big);
+    let mut desc = OffscreenDesc::new(16, 16);
+    desc.stream = StreamDesc {
+        chunk_bytes: 64 << 10,
+        chunk_count: 2,
+        parallel_gather: false,
+    };
+    let mut off = Offscreen::with_desc(&ctx, &desc).expect("offscreen");
+    let (_, up) = off
+        .load(&ctx, big.clone(), &ramp_tf(), &tree.bricks, &layout)
+        .expect("upload");
+    assert!(up.bytes > 128 << 10 && up.chunks > 2, "{up:?}");
+    assert!(
+        up.staging_peak_bytes >= 64 << 10 && up.staging_peak_bytes <= 128 << 10,
+        "{up:?}"
+    );
+    assert_eq!(
+        off.renderer().staging_bytes(),
+        0,
+        "staging kept after the set"
+    );
+    // The atlas is still exact after chunks were made and released.
+    assert_atlas_holds_bricks(&ctx, &mut off, &big, &tree.bricks, &layout);
     off.destroy(&ctx);
     finish(ctx);
 }

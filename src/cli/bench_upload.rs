@@ -190,10 +190,10 @@ fn sweep(
                         let mut desc = OffscreenDesc::new(8, 8);
                         desc.stream = stream;
                         let mut off = Offscreen::with_desc(ctx, &desc)?;
-                        let staging = off.renderer().stream().chunk_bytes * count as u64;
                         let r = off.load(ctx, volume.clone(), &scene.tf, &p.tree.bricks, &p.layout);
                         off.destroy(ctx);
-                        runs.push((r?.1, staging));
+                        let u = r?.1;
+                        runs.push((u, u.staging_peak_bytes));
                     }
                     runs.sort_by(|a, b| a.0.wall_ms.total_cmp(&b.0.wall_ms));
                     let (u, staging) = runs[runs.len() / 2];

@@ -258,6 +258,7 @@ fn render_with(
         "upload_regions": upload.regions,
         "orbit_deg": args.orbit,
         "upload_chunks": upload.chunks,
+        "staging_peak_bytes": upload.staging_peak_bytes,
         "upload_mb_per_s": { "wall": upload.wall_mb_per_s(), "gpu": upload.gpu_mb_per_s(), "host_memcpy": memcpy_mb_s, "gather": upload.gather_mb_per_s() },
         "frame_upload_bytes": frame_upload_bytes,
         "memory": mem,
@@ -302,10 +303,11 @@ fn render_with(
         );
         let mib = |b: u64| b as f64 / (1 << 20) as f64;
         println!(
-            "device memory: atlas {:.1} MiB, colormap {:.3} MiB, staging {:.1} MiB, vertex {:.1} MiB, target {:.1} MiB, total {:.1} MiB",
+            "device memory: atlas {:.1} MiB, colormap {:.3} MiB, staging {:.1} MiB (peak {:.1} MiB while uploading), vertex {:.1} MiB, target {:.1} MiB, total {:.1} MiB",
             mib(mem.atlas),
             mib(mem.colormap),
             mib(mem.staging),
+            mib(upload.staging_peak_bytes),
             mib(mem.vertex),
             mib(mem.target),
             mib(mem.total)

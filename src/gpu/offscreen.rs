@@ -125,6 +125,9 @@ pub struct UploadReport {
     pub ring_waits: u32,
     /// Wall time of the whole upload: gathers, submits and the final wait, ms.
     pub wall_ms: f64,
+    /// Most staging bytes allocated at once during the upload (chunks are sized to the
+    /// pending bytes and released once the upload finished).
+    pub staging_peak_bytes: u64,
 }
 
 impl UploadReport {
@@ -445,6 +448,7 @@ impl Offscreen {
             report.bytes += chunk.bytes;
             report.regions += chunk.regions;
             report.gather_ms += chunk.gather_ms;
+            report.staging_peak_bytes = report.staging_peak_bytes.max(chunk.staging_bytes);
             if chunk.ring_full {
                 report.ring_waits += 1;
                 self.renderer.wait_for_staging(ctx)?;

@@ -221,7 +221,10 @@ impl Renderer {
         self.completed = self.timeline.completed(ctx)?;
         self.residency.completed(self.completed);
         self.release.collect(ctx, self.completed);
-        self.harvest_upload_times(ctx)
+        self.harvest_upload_times(ctx)?;
+        // After the timestamps of finished chunks were read (they index the ring).
+        self.uploader.trim(ctx, self.completed);
+        Ok(())
     }
 
     /// Blocks until the timeline reaches `value` (a value from
@@ -508,9 +511,15 @@ impl Renderer {
         self.uploader.has_pending()
     }
 
-    /// The uploader's knobs and staging size.
+    /// The uploader's knobs (chunk size after clamping).
     pub fn stream(&self) -> StreamDesc {
         self.uploader.desc()
+    }
+
+    /// Staging bytes allocated now (chunks are made on demand and released by
+    /// [`Renderer::poll`] once a set finished uploading).
+    pub fn staging_bytes(&self) -> u64 {
+        self.uploader.staging_bytes()
     }
 
     fn rebind_if_needed(&mut self, ctx: &Context) -> Result<()> {

@@ -6,6 +6,15 @@
 //! the device copies chunk k. When no chunk is free (every tag still pending) nothing is
 //! recorded and [`ChunkStats::ring_full`] says so.
 //!
+//! Chunks are allocated lazily, each sized to what its first fill needs (the pending
+//! bytes rounded up to a power of two, at least [`MIN_CHUNK_BYTES`], at most
+//! [`StreamDesc::chunk_bytes`]; a too small free chunk is replaced by a larger one), and
+//! released by [`StreamingUploader::trim`] once nothing is pending and their copies
+//! completed. So a 0.8 MB brick set costs one 1 MiB chunk while it streams and nothing
+//! afterwards, while a large set still uses `chunk_count` chunks of `chunk_bytes`.
+//! Only chunks whose timeline tag has passed are ever destroyed, so no deferred release
+//! is needed.
+//!
 //! The uploader knows nothing about which bricks should be resident; the atlas residency
 //! ([`super::atlas`]) queues copies and learns from [`ChunkStats::finished`] which
 //! bricks a chunk completes.
@@ -36,11 +45,12 @@ pub const MIN_CHUNK_BYTES: u64 = 64 << 10;
 /// The uploader's knobs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct StreamDesc {
-    /// Bytes of one staging chunk (one submission's worth of copies; at least 64 KiB).
-    /// Larger chunks mean fewer submissions; smaller ones a shorter first-copy latency
-    /// and less staging memory.
+    /// Largest bytes of one staging chunk (one submission's worth of copies; at least
+    /// 64 KiB). Larger chunks mean fewer submissions; smaller ones a shorter first-copy
+    /// latency and less staging memory. Chunks are allocated on demand and only as large
+    /// as the pending uploads need, so this is a cap, not a reservation.
     pub chunk_bytes: u64,
-    /// Chunks in the ring (≥ 1). With 1 the CPU waits for every copy; with 2 or more it
+    /// Chunks in the ring (≥ 1; the most that are allocated at once). With 1 the CPU waits for every copy; with 2 or more it
     /// gathers the next chunk while the device copies the previous one.
     pub chunk_count: u32,
     /// Gather texels with rayon (true) or on the calling thread.
@@ -89,10 +99,13 @@ pub struct ChunkStats {
     pub more: bool,
     /// True when nothing could be recorded because every chunk is still in flight.
     pub ring_full: bool,
+    /// Staging bytes allocated (all chunks) after this record.
+    pub staging_bytes: u64,
 }
 
 struct Chunk {
-    buffer: Buffer,
+    /// `None` until a fill needs it, and again after [`StreamingUploader::trim`].
+    buffer: Option<Buffer>,
     /// Timeline value of the submission copying out of it (0: never used).
     tag: u64,
 }
@@ -125,34 +138,40 @@ struct GatherJob {
 const GATHER_PIECE: u64 = 256 << 10;
 
 impl StreamingUploader {
-    /// Creates the ring: `chunk_count` mapped buffers of `chunk_bytes` (a failure frees
-    /// the chunks made so far).
+    /// Creates the ring of `chunk_count` empty slots (chunks are allocated when a fill
+    /// needs them). Refuses a chunk count of 0 and a chunk size over the device's
+    /// `maxMemoryAllocationSize` or `maxBufferSize`, so an impossible budget fails here
+    /// rather than mid-upload.
     pub fn new(ctx: &Context, desc: StreamDesc) -> Result<StreamingUploader> {
         if desc.chunk_count == 0 {
             return Err(Error::invalid("staging ring", "chunk count 0"));
         }
         let size = desc.chunk_bytes.max(MIN_CHUNK_BYTES);
-        let mut chunks = Vec::with_capacity(desc.chunk_count as usize);
-        for i in 0..desc.chunk_count {
-            let made = Buffer::create(
-                ctx,
-                &BufferDesc {
-                    name: &format!("upload staging {i}"),
-                    size,
-                    usage: vk::BufferUsageFlags::TRANSFER_SRC,
-                    location: MemoryLocation::CpuToGpu,
-                },
-            );
-            match made {
-                Ok(buffer) => chunks.push(Chunk { buffer, tag: 0 }),
-                Err(e) => {
-                    for c in chunks {
-                        c.buffer.destroy(ctx);
-                    }
-                    return Err(e);
-                }
-            }
+        let mut p11 = vk::PhysicalDeviceVulkan11Properties::default();
+        let mut p13 = vk::PhysicalDeviceVulkan13Properties::default();
+        let mut p2 = vk::PhysicalDeviceProperties2::default()
+            .push_next(&mut p11)
+            .push_next(&mut p13);
+        // SAFETY: valid physical device of this instance; 1.3 is required.
+        unsafe {
+            ctx.instance()
+                .get_physical_device_properties2(ctx.physical_device(), &mut p2)
+        };
+        let limit = p11.max_memory_allocation_size.min(p13.max_buffer_size);
+        if size > limit {
+            return Err(Error::invalid(
+                "staging chunk",
+                format!(
+                    "{size} bytes exceed the device's largest allocation/buffer ({limit} bytes)"
+                ),
+            ));
         }
+        let chunks = (0..desc.chunk_count)
+            .map(|_| Chunk {
+                buffer: None,
+                tag: 0,
+            })
+            .collect();
         Ok(StreamingUploader {
             chunks,
             desc: StreamDesc {
@@ -177,9 +196,29 @@ impl StreamingUploader {
         self.desc.chunk_bytes
     }
 
-    /// Staging bytes of the whole ring.
+    /// Staging bytes allocated now (all chunks).
     pub fn staging_bytes(&self) -> u64 {
-        self.chunks.iter().map(|c| c.buffer.size).sum()
+        self.chunks
+            .iter()
+            .filter_map(|c| c.buffer.as_ref())
+            .map(|b| b.size)
+            .sum()
+    }
+
+    /// Releases every chunk whose copies completed (tag ≤ `completed`) once nothing is
+    /// pending: a finished set keeps no staging memory. Chunks still in flight are
+    /// released by a later call.
+    pub fn trim(&mut self, ctx: &Context, completed: u64) {
+        if self.has_pending() {
+            return;
+        }
+        for c in &mut self.chunks {
+            if c.tag <= completed
+                && let Some(b) = c.buffer.take()
+            {
+                b.destroy(ctx);
+            }
+        }
     }
 
     /// Checks that one z-slice of every brick of `volume` fits a chunk (before a brick
@@ -311,6 +350,7 @@ impl StreamingUploader {
         let Some(ci) = self.free_chunk(completed) else {
             stats.ring_full = true;
             stats.more = self.has_pending();
+            stats.staging_bytes = self.staging_bytes();
             return Ok(stats);
         };
         let cap = self.chunk_bytes();
@@ -410,36 +450,44 @@ impl StreamingUploader {
             }
         }
 
+        // The chunk, allocated (or replaced by a larger one) to hold `cursor` bytes. A
+        // free chunk's copies completed, so replacing it at once is safe. A failed
+        // allocation leaves the queue as it was.
+        let need = cursor.min(cap);
+        let chunk = &mut self.chunks[ci];
+        if need > 0 && chunk.buffer.as_ref().is_none_or(|b| b.size < need) {
+            if let Some(old) = chunk.buffer.take() {
+                old.destroy(ctx);
+            }
+            let size = need.next_power_of_two().clamp(MIN_CHUNK_BYTES, cap);
+            chunk.buffer = Some(Buffer::create(
+                ctx,
+                &BufferDesc {
+                    name: &format!("upload staging {ci}"),
+                    size,
+                    usage: vk::BufferUsageFlags::TRANSFER_SRC,
+                    location: MemoryLocation::CpuToGpu,
+                },
+            )?);
+        }
+
         // Gather straight into the mapped chunk.
         let t0 = Instant::now();
         let parallel = self.desc.parallel_gather;
         let volume = self.volume.clone();
         let chunk = &mut self.chunks[ci];
-        let mapped = chunk.buffer.mapped_mut()?;
-        if let (Some(texels), true) = (&self.colormap, colormap_region.is_some()) {
-            mapped[..texels.len()].copy_from_slice(texels);
-        }
-        if let Some(vol) = volume.as_deref() {
-            let mut parts: Vec<(&GatherJob, &mut [u8])> = Vec::with_capacity(jobs.len());
-            let mut rest: &mut [u8] = mapped;
-            let mut pos = 0usize;
-            for j in &jobs {
-                let (_, tail) = std::mem::take(&mut rest).split_at_mut(j.dst_offset - pos);
-                let (part, tail) = tail.split_at_mut(j.bytes);
-                parts.push((j, part));
-                rest = tail;
-                pos = j.dst_offset + j.bytes;
+        let mut staging = vk::Buffer::null();
+        if let Some(buffer) = chunk.buffer.as_mut().filter(|_| need > 0) {
+            staging = buffer.raw;
+            let mapped = buffer.mapped_mut()?;
+            if let (Some(texels), true) = (&self.colormap, colormap_region.is_some()) {
+                mapped[..texels.len()].copy_from_slice(texels);
             }
-            let gather = |(j, dst): (&GatherJob, &mut [u8])| vol.write_texels(j.lo, j.size, dst);
-            if parallel {
-                parts.into_par_iter().for_each(gather);
-            } else {
-                parts.into_iter().for_each(gather);
-            }
+            gather_into(mapped, volume.as_deref(), &jobs, parallel);
         }
         stats.gather_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let staging = chunk.buffer.raw;
         chunk.tag = tag;
+        stats.staging_bytes = self.staging_bytes();
 
         // Commit the queue only now that nothing can fail any more.
         self.pending.drain(..popped);
@@ -505,8 +553,31 @@ impl StreamingUploader {
 
     /// Destroys the chunks. The GPU must be done with them.
     pub fn destroy(self, ctx: &Context) {
-        for c in self.chunks {
-            c.buffer.destroy(ctx);
+        for b in self.chunks.into_iter().filter_map(|c| c.buffer) {
+            b.destroy(ctx);
         }
+    }
+}
+
+/// Gathers each job's samples of `volume` into its part of `mapped`.
+fn gather_into(mapped: &mut [u8], volume: Option<&Volume>, jobs: &[GatherJob], parallel: bool) {
+    let Some(vol) = volume else {
+        return;
+    };
+    let mut parts: Vec<(&GatherJob, &mut [u8])> = Vec::with_capacity(jobs.len());
+    let mut rest: &mut [u8] = mapped;
+    let mut pos = 0usize;
+    for j in jobs {
+        let (_, tail) = std::mem::take(&mut rest).split_at_mut(j.dst_offset - pos);
+        let (part, tail) = tail.split_at_mut(j.bytes);
+        parts.push((j, part));
+        rest = tail;
+        pos = j.dst_offset + j.bytes;
+    }
+    let gather = |(j, dst): (&GatherJob, &mut [u8])| vol.write_texels(j.lo, j.size, dst);
+    if parallel {
+        parts.into_par_iter().for_each(gather);
+    } else {
+        parts.into_iter().for_each(gather);
     }
 }
