@@ -107,6 +107,94 @@ pub struct Context {
     log: ValidationLog,
 }
 
+/// The Vulkan version sparsevol needs of the instance and the device: 1.3.
+pub const REQUIRED_API_VERSION: u32 = vk::API_VERSION_1_3;
+
+/// Device extensions sparsevol needs beyond core Vulkan 1.3: none.
+pub const REQUIRED_DEVICE_EXTENSIONS: &[&CStr] = &[];
+
+/// The device features sparsevol needs, the contract between a host that creates its
+/// own device and [`Context::from_host`] (and what [`Context::new`] enables itself):
+/// Vulkan 1.3 `synchronization2` (barriers, submits, timestamps) and `dynamicRendering`
+/// (the offscreen target and [`super::RenderTarget::Dynamic`]); Vulkan 1.2
+/// `timelineSemaphore` (staging chunks, frame slots and deferred releases are tagged
+/// with timeline values) and `hostQueryReset` (timestamp queries are reset on the host).
+///
+/// Chain both into `VkDeviceCreateInfo`:
+/// ```no_run
+/// # use sparsevol::ash::vk;
+/// let mut f = sparsevol::gpu::required_device_features();
+/// let info = vk::DeviceCreateInfo::default()
+///     .push_next(&mut f.vulkan12)
+///     .push_next(&mut f.vulkan13);
+/// ```
+/// A host that needs more features sets them on these structs before chaining.
+#[derive(Clone, Copy, Debug)]
+pub struct RequiredFeatures {
+    /// Vulkan 1.2 features: `timelineSemaphore`, `hostQueryReset`.
+    pub vulkan12: vk::PhysicalDeviceVulkan12Features<'static>,
+    /// Vulkan 1.3 features: `synchronization2`, `dynamicRendering`.
+    pub vulkan13: vk::PhysicalDeviceVulkan13Features<'static>,
+}
+
+/// The features a device must be created with for sparsevol; see [`RequiredFeatures`].
+pub fn required_device_features() -> RequiredFeatures {
+    RequiredFeatures {
+        vulkan12: vk::PhysicalDeviceVulkan12Features::default()
+            .timeline_semaphore(true)
+            .host_query_reset(true),
+        vulkan13: vk::PhysicalDeviceVulkan13Features::default()
+            .synchronization2(true)
+            .dynamic_rendering(true),
+    }
+}
+
+impl RequiredFeatures {
+    /// Names of the required features `physical_device` does not support (empty: it
+    /// supports all of them).
+    pub fn missing(
+        &self,
+        instance: &ash::Instance,
+        physical_device: vk::PhysicalDevice,
+    ) -> Vec<&'static str> {
+        let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default();
+        let mut f2 = vk::PhysicalDeviceFeatures2::default()
+            .push_next(&mut f12)
+            .push_next(&mut f13);
+        // SAFETY: `physical_device` belongs to `instance` (the caller's handles); the
+        // chained structs live through the call.
+        unsafe { instance.get_physical_device_features2(physical_device, &mut f2) };
+        let want = self;
+        [
+            (
+                "timelineSemaphore",
+                want.vulkan12.timeline_semaphore,
+                f12.timeline_semaphore,
+            ),
+            (
+                "hostQueryReset",
+                want.vulkan12.host_query_reset,
+                f12.host_query_reset,
+            ),
+            (
+                "synchronization2",
+                want.vulkan13.synchronization2,
+                f13.synchronization2,
+            ),
+            (
+                "dynamicRendering",
+                want.vulkan13.dynamic_rendering,
+                f13.dynamic_rendering,
+            ),
+        ]
+        .into_iter()
+        .filter(|&(_, w, has)| w == vk::TRUE && has == vk::FALSE)
+        .map(|(name, _, _)| name)
+        .collect()
+    }
+}
+
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
 /// Records a debug-utils message in the [`ValidationLog`] given as user data.
@@ -227,7 +315,7 @@ impl Context {
         let version = unsafe { entry.try_enumerate_instance_version() }
             .vk("vkEnumerateInstanceVersion")?
             .unwrap_or(vk::API_VERSION_1_0);
-        if version < vk::API_VERSION_1_3 {
+        if version < REQUIRED_API_VERSION {
             return Err(Error::Unsupported(format!(
                 "the Vulkan loader supports {}.{}, we need 1.3",
                 vk::api_version_major(version),
@@ -284,7 +372,7 @@ impl Context {
         let app = vk::ApplicationInfo::default()
             .application_name(&app_name)
             .engine_name(c"sparsevol")
-            .api_version(vk::API_VERSION_1_3);
+            .api_version(REQUIRED_API_VERSION);
         let log_box = Box::new(log.clone());
         let mut instance_messenger = messenger_info(&log_box);
         let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
@@ -325,18 +413,17 @@ impl Context {
         let queues = [vk::DeviceQueueCreateInfo::default()
             .queue_family_index(queue_family)
             .queue_priorities(&priorities)];
-        // Dynamic rendering and synchronization2 (barriers, submits) are Vulkan 1.3;
-        // timeline semaphores (1.2) tag staging chunks, frames and deferred releases.
-        let mut f13 = vk::PhysicalDeviceVulkan13Features::default()
-            .dynamic_rendering(true)
-            .synchronization2(true);
-        let mut f12 = vk::PhysicalDeviceVulkan12Features::default()
-            .timeline_semaphore(true)
-            .host_query_reset(true);
+        // The one list of what we need, shared with hosts that create their own device.
+        let mut features = required_device_features();
+        let extensions: Vec<_> = REQUIRED_DEVICE_EXTENSIONS
+            .iter()
+            .map(|e| e.as_ptr())
+            .collect();
         let info = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
-            .push_next(&mut f13)
-            .push_next(&mut f12);
+            .enabled_extension_names(&extensions)
+            .push_next(&mut features.vulkan12)
+            .push_next(&mut features.vulkan13);
         // SAFETY: `physical_device` comes from this instance; `info` lives through the call.
         let device =
             unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
@@ -382,8 +469,8 @@ impl Context {
     /// # Safety
     /// The handles are valid and belong together (device of `physical_device` of
     /// `instance`, `queue` of `queue_family` of `device`, the allocator made for that
-    /// device); the device was created with Vulkan 1.3 `dynamicRendering` and
-    /// `synchronization2` and Vulkan 1.2 `timelineSemaphore` and `hostQueryReset` enabled; they outlive the
+    /// device); the device supports [`REQUIRED_API_VERSION`] and was created with
+    /// [`required_device_features`] and [`REQUIRED_DEVICE_EXTENSIONS`] enabled; they outlive the
     /// context and everything made with it; the host does not submit to `queue` from
     /// another thread while a sparsevol call that submits (the offscreen host) runs.
     pub unsafe fn from_host(host: HostHandles) -> Result<Context> {
@@ -575,7 +662,7 @@ impl Context {
     }
 }
 
-/// Picks a device with Vulkan 1.3, dynamic rendering and a graphics queue.
+/// Picks a device with Vulkan 1.3, the [`required_device_features`] and a graphics queue.
 fn pick_device(
     instance: &ash::Instance,
     filter: Option<&str>,
@@ -604,16 +691,13 @@ fn pick_device(
         {
             continue;
         }
-        if props.api_version < vk::API_VERSION_1_3 {
+        if props.api_version < REQUIRED_API_VERSION {
             rejected.push(format!("{name}: Vulkan 1.3 required"));
             continue;
         }
-        let mut f13 = vk::PhysicalDeviceVulkan13Features::default();
-        let mut f2 = vk::PhysicalDeviceFeatures2::default().push_next(&mut f13);
-        // SAFETY: as above.
-        unsafe { instance.get_physical_device_features2(pd, &mut f2) };
-        if f13.dynamic_rendering == vk::FALSE {
-            rejected.push(format!("{name}: no dynamic rendering"));
+        let missing = required_device_features().missing(instance, pd);
+        if !missing.is_empty() {
+            rejected.push(format!("{name}: lacks {}", missing.join(", ")));
             continue;
         }
         // SAFETY: as above.

@@ -76,7 +76,10 @@ pub mod stream;
 pub mod timeline;
 
 pub use atlas::LayoutChange;
-pub use context::{Context, ContextDesc, HostHandles, Validation, ValidationLog};
+pub use context::{
+    Context, ContextDesc, HostHandles, REQUIRED_API_VERSION, REQUIRED_DEVICE_EXTENSIONS,
+    RequiredFeatures, Validation, ValidationLog, required_device_features,
+};
 pub use error::{Error, Result};
 pub use offscreen::{FrameReport, Offscreen, OffscreenDesc, TargetFormat, UploadReport};
 pub use pipeline::RenderTarget;
