@@ -19,16 +19,17 @@ fn renderer_creation_failures_leak_nothing() {
         .err()
         .expect("zero chunks refused");
     assert!(err.to_string().contains("chunk count"), "{err}");
-    // An impossible staging budget: the allocation itself fails.
+    // An impossible staging budget: refused against the device's allocation limit
+    // (chunks are allocated lazily, so this is the only place it can fail early).
     desc.stream = StreamDesc {
         chunk_bytes: 1 << 50,
         chunk_count: 2,
         parallel_gather: true,
     };
-    assert!(
-        Renderer::new(&ctx, &desc).is_err(),
-        "a 1 PiB chunk was allocated"
-    );
+    let err = Renderer::new(&ctx, &desc)
+        .err()
+        .expect("a 1 PiB chunk was accepted");
+    assert!(err.to_string().contains("staging chunk"), "{err}");
     finish(ctx);
 }
 
