@@ -9,7 +9,9 @@ use sparsevol::core::relevance::Relevance;
 use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{Camera, Orbit};
 
-use super::prepare::{BrickingArgs, prepare, spinner, timed_slicing};
+use sparsevol::core::cost::FrameShape;
+
+use super::prepare::{BrickingArgs, FRAME_SIZE, prepare, spinner, timed_slicing};
 use super::source::{SourceArgs, TfArgs};
 
 #[derive(Args, Debug)]
@@ -39,7 +41,10 @@ pub fn run(args: StatsArgs) -> Result<()> {
     let orbit = Orbit::parse(&args.camera)?;
     let loaded = args.source.load()?;
     let tf = args.tf.resolve(&loaded)?;
-    let scene = prepare(&loaded, tf, &args.bricking, args.repeat)?;
+    // The cost model assumes the frames these statistics describe.
+    let mut bricking = args.bricking.clone();
+    bricking.slices_hint = Some(args.slices);
+    let scene = prepare(&loaded, tf, &bricking, args.repeat)?;
     let v = &loaded.volume;
     let p = &scene.prepared;
 
@@ -58,6 +63,16 @@ pub fn run(args: StatsArgs) -> Result<()> {
     let (geo, slice_ms) = timed_slicing(p, v, &cam, delta, args.repeat);
 
     let bricks = p.tree.bricks.len();
+    let model = bricking.cost_model();
+    let d = v.dims();
+    let cells = [0, 1, 2].map(|a| d[a].saturating_sub(1) as u32);
+    let (fw, fh) = FRAME_SIZE;
+    let shape = FrameShape::new(cells, v.spacing(), args.slices, fw, fh);
+    let predicted_ms = model.predict(
+        bricks as u64,
+        geo.polygons as u64,
+        shape.fragments(cov.covered_cells),
+    );
     let prep_ms = p.timings.relevance + p.timings.cluster + p.timings.pack;
     let gbps = v.bytes() as f64 / (scene.pyramid_ms * 1e-3) / 1e9;
     let out = json!({
@@ -83,6 +98,8 @@ pub fn run(args: StatsArgs) -> Result<()> {
         },
         "pyramid": { "levels": scene.pyramid.levels.len(), "bytes": scene.pyramid.bytes(), "gb_per_s": gbps },
         "amr": p.amr_counters,
+        "cost_model": model,
+        "predicted_frame_ms": predicted_ms,
         "timings_ms": {
             "pyramid": scene.pyramid_ms,
             "relevance": p.timings.relevance,
@@ -146,6 +163,10 @@ pub fn run(args: StatsArgs) -> Result<()> {
     println!(
         "colormap change     {prep_ms:.2} ms (relevance {:.2}, cluster {:.2}, pack {:.2})",
         p.timings.relevance, p.timings.cluster, p.timings.pack
+    );
+    println!(
+        "predicted frame     {predicted_ms:.1} ms ({} cost model, {}x{})",
+        model.device, fw, fh
     );
     println!(
         "slicing             {slice_ms:.2} ms: {} slices, {} polygons, {} vertices",

@@ -465,13 +465,12 @@ impl std::ops::AddAssign for AmrCounters {
 #[derive(Debug, PartialEq)]
 enum Sub {
     Leaf(CellBox),
-    /// `region` (finest cells) refined at level `level`, where it is `key` (level cells)
-    /// and holds codes in `range`: what [`AmrCache`] needs to reuse `child`.
+    /// `region` (finest cells) refined at level `level`, where it is `key` (level
+    /// cells): what [`AmrCache`] needs to reuse `child`.
     Nest {
         region: CellBox,
         level: u32,
         key: CellBox,
-        range: [u16; 2],
         child: Arc<Sub>,
     },
     Cut {
@@ -504,8 +503,10 @@ struct CacheState {
     entries: Entries,
 }
 
-/// Cached subtrees by (level, level box): the box's code range and the subtree.
-type Entries = HashMap<(u32, CellBox), ([u16; 2], Arc<Sub>)>;
+/// Cached subtrees by (level, level box). The box's code range is computed when an
+/// entry is looked up (same pyramid, same range), so that building from scratch never
+/// pays for it.
+type Entries = HashMap<(u32, CellBox), Arc<Sub>>;
 
 impl AmrCache {
     /// An empty cache (the first build clusters everything).
@@ -538,10 +539,10 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    fn lookup(&self, l: u32, key: &CellBox, range: [u16; 2]) -> Option<Arc<Sub>> {
+    fn lookup(&self, l: u32, key: &CellBox, range: impl FnOnce() -> [u16; 2]) -> Option<Arc<Sub>> {
         let (state, changes) = self.reuse.as_ref()?;
-        let (r, sub) = state.entries.get(&(l, *key))?;
-        (*r == range && !changes.affects(range)).then(|| sub.clone())
+        let sub = state.entries.get(&(l, *key))?;
+        (!changes.affects(range())).then(|| sub.clone())
     }
 }
 
@@ -623,13 +624,9 @@ fn collect_entries(s: &Arc<Sub>, out: &mut Entries) {
     match &**s {
         Sub::Leaf(_) => {}
         Sub::Nest {
-            level,
-            key,
-            range,
-            child,
-            ..
+            level, key, child, ..
         } => {
-            out.insert((*level, *key), (*range, child.clone()));
+            out.insert((*level, *key), child.clone());
             collect_entries(child, out);
         }
         Sub::Cut { low, high, .. } => {
@@ -651,7 +648,6 @@ fn merge(s: &Arc<Sub>, w: &BoxCost, merges: &mut u32) -> (Arc<Sub>, CellBox, f64
             region,
             level,
             key,
-            range,
             child,
         } => {
             let (c, bb, cost) = merge(child, w, merges);
@@ -666,7 +662,6 @@ fn merge(s: &Arc<Sub>, w: &BoxCost, merges: &mut u32) -> (Arc<Sub>, CellBox, f64
                 region: *region,
                 level: *level,
                 key: *key,
-                range: *range,
                 child: c,
             };
             (Arc::new(n), bb, cost)
@@ -798,7 +793,7 @@ fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCoun
                 return (Some(Arc::new(Sub::Leaf(region))), AmrCounters::default());
             }
             let key = map_to_finer(level, &pyramid.levels[l + 1], b);
-            let range = pyramid.range(ctx.volume, l, b);
+            let range = || pyramid.range(ctx.volume, l, b);
             let (child, counters) = match ctx.lookup(l as u32 + 1, &key, range) {
                 Some(sub) => (
                     Some(sub),
@@ -814,7 +809,6 @@ fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCoun
                     region,
                     level: l as u32 + 1,
                     key,
-                    range,
                     child,
                 })
             });
