@@ -1,0 +1,88 @@
+//! `sparsevol calibrate` and the cost-model flags end to end: the coefficients file is
+//! written and read back, and explicit `--efficiency` / `--min-extent` select the seed's
+//! rule. `calibrate` needs a Vulkan device (lavapipe in CI) and fails clearly without one.
+
+use std::process::Command;
+
+fn sparsevol(args: &[&str], config: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
+        .args(args)
+        .env("XDG_CONFIG_HOME", config)
+        .env_remove("SPARSEVOL_COST")
+        .output()
+        .expect("run sparsevol")
+}
+
+fn json(out: &std::process::Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
+#[test]
+fn calibrate_writes_coefficients_that_stats_uses() {
+    let dir = std::env::temp_dir().join(format!("sv-calibrate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let v = json(&sparsevol(
+        &["calibrate", "--size", "17", "--frames", "1"],
+        &dir,
+    ));
+    let samples = v["samples"].as_array().unwrap();
+    assert_eq!(samples.len(), 14);
+    let bricks: std::collections::BTreeSet<u64> = samples
+        .iter()
+        .map(|s| s["sample"]["bricks"].as_u64().unwrap())
+        .collect();
+    assert!(bricks.len() >= 3, "brick counts do not vary: {bricks:?}");
+    let model = &v["model"];
+    for c in ["c_brick", "c_poly", "c_frag"] {
+        let x = model[c].as_f64().unwrap();
+        assert!(x.is_finite() && x >= 0.0, "{c} = {x}");
+    }
+    let file = dir.join("sparsevol").join("cost.json");
+    let stored: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    assert_eq!(stored[0]["device"], model["device"]);
+    // `stats` picks the stored model up (no --cost-device: the file's first entry).
+    let s = json(&sparsevol(
+        &["stats", "--dataset", "molecule", "--scale", "0.2", "--json"],
+        &dir,
+    ));
+    assert_eq!(s["cost_model"]["device"], model["device"]);
+    assert!(s["predicted_frame_ms"].as_f64().unwrap() >= 0.0);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn explicit_seed_flags_select_the_seed_rule() {
+    let dir = std::env::temp_dir().join(format!("sv-seedrule-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = ["stats", "--dataset", "molecule", "--scale", "0.3", "--json"];
+    let run = |extra: &[&str]| {
+        let mut a: Vec<&str> = base.to_vec();
+        a.extend(extra);
+        json(&sparsevol(&a, &dir))
+    };
+    let cost = run(&[]);
+    let seed = run(&["--efficiency", "0.85"]);
+    let seed_m = run(&["--min-extent", "8"]);
+    let both = run(&["--efficiency", "0.85", "--min-extent", "8"]);
+    // The seed's rule never merges; the cost model's post-pass reports its merges.
+    assert_eq!(seed["amr"]["merges"], 0);
+    for k in ["bricks", "covered_cells"] {
+        assert_eq!(seed[k], both[k], "{k}");
+        assert_eq!(seed_m[k], both[k], "{k}");
+    }
+    assert_ne!(
+        (cost["bricks"].clone(), cost["covered_cells"].clone()),
+        (seed["bricks"].clone(), seed["covered_cells"].clone()),
+        "cost model and seed rule gave the same bricking: the test cannot tell them apart"
+    );
+    for v in [&cost, &seed] {
+        assert_eq!(v["uncovered_relevant_cells"], 0);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
