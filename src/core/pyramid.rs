@@ -315,6 +315,14 @@ fn from_samples(
                 }
             }
             let row = &mut dst[jj * sx..(jj + 1) * sx];
+            if s[0] == 1 {
+                // The finest level: neighbour pairs, zipped so the loop vectorises.
+                let pairs = lo.windows(2).zip(hi.windows(2));
+                for (d, (l, h)) in row.iter_mut().zip(pairs) {
+                    *d = [l[0].min(l[1]), h[0].max(h[1])];
+                }
+                continue;
+            }
             for (ii, d) in row.iter_mut().enumerate() {
                 let a = ii * s[0];
                 let b = ((ii + 1) * s[0]).min(width - 1);
