@@ -245,7 +245,7 @@ fn family3_memory_gate_counts_the_pyramid_and_header_claims_are_checked_first() 
         .one_error()
         .says(&["pyramid"]);
     // The address-space limit (RLIMIT_AS, as `ulimit -v` sets it) is one of the
-    // limits: a 64 MB volume whose preparation needs ~460 MiB under a 450 MB limit is
+    // limits: a 64 MB volume whose preparation needs ~310 MiB under a 250 MB limit is
     // refused by name instead of aborting in the allocator.
     let big_raw = dir.join("v400.raw");
     std::fs::write(&big_raw, vec![7u8; 400 * 400 * 400]).unwrap();
@@ -253,7 +253,7 @@ fn family3_memory_gate_counts_the_pyramid_and_header_claims_are_checked_first() 
     let out = Command::new("sh")
         .arg("-c")
         .arg(format!(
-            "ulimit -v 450000 && exec '{BIN}' stats --raw '{}' --dims 400,400,400 --type u8",
+            "ulimit -v 250000 && exec '{BIN}' stats --raw '{}' --dims 400,400,400 --type u8",
             big_raw.display()
         ))
         .output()

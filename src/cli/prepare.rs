@@ -200,7 +200,7 @@ pub fn prepare(
 /// Builds the pyramid `repeat` times (at least once); the pyramid and the median ms.
 pub fn timed_pyramid(volume: &Volume, opts: PyramidOptions, repeat: u32) -> Result<(Pyramid, f64)> {
     // The memory gate for everything preparation allocates, before the pyramid.
-    sparsevol::core::budget::preparation(volume.dims(), volume.voxel_type().texel_size(), &opts)
+    sparsevol::core::budget::preparation(volume.dims(), &opts)
         .check("preparing the pyramid, tags and atlas")?;
     let mut times = Vec::new();
     let mut pyramid = None;

@@ -149,6 +149,11 @@ fn render_with(
     bricking.max_extent = bricking
         .max_extent
         .min(ctx.properties().limits.max_image_dimension3_d);
+    // The cost model bricks for the frames drawn (as `stats` and `bench` do); with a
+    // slice spacing it assumes one slice per cell of the diagonal.
+    if args.slice_spacing.is_none() {
+        bricking.slices_hint = Some(args.slices);
+    }
     let t = Instant::now();
     let scene = prepare(&loaded, tf, &bricking, 1)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;

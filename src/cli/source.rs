@@ -58,9 +58,8 @@ impl SourceArgs {
     /// volume whose preparation cannot fit is refused before its samples are read.
     pub fn load_for_bricking(&self, bricking: &super::prepare::BrickingArgs) -> Result<Loaded> {
         let pyr = bricking.pyramid_options();
-        // The texel size is not known before the header: 2 bytes (u16, f32) bounds it.
         sparsevol::core::budget::with_plan(
-            move |dims| sparsevol::core::budget::preparation(dims, 2, &pyr),
+            move |dims| sparsevol::core::budget::preparation(dims, &pyr),
             || self.load(),
         )
     }

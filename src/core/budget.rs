@@ -208,19 +208,16 @@ fn mib(b: u64) -> String {
 }
 
 /// What preparing a volume of `dims` samples allocates besides the samples: the
-/// pyramid, the relevance tags (one byte per finest cell) and the atlas host staging
-/// (at most the volume's texels, plus a brick border of one sample per side, which
-/// we bound by a factor 2).
-pub fn preparation(dims: [usize; 3], texel_bytes: usize, pyr: &PyramidOptions) -> Estimate {
+/// pyramid ([`Pyramid::estimated_bytes`], exact for its layout) and the relevance tags,
+/// which AMR clustering keeps as summed-area tables (4 bytes per cell of each region it
+/// clusters; we bound the regions by the finest level). The atlas is not counted: it is
+/// planned here but filled straight from the samples into device memory through the
+/// renderer's staging ring, whose device-side limits the GPU layer checks.
+pub fn preparation(dims: [usize; 3], pyr: &PyramidOptions) -> Estimate {
     let cells: u64 = dims.iter().map(|&n| n.saturating_sub(1) as u64).product();
-    let samples: u64 = dims.iter().map(|&n| n as u64).product();
     Estimate::default()
         .with("pyramid", Pyramid::estimated_bytes(dims, pyr))
-        .with("tags", cells)
-        .with(
-            "atlas",
-            samples.saturating_mul(texel_bytes as u64).saturating_mul(2),
-        )
+        .with("tags", cells.saturating_mul(4))
 }
 
 /// Bytes of one slice vertex on the host (position and atlas coordinate, f32 each).
@@ -315,11 +312,13 @@ mod tests {
     }
 
     #[test]
-    fn pyramid_counts_four_bytes_a_cell() {
-        // The finest level alone is 4 bytes per cell: the gate must see it.
-        let dims = [1001, 1001, 1001];
-        let e = preparation(dims, 1, &PyramidOptions::default());
-        assert!(e.parts[0].1 >= 4 * 1000u64.pow(3), "{e:?}");
+    fn preparation_counts_the_pyramid_and_the_tag_sums() {
+        let dims = [1001, 1001, 101];
+        let opts = PyramidOptions::default();
+        let e = preparation(dims, &opts);
+        assert_eq!(e.parts[0].1, Pyramid::estimated_bytes(dims, &opts), "{e:?}");
+        assert!(e.parts[0].1 > 0, "{e:?}");
+        assert_eq!(e.parts[1].1, 4 * 1000 * 1000 * 100, "{e:?}");
     }
 
     #[test]
@@ -339,10 +338,10 @@ mod tests {
     fn a_plan_applies_only_inside_its_scope() {
         assert!(planned([10, 10, 10]).parts.is_empty());
         let inside = with_plan(
-            |d| preparation(d, 1, &PyramidOptions::default()),
+            |d| preparation(d, &PyramidOptions::default()),
             || planned([10, 10, 10]),
         );
-        assert_eq!(inside.parts.len(), 3);
+        assert_eq!(inside.parts.len(), 2);
         assert!(planned([10, 10, 10]).parts.is_empty());
     }
 
