@@ -2,7 +2,7 @@
 CARGO ?= cargo
 BIN := $(or $(CARGO_TARGET_DIR),target)/release/sparsevol
 
-.PHONY: run test deps test-deps build check bench clean
+.PHONY: run view test deps test-deps build check bench clean
 
 deps:
 	@sh scripts/install-deps.sh run
@@ -17,6 +17,10 @@ build: deps
 run: build
 	$(BIN) render --dataset neurons --out neurons.png
 	$(BIN) stats --dataset neurons
+
+# Opens the interactive window on the built-in neurons (needs a display; `make run` does not).
+view: build
+	$(BIN) view --dataset neurons
 
 test: test-deps
 	$(CARGO) test --no-fail-fast

@@ -2,7 +2,8 @@
 # Installs the Debian/Ubuntu packages sparsevol needs, if any are missing:
 #   runtime   libvulkan1 mesa-vulkan-drivers (lavapipe) vulkan-validationlayers
 #   build     libshaderc-dev g++ (static glslang / SPIRV-Tools archives for shaderc; C++ runtime)
-#   tests     mricron-data insighttoolkit5-examples python3-pip (real files for the readers)
+#   tests     mricron-data insighttoolkit5-examples python3-pip (real files for the readers),
+#             xvfb xauth (the viewer's window tests run under xvfb-run)
 # Usage: scripts/install-deps.sh [run|test]
 # As root it runs apt-get; with password-less sudo it uses sudo; otherwise it prints
 # the command to run and fails.
@@ -10,7 +11,7 @@ set -eu
 what=${1:-run}
 pkgs="libvulkan1 mesa-vulkan-drivers vulkan-validationlayers libshaderc-dev g++ pkg-config"
 if [ "$what" = test ]; then
-    pkgs="$pkgs mricron-data insighttoolkit5-examples python3-pip"
+    pkgs="$pkgs mricron-data insighttoolkit5-examples python3-pip xvfb xauth"
 fi
 missing=""
 for p in $pkgs; do

@@ -10,6 +10,8 @@
 
 pub mod core;
 pub mod gpu;
+#[cfg(feature = "viewer")]
+pub mod viewer;
 
 /// The Vulkan bindings our GPU API is expressed in.
 pub use ash;

@@ -9,6 +9,8 @@ mod raycast;
 mod render;
 mod source;
 mod stats;
+#[cfg(feature = "viewer")]
+mod view;
 
 use std::process::ExitCode;
 
@@ -39,6 +41,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Write a data source to a file (.nrrd, or .mha MetaImage).
     Convert(convert::ConvertArgs),
+    /// Open an interactive window: orbit, edit the colormap live, script sessions.
+    #[cfg(feature = "viewer")]
+    View(Box<view::ViewArgs>),
 }
 
 pub fn main() -> ExitCode {
@@ -60,6 +65,8 @@ pub fn main() -> ExitCode {
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Convert(args) => convert::run(&args),
+        #[cfg(feature = "viewer")]
+        Command::View(args) => view::run(*args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

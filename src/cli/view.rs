@@ -1,0 +1,125 @@
+//! `sparsevol view`: the interactive window (feature `viewer`). Thin: flags → a
+//! [`ViewerDesc`], the library's viewer runs it, the report goes to `--report`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{Context as _, Result, bail};
+use clap::Args;
+
+use sparsevol::core::Orbit;
+use sparsevol::core::io::colormap::OpacityRamp;
+use sparsevol::core::pyramid::PyramidOptions;
+use sparsevol::viewer::{self, PresentMode, ViewerDesc};
+
+use super::prepare::BrickingArgs;
+use super::render::{parse_background, parse_size};
+use super::source::{SourceArgs, TfArgs};
+
+#[derive(Args, Debug)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[command(flatten)]
+    pub tf: TfArgs,
+    #[command(flatten)]
+    pub bricking: BrickingArgs,
+    /// Window inner size WxH.
+    #[arg(long, default_value = "764x793")]
+    pub size: String,
+    /// View-aligned slices through the volume's depth (a quarter while dragging).
+    #[arg(long, default_value_t = 1200)]
+    pub slices: u32,
+    /// Start camera: azimuth, elevation (degrees), distance (bounds diagonals).
+    #[arg(long, default_value = "30,20,1.6")]
+    pub camera: String,
+    /// Background colour R,G,B in 0..1.
+    #[arg(long, default_value = "0,0,0")]
+    pub background: String,
+    /// Presentation: fifo (vsync), mailbox or immediate (fall back to fifo).
+    #[arg(long = "present-mode", default_value = "fifo")]
+    pub present_mode: String,
+    /// Frames the CPU may record ahead of the GPU.
+    #[arg(long = "frames-in-flight", default_value_t = 2)]
+    pub frames_in_flight: u32,
+    /// Vulkan device: a substring of its name.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Khronos validation layer on; any message makes the command fail.
+    #[arg(long)]
+    pub validation: bool,
+    /// Replay a script (one command a line; see the README); the window closes at its end.
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// Write what happened (frame times, edit latencies, screenshots) as JSON.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+}
+
+pub fn run(args: ViewArgs) -> Result<()> {
+    let size = parse_size(&args.size)?;
+    anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
+    anyhow::ensure!(
+        (1..=4).contains(&args.frames_in_flight),
+        "--frames-in-flight must lie in 1..=4"
+    );
+    let present_mode = PresentMode::parse(&args.present_mode).with_context(|| {
+        format!(
+            "--present-mode `{}`: expected fifo, mailbox or immediate",
+            args.present_mode
+        )
+    })?;
+    let orbit = Orbit::parse(&args.camera)?;
+    let background = parse_background(&args.background)?;
+    // Script errors and a missing display are reported before any data is loaded.
+    let script = args
+        .script
+        .as_deref()
+        .map(viewer::load_script)
+        .transpose()?;
+    viewer::check_display()?;
+    let loaded = args.source.load()?;
+    let tf = args.tf.resolve(&loaded)?;
+    let opacity = args
+        .tf
+        .opacity
+        .as_deref()
+        .map(OpacityRamp::parse)
+        .transpose()?;
+    let options = args
+        .bricking
+        .options(loaded.volume.voxel_type().texel_size() as u32)?;
+    let desc = ViewerDesc {
+        name: loaded.name.clone(),
+        volume: Arc::new(loaded.volume),
+        tf,
+        tf_spec: args.tf.tf.clone(),
+        opacity,
+        options,
+        pyramid: PyramidOptions {
+            min_extent: args.bricking.min_extent,
+            ..Default::default()
+        },
+        orbit,
+        slices: args.slices,
+        background,
+        size,
+        present_mode,
+        validation: args.validation,
+        device: args.device.clone(),
+        script,
+        frames_in_flight: args.frames_in_flight,
+    };
+    let report = viewer::run(desc)?;
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(&report)?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
+    for m in &report.validation_messages {
+        eprintln!("validation: {m}");
+    }
+    if args.validation && !report.validation_messages.is_empty() {
+        bail!("{} validation messages", report.validation_messages.len());
+    }
+    Ok(())
+}

@@ -1,0 +1,383 @@
+//! The viewer's own Vulkan device, created the way an engine would create it: an
+//! instance with the window system's surface extensions, a debug messenger of our own,
+//! a device with `VK_KHR_swapchain` and a queue that can present to the window's
+//! surface, and the allocator. The renderer only borrows these (see `scene`).
+
+use std::ffi::{CStr, c_void};
+use std::sync::{Arc, Mutex};
+
+use ash::vk;
+use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+use raw_window_handle::{HasDisplayHandle, HasWindowHandle};
+
+use super::error::{Result, ViewerError, VkExt};
+
+const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+/// Messages the debug messenger recorded (warnings and errors).
+#[derive(Clone, Default)]
+pub struct MessageLog(Arc<Mutex<Vec<String>>>);
+
+impl MessageLog {
+    /// Removes and returns everything recorded so far.
+    pub fn take(&self) -> Vec<String> {
+        std::mem::take(&mut *self.0.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    fn push(&self, m: String) {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).push(m);
+    }
+}
+
+/// Records a message into the `MessageLog` given as user data.
+///
+/// # Safety
+/// Called by the loader only; `data` is valid for the call and `user` points to the
+/// boxed `MessageLog` of [`Host`], alive until the messenger and instance are gone.
+unsafe extern "system" fn on_message(
+    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
+    types: vk::DebugUtilsMessageTypeFlagsEXT,
+    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
+    user: *mut c_void,
+) -> vk::Bool32 {
+    // SAFETY: see the function's contract.
+    let (message, log) = unsafe {
+        let m = data
+            .as_ref()
+            .and_then(|d| d.message_as_c_str())
+            .map(|m| m.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        (m, (user as *const MessageLog).as_ref())
+    };
+    let line = format!("[{severity:?} {types:?}] {message}");
+    eprintln!("vulkan: {line}");
+    if let Some(log) = log {
+        log.push(line);
+    }
+    vk::FALSE
+}
+
+fn messenger_info(log: &MessageLog) -> vk::DebugUtilsMessengerCreateInfoEXT<'static> {
+    vk::DebugUtilsMessengerCreateInfoEXT::default()
+        .message_severity(
+            vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+                | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+        )
+        .message_type(
+            vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
+                | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
+        )
+        .pfn_user_callback(Some(on_message))
+        .user_data(log as *const MessageLog as *mut c_void)
+}
+
+/// Instance, surface, device, queue and allocator of the window.
+pub struct Host {
+    pub entry: ash::Entry,
+    pub instance: ash::Instance,
+    pub surface_loader: ash::khr::surface::Instance,
+    pub surface: vk::SurfaceKHR,
+    pub physical_device: vk::PhysicalDevice,
+    pub device: ash::Device,
+    pub queue_family: u32,
+    pub queue: vk::Queue,
+    pub allocator: Option<Arc<Mutex<Allocator>>>,
+    pub debug_utils: bool,
+    pub device_name: String,
+    messenger: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
+    /// Pointed to by the messenger; dropped after the instance.
+    log_box: Box<MessageLog>,
+}
+
+/// What is made so far, undone in reverse when a later step fails.
+#[derive(Default)]
+struct Partial {
+    instance: Option<ash::Instance>,
+    messenger: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
+    surface: Option<(ash::khr::surface::Instance, vk::SurfaceKHR)>,
+    device: Option<ash::Device>,
+}
+
+impl Partial {
+    fn undo(self) {
+        // SAFETY: everything here was created by `Host::new` and is used by nothing
+        // else; reverse order of creation.
+        unsafe {
+            if let Some(d) = self.device {
+                d.destroy_device(None);
+            }
+            if let Some((l, s)) = self.surface {
+                l.destroy_surface(s, None);
+            }
+            if let Some((l, m)) = self.messenger {
+                l.destroy_debug_utils_messenger(m, None);
+            }
+            if let Some(i) = self.instance {
+                i.destroy_instance(None);
+            }
+        }
+    }
+}
+
+impl Host {
+    /// Creates everything for `window`; `validation` requires the Khronos layer and
+    /// records its messages into `log`.
+    pub fn new(
+        window: &(impl HasDisplayHandle + HasWindowHandle),
+        validation: bool,
+        device_filter: Option<&str>,
+        log: MessageLog,
+    ) -> Result<Host> {
+        // SAFETY: loading the system's Vulkan loader.
+        let entry = unsafe { ash::Entry::load() }
+            .map_err(|e| ViewerError::Unsupported(format!("Vulkan loader: {e}")))?;
+        let log_box = Box::new(log);
+        let mut partial = Partial::default();
+        match Self::create(
+            entry.clone(),
+            window,
+            validation,
+            device_filter,
+            &log_box,
+            &mut partial,
+        ) {
+            Ok(parts) => Ok(Host { log_box, ..parts }),
+            Err(e) => {
+                partial.undo();
+                Err(e)
+            }
+        }
+    }
+
+    fn create(
+        entry: ash::Entry,
+        window: &(impl HasDisplayHandle + HasWindowHandle),
+        validation: bool,
+        device_filter: Option<&str>,
+        log_box: &MessageLog,
+        partial: &mut Partial,
+    ) -> Result<Host> {
+        let display = window
+            .display_handle()
+            .map_err(|e| ViewerError::Window(format!("display handle: {e}")))?
+            .as_raw();
+        let window_raw = window
+            .window_handle()
+            .map_err(|e| ViewerError::Window(format!("window handle: {e}")))?
+            .as_raw();
+        let mut extensions = ash_window::enumerate_required_extensions(display)
+            .vk("vkEnumerateInstanceExtensionProperties (surface)")?
+            .to_vec();
+        // SAFETY: plain queries on a loaded entry.
+        let available = unsafe { entry.enumerate_instance_extension_properties(None) }
+            .vk("vkEnumerateInstanceExtensionProperties")?;
+        let has = |n: &CStr| {
+            available
+                .iter()
+                .any(|e| e.extension_name_as_c_str() == Ok(n))
+        };
+        let debug_utils = has(ash::ext::debug_utils::NAME);
+        if debug_utils {
+            extensions.push(ash::ext::debug_utils::NAME.as_ptr());
+        }
+        let mut layers = Vec::new();
+        let mut sync_validation = false;
+        if validation {
+            // SAFETY: as above.
+            let have = unsafe { entry.enumerate_instance_layer_properties() }
+                .vk("vkEnumerateInstanceLayerProperties")?;
+            if !have
+                .iter()
+                .any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER))
+            {
+                return Err(ViewerError::Unsupported(
+                    "--validation: the Khronos validation layer is not installed (Debian: vulkan-validationlayers)".into(),
+                ));
+            }
+            layers.push(VALIDATION_LAYER.as_ptr());
+            // SAFETY: as above.
+            let layer_ext =
+                unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
+                    .vk("vkEnumerateInstanceExtensionProperties")?;
+            if layer_ext
+                .iter()
+                .any(|e| e.extension_name_as_c_str() == Ok(ash::ext::validation_features::NAME))
+            {
+                extensions.push(ash::ext::validation_features::NAME.as_ptr());
+                sync_validation = true;
+            }
+        }
+        let app = vk::ApplicationInfo::default()
+            .application_name(c"sparsevol view")
+            .engine_name(c"sparsevol")
+            .api_version(vk::API_VERSION_1_3);
+        let mut chained = messenger_info(log_box);
+        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+        let mut features =
+            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+        let mut info = vk::InstanceCreateInfo::default()
+            .application_info(&app)
+            .enabled_layer_names(&layers)
+            .enabled_extension_names(&extensions);
+        if debug_utils {
+            info = info.push_next(&mut chained);
+        }
+        if sync_validation {
+            info = info.push_next(&mut features);
+        }
+        // SAFETY: `info` and what it points to live through the call.
+        let instance = unsafe { entry.create_instance(&info, None) }.vk("vkCreateInstance")?;
+        partial.instance = Some(instance.clone());
+        if debug_utils {
+            let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
+            // SAFETY: valid instance with debug-utils; the log outlives the messenger.
+            let m = unsafe { loader.create_debug_utils_messenger(&messenger_info(log_box), None) }
+                .vk("vkCreateDebugUtilsMessengerEXT")?;
+            partial.messenger = Some((loader, m));
+        }
+        let surface_loader = ash::khr::surface::Instance::new(&entry, &instance);
+        // SAFETY: the handles come from a live window that outlives the surface (the
+        // viewer destroys the host before the window).
+        let surface =
+            unsafe { ash_window::create_surface(&entry, &instance, display, window_raw, None) }
+                .vk("vkCreateSurfaceKHR")?;
+        partial.surface = Some((surface_loader.clone(), surface));
+
+        let (physical_device, queue_family, device_name) =
+            pick_device(&instance, &surface_loader, surface, device_filter)?;
+        let priorities = [1.0f32];
+        let queues = [vk::DeviceQueueCreateInfo::default()
+            .queue_family_index(queue_family)
+            .queue_priorities(&priorities)];
+        let device_ext = [ash::khr::swapchain::NAME.as_ptr()];
+        let mut f13 = vk::PhysicalDeviceVulkan13Features::default()
+            .dynamic_rendering(true)
+            .synchronization2(true);
+        let info = vk::DeviceCreateInfo::default()
+            .queue_create_infos(&queues)
+            .enabled_extension_names(&device_ext)
+            .push_next(&mut f13);
+        // SAFETY: physical device of this instance; `info` lives through the call.
+        let device =
+            unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
+        partial.device = Some(device.clone());
+        // SAFETY: family and index requested above.
+        let queue = unsafe { device.get_device_queue(queue_family, 0) };
+        let allocator = Allocator::new(&AllocatorCreateDesc {
+            instance: instance.clone(),
+            device: device.clone(),
+            physical_device,
+            debug_settings: Default::default(),
+            buffer_device_address: false,
+            allocation_sizes: Default::default(),
+        })
+        .map_err(|e| ViewerError::Unsupported(format!("allocator: {e}")))?;
+        let messenger = partial.messenger.take();
+        partial.device = None;
+        partial.surface = None;
+        partial.instance = None;
+        Ok(Host {
+            entry,
+            instance,
+            surface_loader,
+            surface,
+            physical_device,
+            device,
+            queue_family,
+            queue,
+            allocator: Some(Arc::new(Mutex::new(allocator))),
+            debug_utils,
+            device_name,
+            messenger,
+            log_box: Box::default(),
+        })
+    }
+
+    /// Destroys allocator, device, surface, messenger and instance, in that order. Every
+    /// user of the allocator must have dropped its handle; the device must be idle.
+    pub fn destroy(mut self) {
+        if let Some(a) = self.allocator.take() {
+            match Arc::try_unwrap(a) {
+                Ok(m) => drop(m.into_inner().unwrap_or_else(|e| e.into_inner())),
+                Err(_) => {
+                    self.log_box
+                        .push("[viewer] allocator still shared at teardown; device kept".into());
+                    return;
+                }
+            }
+        }
+        // SAFETY: ours, idle, reverse order of creation; the log box outlives both
+        // messengers (the instance's chained one too).
+        unsafe {
+            self.device.destroy_device(None);
+            self.surface_loader.destroy_surface(self.surface, None);
+            if let Some((l, m)) = self.messenger.take() {
+                l.destroy_debug_utils_messenger(m, None);
+            }
+            self.instance.destroy_instance(None);
+        }
+    }
+}
+
+/// The first device (by type: discrete, integrated, virtual, CPU) with Vulkan 1.3 and a
+/// graphics queue that can present to `surface`, optionally filtered by name.
+fn pick_device(
+    instance: &ash::Instance,
+    surface_loader: &ash::khr::surface::Instance,
+    surface: vk::SurfaceKHR,
+    filter: Option<&str>,
+) -> Result<(vk::PhysicalDevice, u32, String)> {
+    // SAFETY: plain queries on a live instance.
+    let devices =
+        unsafe { instance.enumerate_physical_devices() }.vk("vkEnumeratePhysicalDevices")?;
+    let mut found = Vec::new();
+    let mut seen = Vec::new();
+    for pd in devices {
+        // SAFETY: as above.
+        let props = unsafe { instance.get_physical_device_properties(pd) };
+        let name = props
+            .device_name_as_c_str()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        seen.push(name.clone());
+        if props.api_version < vk::API_VERSION_1_3 {
+            continue;
+        }
+        if let Some(f) = filter
+            && !name.to_lowercase().contains(&f.to_lowercase())
+        {
+            continue;
+        }
+        // SAFETY: as above.
+        let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
+        for (i, fam) in families.iter().enumerate() {
+            // SAFETY: as above; `i` is a family of `pd`.
+            let present = unsafe {
+                surface_loader.get_physical_device_surface_support(pd, i as u32, surface)
+            }
+            .unwrap_or(false);
+            if fam.queue_flags.contains(vk::QueueFlags::GRAPHICS) && present {
+                let rank = match props.device_type {
+                    vk::PhysicalDeviceType::DISCRETE_GPU => 0,
+                    vk::PhysicalDeviceType::INTEGRATED_GPU => 1,
+                    vk::PhysicalDeviceType::VIRTUAL_GPU => 2,
+                    _ => 3,
+                };
+                found.push((rank, pd, i as u32, name.clone()));
+                break;
+            }
+        }
+    }
+    found.sort_by_key(|f| f.0);
+    found
+        .into_iter()
+        .next()
+        .map(|(_, pd, q, n)| (pd, q, n))
+        .ok_or_else(|| {
+            ViewerError::Unsupported(format!(
+                "no Vulkan 1.3 device{} with a queue that can present to this window (devices: {seen:?})",
+                filter.map(|f| format!(" matching `{f}`")).unwrap_or_default()
+            ))
+        })
+}

@@ -1,0 +1,175 @@
+//! Re-bricking off the render thread. A colormap or bricking change becomes a
+//! [`Request`]; one worker thread runs relevance → clustering → packing for it
+//! (`core::bricking::prepare`) while the window keeps drawing the current set. Requests
+//! that arrive while one is being prepared coalesce: only the newest waiting one runs
+//! next, the ones it replaced are reported as superseded by it.
+
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use crate::core::bricking::{self, BrickingOptions, Prepared};
+use crate::core::pyramid::Pyramid;
+use crate::core::{TransferFunction, Volume};
+
+/// One change to prepare.
+pub struct Request {
+    /// Increasing id of the edit.
+    pub id: u64,
+    pub tf: TransferFunction,
+    pub options: BrickingOptions,
+}
+
+/// A prepared change (or why it failed).
+pub struct Done {
+    pub id: u64,
+    pub tf: TransferFunction,
+    pub options: BrickingOptions,
+    pub prepared: crate::core::Result<Prepared>,
+    /// Wall time of the preparation, ms.
+    pub wall_ms: f64,
+}
+
+#[derive(Default)]
+struct Waiting {
+    next: Option<Request>,
+    quit: bool,
+}
+
+/// The worker and its mailbox.
+pub struct Rebricker {
+    mailbox: Arc<(Mutex<Waiting>, Condvar)>,
+    done: Receiver<Done>,
+    worker: Option<JoinHandle<()>>,
+}
+
+impl Rebricker {
+    /// Starts the worker for `volume` and its `pyramid`.
+    pub fn start(volume: Arc<Volume>, pyramid: Arc<Pyramid>) -> Rebricker {
+        let mailbox = Arc::new((Mutex::new(Waiting::default()), Condvar::new()));
+        let (tx, done) = channel();
+        let mb = mailbox.clone();
+        let worker = std::thread::Builder::new()
+            .name("sparsevol rebrick".into())
+            .spawn(move || work(&volume, &pyramid, &mb, &tx))
+            .ok();
+        Rebricker {
+            mailbox,
+            done,
+            worker,
+        }
+    }
+
+    /// Queues `req`; returns the id of a waiting request it replaced (coalesced).
+    pub fn submit(&self, req: Request) -> Option<u64> {
+        let (lock, cv) = &*self.mailbox;
+        let mut w = lock.lock().unwrap_or_else(|e| e.into_inner());
+        let replaced = w.next.replace(req).map(|r| r.id);
+        cv.notify_one();
+        replaced
+    }
+
+    /// A finished preparation, if any (never blocks).
+    pub fn poll(&self) -> Option<Done> {
+        let mut last = None;
+        // Only the newest finished set matters; older ones are superseded.
+        while let Ok(d) = self.done.try_recv() {
+            last = Some(d);
+        }
+        last
+    }
+
+    /// True when the worker thread could not be started.
+    pub fn is_dead(&self) -> bool {
+        self.worker.as_ref().is_none_or(|w| w.is_finished())
+    }
+}
+
+impl Drop for Rebricker {
+    fn drop(&mut self) {
+        let (lock, cv) = &*self.mailbox;
+        lock.lock().unwrap_or_else(|e| e.into_inner()).quit = true;
+        cv.notify_one();
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+fn work(
+    volume: &Volume,
+    pyramid: &Pyramid,
+    mailbox: &(Mutex<Waiting>, Condvar),
+    tx: &Sender<Done>,
+) {
+    let (lock, cv) = mailbox;
+    loop {
+        let req = {
+            let mut w = lock.lock().unwrap_or_else(|e| e.into_inner());
+            loop {
+                if w.quit {
+                    return;
+                }
+                if let Some(r) = w.next.take() {
+                    break r;
+                }
+                w = cv.wait(w).unwrap_or_else(|e| e.into_inner());
+            }
+        };
+        let t = Instant::now();
+        let prepared = bricking::prepare(volume, pyramid, &req.tf, &req.options);
+        let done = Done {
+            id: req.id,
+            tf: req.tf,
+            options: req.options,
+            prepared,
+            wall_ms: t.elapsed().as_secs_f64() * 1e3,
+        };
+        if tx.send(done).is_err() {
+            return;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::datasets;
+    use crate::core::pyramid::PyramidOptions;
+
+    #[test]
+    fn requests_coalesce_to_the_newest() {
+        let volume = datasets::generate("molecule", 0.25, 1, &|_, _| {}).unwrap();
+        let tf = datasets::default_colormap("molecule", &volume).unwrap();
+        let pyramid = Pyramid::build(&volume, PyramidOptions::default(), &|_, _| {}).unwrap();
+        let mut options = BrickingOptions::default();
+        options.pack.texel_bytes = volume.voxel_type().texel_size() as u32;
+        let want = bricking::prepare(&volume, &pyramid, &tf, &options).unwrap();
+        let rb = Rebricker::start(Arc::new(volume), Arc::new(pyramid));
+        let mut replaced = Vec::new();
+        for id in 1..=20 {
+            let r = rb.submit(Request {
+                id,
+                tf: tf.clone(),
+                options: options.clone(),
+            });
+            replaced.extend(r);
+        }
+        // Wait until the newest has come back.
+        let mut seen = Vec::new();
+        let t = Instant::now();
+        while seen.last() != Some(&20) {
+            assert!(t.elapsed().as_secs() < 60, "worker did not finish");
+            if let Some(d) = rb.poll() {
+                assert_eq!(d.prepared.as_ref().unwrap().tree.bricks, want.tree.bricks);
+                seen.push(d.id);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        // Quick requests coalesce: the newest always runs, some older ones never do.
+        assert!(!replaced.is_empty(), "20 quick requests should coalesce");
+        assert!(!replaced.contains(&20));
+        assert!(seen.windows(2).all(|w| w[0] < w[1]));
+    }
+}

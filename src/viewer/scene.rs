@@ -1,0 +1,532 @@
+//! The only module that calls the renderer's embedding API (`sparsevol::gpu`): it wraps
+//! the viewer's device in a host [`Context`], owns the [`Renderer`] and the scene's
+//! colour target (the renderer's format, so a screenshot holds the same bytes as
+//! `sparsevol render`), records uploads and slice draws into the frame's command buffer,
+//! blits the scene into the swapchain image and reads screenshots back.
+//!
+//! The renderer on `main` keeps one copy of atlas and colormap and refuses to draw
+//! while uploads are pending, so a new brick set is applied between frames: the device
+//! is waited for, the set is placed (bricks that keep their place are not sent again)
+//! and uploaded in staging-sized chunks on a command buffer of our own. The new set is
+//! therefore complete in the first frame drawn with it (never a half-uploaded atlas).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use ash::vk;
+use gpu_allocator::MemoryLocation;
+
+use crate::core::bricking::Prepared;
+use crate::core::slice::{slice_bricks, spacing_for_slices};
+use crate::core::{Camera, TransferFunction, Volume};
+use crate::gpu::buffer::{Buffer, BufferDesc};
+use crate::gpu::image::{Image, ImageDesc};
+use crate::gpu::{Context, DrawView, HostHandles, Renderer, RendererDesc, TargetFormat};
+
+use super::error::{Result, ViewerError, VkExt};
+use super::host::Host;
+use super::swapchain::color_range;
+
+/// What applying a brick set cost.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Applied {
+    /// Wall time of placing and uploading, ms.
+    pub upload_ms: f64,
+    /// Bytes uploaded (bricks and colormap).
+    pub bytes: u64,
+}
+
+/// The scene's colour target and its readback buffer, sized like the window.
+struct Target {
+    image: Image,
+    readback: Buffer,
+    width: u32,
+    height: u32,
+}
+
+/// Renderer, scene target and the brick set being drawn.
+pub struct Scene {
+    ctx: Context,
+    renderer: Option<Renderer>,
+    format: TargetFormat,
+    target: Option<Target>,
+    volume: Arc<Volume>,
+    prepared: Option<Prepared>,
+    pool: vk::CommandPool,
+    upload_cb: vk::CommandBuffer,
+    upload_fence: vk::Fence,
+    /// Polygons of the last frame's geometry.
+    pub polygons: u32,
+}
+
+impl Scene {
+    /// Wraps `host`'s device and creates the renderer for `frames_in_flight` frames.
+    pub fn new(host: &Host, volume: Arc<Volume>, frames_in_flight: u32) -> Result<Scene> {
+        let allocator = host
+            .allocator
+            .clone()
+            .ok_or_else(|| ViewerError::Unsupported("host has no allocator".into()))?;
+        let ctx = Context::from_host(HostHandles {
+            entry: host.entry.clone(),
+            instance: host.instance.clone(),
+            physical_device: host.physical_device,
+            device: host.device.clone(),
+            queue_family: host.queue_family,
+            queue: host.queue,
+            allocator,
+            debug_utils: host.debug_utils,
+        })?;
+        let format = TargetFormat::best(&ctx);
+        let mut scene = Scene {
+            ctx,
+            renderer: None,
+            format,
+            target: None,
+            volume,
+            prepared: None,
+            pool: vk::CommandPool::null(),
+            upload_cb: vk::CommandBuffer::null(),
+            upload_fence: vk::Fence::null(),
+            polygons: 0,
+        };
+        match scene.create(frames_in_flight) {
+            Ok(()) => Ok(scene),
+            Err(e) => {
+                scene.destroy();
+                Err(e)
+            }
+        }
+    }
+
+    fn create(&mut self, frames_in_flight: u32) -> Result<()> {
+        let need = vk::FormatFeatureFlags::BLIT_SRC | vk::FormatFeatureFlags::TRANSFER_SRC;
+        // SAFETY: plain query.
+        let props = unsafe {
+            self.ctx
+                .instance
+                .get_physical_device_format_properties(self.ctx.physical_device, self.format.vk())
+        };
+        if !props.optimal_tiling_features.contains(need) {
+            return Err(ViewerError::Unsupported(format!(
+                "{:?} cannot be blitted to the swapchain",
+                self.format.vk()
+            )));
+        }
+        let mut desc = RendererDesc::dynamic(self.format.vk());
+        desc.frames_in_flight = frames_in_flight;
+        self.renderer = Some(Renderer::new(&self.ctx, &desc)?);
+        let d = &self.ctx.device;
+        let info = vk::CommandPoolCreateInfo::default()
+            .queue_family_index(self.ctx.queue_family)
+            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
+        // SAFETY: valid device and family.
+        self.pool = unsafe { d.create_command_pool(&info, None) }.vk("vkCreateCommandPool")?;
+        self.ctx.name(self.pool, "viewer upload pool");
+        let info = vk::CommandBufferAllocateInfo::default()
+            .command_pool(self.pool)
+            .level(vk::CommandBufferLevel::PRIMARY)
+            .command_buffer_count(1);
+        // SAFETY: our pool.
+        self.upload_cb =
+            unsafe { d.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?[0];
+        self.ctx.name(self.upload_cb, "viewer upload commands");
+        // SAFETY: valid device.
+        self.upload_fence =
+            unsafe { d.create_fence(&vk::FenceCreateInfo::default(), None) }.vk("vkCreateFence")?;
+        self.ctx.name(self.upload_fence, "viewer upload fence");
+        Ok(())
+    }
+
+    /// The device's largest 3D image extent (the bricking's `max_extent`).
+    pub fn max_extent(&self) -> u32 {
+        self.ctx.properties.limits.max_image_dimension3_d
+    }
+
+    /// The brick set being drawn.
+    pub fn prepared(&self) -> Option<&Prepared> {
+        self.prepared.as_ref()
+    }
+
+    /// Places and uploads a new brick set with its colormap. Waits for the device first
+    /// (the renderer keeps one copy of the atlas) and returns once the set is complete.
+    pub fn apply(&mut self, prepared: Prepared, tf: &TransferFunction) -> Result<Applied> {
+        let t0 = Instant::now();
+        self.ctx.wait_idle()?;
+        let volume = self.volume.clone();
+        let d0 = tf.unit_distance(volume.spacing());
+        let ctx = &self.ctx;
+        let r = self
+            .renderer
+            .as_mut()
+            .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
+        r.set_volume(ctx, volume, &prepared.tree.bricks, &prepared.layout)?;
+        r.set_colormap(ctx, tf, d0)?;
+        let bytes = self.upload_all()?;
+        self.prepared = Some(prepared);
+        Ok(Applied {
+            upload_ms: t0.elapsed().as_secs_f64() * 1e3,
+            bytes,
+        })
+    }
+
+    /// Uploads everything pending, one staging chunk per submission, waiting for each.
+    fn upload_all(&mut self) -> Result<u64> {
+        let mut bytes = 0;
+        loop {
+            let cb = self.upload_cb;
+            let d = self.ctx.device.clone();
+            // SAFETY: our command buffer, not pending (every submission is waited for).
+            unsafe {
+                d.reset_command_buffer(cb, vk::CommandBufferResetFlags::empty())
+                    .vk("vkResetCommandBuffer")?;
+                d.begin_command_buffer(
+                    cb,
+                    &vk::CommandBufferBeginInfo::default()
+                        .flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
+                )
+                .vk("vkBeginCommandBuffer")?;
+            }
+            let ctx = &self.ctx;
+            let r = self
+                .renderer
+                .as_mut()
+                .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
+            // SAFETY: recording, outside a pass; the previous chunk was waited for and
+            // no frame is in flight (`apply` waited for idle).
+            let chunk = unsafe { r.record_uploads(ctx, cb) };
+            // SAFETY: recording; ended even when recording failed.
+            let ended = unsafe { d.end_command_buffer(cb) }.vk("vkEndCommandBuffer");
+            let chunk = chunk?;
+            ended?;
+            let cbs = [cb];
+            let submit = vk::SubmitInfo::default().command_buffers(&cbs);
+            // SAFETY: fully recorded; the fence is unsignalled (reset after each wait).
+            unsafe {
+                d.queue_submit(ctx.queue, &[submit], self.upload_fence)
+                    .vk("vkQueueSubmit")?;
+                d.wait_for_fences(&[self.upload_fence], true, u64::MAX)
+                    .vk("vkWaitForFences")?;
+                d.reset_fences(&[self.upload_fence]).vk("vkResetFences")?;
+            }
+            bytes += chunk.bytes;
+            if !chunk.more {
+                return Ok(bytes);
+            }
+        }
+    }
+
+    /// (Re)creates the scene target for a `width × height` window. The device must
+    /// be done with the old one.
+    pub fn resize(&mut self, width: u32, height: u32) -> Result<()> {
+        if let Some(t) = self.target.take() {
+            t.image.destroy(&self.ctx);
+            t.readback.destroy(&self.ctx);
+        }
+        let image = Image::create(
+            &self.ctx,
+            &ImageDesc {
+                name: "viewer scene target",
+                image_type: vk::ImageType::TYPE_2D,
+                format: self.format.vk(),
+                extent: vk::Extent3D {
+                    width,
+                    height,
+                    depth: 1,
+                },
+                usage: vk::ImageUsageFlags::COLOR_ATTACHMENT | vk::ImageUsageFlags::TRANSFER_SRC,
+            },
+        )?;
+        let texel = match self.format {
+            TargetFormat::Rgba32F => 16,
+            TargetFormat::Rgba16F => 8,
+            TargetFormat::Rgba8 => 4,
+        };
+        let readback = match Buffer::create(
+            &self.ctx,
+            &BufferDesc {
+                name: "viewer screenshot readback",
+                size: width as u64 * height as u64 * texel,
+                usage: vk::BufferUsageFlags::TRANSFER_DST,
+                location: MemoryLocation::GpuToCpu,
+            },
+        ) {
+            Ok(b) => b,
+            Err(e) => {
+                image.destroy(&self.ctx);
+                return Err(e.into());
+            }
+        };
+        self.target = Some(Target {
+            image,
+            readback,
+            width,
+            height,
+        });
+        Ok(())
+    }
+
+    /// Cuts this frame's slices for `cam` (`slices` through the volume's depth) and hands
+    /// them to the renderer. True when that queued an upload (the colormap, re-corrected
+    /// for a new slice spacing): then the caller must wait for every frame in flight
+    /// before [`Scene::record`] (the renderer has one staging buffer).
+    pub fn set_camera(&mut self, cam: &Camera, slices: u32) -> Result<bool> {
+        let Some(p) = self.prepared.as_ref() else {
+            return Ok(false);
+        };
+        let s = self.volume.spacing();
+        let bounds = self.volume.world_bounds();
+        let delta = spacing_for_slices(bounds, cam.view_dir(), slices);
+        let order = p.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
+        let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, s, cam, delta);
+        self.polygons = geo.polygons;
+        let ctx = &self.ctx;
+        let r = self
+            .renderer
+            .as_mut()
+            .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
+        r.set_geometry(ctx, &geo)?;
+        Ok(r.has_pending_uploads())
+    }
+
+    /// Records the scene into `cb`: pending uploads, the slices over `background` into
+    /// the scene target, and a blit of it into `swap_image` (left in
+    /// `TRANSFER_DST_OPTIMAL`); with `screenshot` also a copy into the readback buffer.
+    ///
+    /// # Safety
+    /// `cb` is a recording primary command buffer of the host's device, outside a
+    /// pass; `swap_image` is an acquired swapchain image of `swap_extent` whose acquire
+    /// semaphore the submission waits on at `ALL_TRANSFER`; the previous frame that used
+    /// the renderer's next frame slot has finished; the contract of
+    /// `Renderer::record_uploads` holds when [`Scene::set_camera`] returned true.
+    pub unsafe fn record(
+        &mut self,
+        cb: vk::CommandBuffer,
+        view_proj: glam::Mat4,
+        background: [f32; 3],
+        swap_image: vk::Image,
+        swap_extent: vk::Extent2D,
+        screenshot: bool,
+    ) -> Result<()> {
+        let Some(t) = self.target.as_ref() else {
+            return Err(ViewerError::Unsupported(
+                "no scene target (window size 0?)".into(),
+            ));
+        };
+        let (image, view, readback) = (t.image.raw, t.image.view, t.readback.raw);
+        let extent = vk::Extent2D {
+            width: t.width,
+            height: t.height,
+        };
+        let has_set = self.prepared.is_some();
+        let ctx = &self.ctx;
+        let d = &ctx.device;
+        let r = self
+            .renderer
+            .as_mut()
+            .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
+        if has_set {
+            // SAFETY: forwarded caller's contract.
+            unsafe { r.record_uploads(ctx, cb) }?;
+        }
+        // The previous frame's blit/copy read the target: wait for it, then discard.
+        let to_attachment = vk::ImageMemoryBarrier2::default()
+            .src_stage_mask(vk::PipelineStageFlags2::ALL_TRANSFER)
+            .src_access_mask(vk::AccessFlags2::NONE)
+            .dst_stage_mask(vk::PipelineStageFlags2::COLOR_ATTACHMENT_OUTPUT)
+            .dst_access_mask(
+                vk::AccessFlags2::COLOR_ATTACHMENT_WRITE | vk::AccessFlags2::COLOR_ATTACHMENT_READ,
+            )
+            .old_layout(vk::ImageLayout::UNDEFINED)
+            .new_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
+            .image(image)
+            .subresource_range(color_range());
+        // SAFETY: recording, outside a pass; our image.
+        unsafe { barrier(d, cb, &[to_attachment], &[]) };
+        let area = vk::Rect2D {
+            offset: vk::Offset2D { x: 0, y: 0 },
+            extent,
+        };
+        let attachments = [vk::RenderingAttachmentInfo::default()
+            .image_view(view)
+            .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
+            .load_op(vk::AttachmentLoadOp::CLEAR)
+            .store_op(vk::AttachmentStoreOp::STORE)
+            .clear_value(vk::ClearValue {
+                color: vk::ClearColorValue {
+                    float32: [background[0], background[1], background[2], 1.0],
+                },
+            })];
+        let info = vk::RenderingInfo::default()
+            .render_area(area)
+            .layer_count(1)
+            .color_attachments(&attachments);
+        // SAFETY: dynamic rendering into our target in COLOR_ATTACHMENT_OPTIMAL.
+        unsafe { d.cmd_begin_rendering(cb, &info) };
+        let drawn = if has_set {
+            // SAFETY: inside dynamic rendering of the renderer's target format;
+            // uploads recorded above.
+            unsafe { r.record_draw(ctx, cb, &DrawView { view_proj, area }) }
+        } else {
+            Ok(())
+        };
+        // SAFETY: matches the begin above.
+        unsafe { d.cmd_end_rendering(cb) };
+        drawn?;
+        let target_to_src = vk::ImageMemoryBarrier2::default()
+            .src_stage_mask(vk::PipelineStageFlags2::COLOR_ATTACHMENT_OUTPUT)
+            .src_access_mask(vk::AccessFlags2::COLOR_ATTACHMENT_WRITE)
+            .dst_stage_mask(vk::PipelineStageFlags2::BLIT | vk::PipelineStageFlags2::COPY)
+            .dst_access_mask(vk::AccessFlags2::TRANSFER_READ)
+            .old_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
+            .new_layout(vk::ImageLayout::TRANSFER_SRC_OPTIMAL)
+            .image(image)
+            .subresource_range(color_range());
+        let swap_to_dst = vk::ImageMemoryBarrier2::default()
+            .src_stage_mask(vk::PipelineStageFlags2::ALL_TRANSFER)
+            .src_access_mask(vk::AccessFlags2::NONE)
+            .dst_stage_mask(vk::PipelineStageFlags2::BLIT)
+            .dst_access_mask(vk::AccessFlags2::TRANSFER_WRITE)
+            .old_layout(vk::ImageLayout::UNDEFINED)
+            .new_layout(vk::ImageLayout::TRANSFER_DST_OPTIMAL)
+            .image(swap_image)
+            .subresource_range(color_range());
+        // SAFETY: recording, outside a pass.
+        unsafe { barrier(d, cb, &[target_to_src, swap_to_dst], &[]) };
+        let layers = vk::ImageSubresourceLayers {
+            aspect_mask: vk::ImageAspectFlags::COLOR,
+            mip_level: 0,
+            base_array_layer: 0,
+            layer_count: 1,
+        };
+        let corner = |e: vk::Extent2D| vk::Offset3D {
+            x: e.width as i32,
+            y: e.height as i32,
+            z: 1,
+        };
+        let region = vk::ImageBlit::default()
+            .src_subresource(layers)
+            .src_offsets([vk::Offset3D::default(), corner(extent)])
+            .dst_subresource(layers)
+            .dst_offsets([vk::Offset3D::default(), corner(swap_extent)]);
+        // SAFETY: both images in the layouts set above.
+        unsafe {
+            d.cmd_blit_image(
+                cb,
+                image,
+                vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
+                swap_image,
+                vk::ImageLayout::TRANSFER_DST_OPTIMAL,
+                &[region],
+                vk::Filter::NEAREST,
+            );
+        }
+        if screenshot {
+            let copy = vk::BufferImageCopy::default()
+                .image_subresource(layers)
+                .image_extent(vk::Extent3D {
+                    width: extent.width,
+                    height: extent.height,
+                    depth: 1,
+                });
+            let to_host = vk::BufferMemoryBarrier2::default()
+                .src_stage_mask(vk::PipelineStageFlags2::COPY)
+                .src_access_mask(vk::AccessFlags2::TRANSFER_WRITE)
+                .dst_stage_mask(vk::PipelineStageFlags2::HOST)
+                .dst_access_mask(vk::AccessFlags2::HOST_READ)
+                .buffer(readback)
+                .offset(0)
+                .size(vk::WHOLE_SIZE);
+            // SAFETY: the target is in TRANSFER_SRC_OPTIMAL; the buffer is ours and no
+            // frame in flight copies into it (screenshots wait for their frame).
+            unsafe {
+                d.cmd_copy_image_to_buffer(
+                    cb,
+                    image,
+                    vk::ImageLayout::TRANSFER_SRC_OPTIMAL,
+                    readback,
+                    &[copy],
+                );
+                barrier(d, cb, &[], &[to_host]);
+            }
+        }
+        Ok(())
+    }
+
+    /// The screenshot copied by the last `record(.., screenshot = true)`, as RGBA8 the
+    /// way `sparsevol render` converts its target. The frame must have finished.
+    pub fn read_screenshot(&self) -> Result<image::RgbaImage> {
+        let t = self
+            .target
+            .as_ref()
+            .ok_or_else(|| ViewerError::Unsupported("no scene target".into()))?;
+        let raw = t.readback.mapped()?;
+        let to8 = |x: f32| (x.clamp(0.0, 1.0) * 255.0).round() as u8;
+        let bytes: Vec<u8> = match self.format {
+            TargetFormat::Rgba8 => raw.to_vec(),
+            TargetFormat::Rgba32F => raw
+                .chunks_exact(4)
+                .map(|f| to8(f32::from_le_bytes([f[0], f[1], f[2], f[3]])))
+                .collect(),
+            TargetFormat::Rgba16F => raw
+                .chunks_exact(2)
+                .map(|h| to8(half_to_f32(u16::from_le_bytes([h[0], h[1]]))))
+                .collect(),
+        };
+        image::RgbaImage::from_raw(t.width, t.height, bytes)
+            .ok_or_else(|| ViewerError::Unsupported("readback smaller than the image".into()))
+    }
+
+    /// Device memory in use by every allocation on the shared allocator, bytes.
+    pub fn device_memory_bytes(&self) -> u64 {
+        self.ctx.allocator().generate_report().total_allocated_bytes
+    }
+
+    /// Destroys target, upload objects and renderer (waits for the device first). The
+    /// host context destroys nothing of the host's.
+    pub fn destroy(mut self) {
+        let _ = self.ctx.wait_idle();
+        if let Some(t) = self.target.take() {
+            t.image.destroy(&self.ctx);
+            t.readback.destroy(&self.ctx);
+        }
+        // SAFETY: ours; the device is idle; null handles are no-ops.
+        unsafe {
+            self.ctx.device.destroy_fence(self.upload_fence, None);
+            self.ctx.device.destroy_command_pool(self.pool, None);
+        }
+        if let Some(r) = self.renderer.take() {
+            r.destroy(&self.ctx);
+        }
+        self.ctx.destroy();
+    }
+}
+
+/// One `vkCmdPipelineBarrier2` with the given image and buffer barriers.
+///
+/// # Safety
+/// `cb` is recording on `device`, outside a render pass; the barriers name live objects.
+unsafe fn barrier(
+    device: &ash::Device,
+    cb: vk::CommandBuffer,
+    images: &[vk::ImageMemoryBarrier2<'_>],
+    buffers: &[vk::BufferMemoryBarrier2<'_>],
+) {
+    let dep = vk::DependencyInfo::default()
+        .image_memory_barriers(images)
+        .buffer_memory_barriers(buffers);
+    // SAFETY: the caller's contract.
+    unsafe { device.cmd_pipeline_barrier2(cb, &dep) };
+}
+
+/// IEEE half to f32.
+fn half_to_f32(h: u16) -> f32 {
+    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
+    let exp = ((h >> 10) & 0x1f) as i32;
+    let mant = (h & 0x3ff) as f32;
+    sign * match exp {
+        0 => mant * 2f32.powi(-24),
+        31 if mant == 0.0 => f32::INFINITY,
+        31 => f32::NAN,
+        e => (1.0 + mant / 1024.0) * 2f32.powi(e - 15),
+    }
+}

@@ -1,0 +1,222 @@
+//! `sparsevol view` through the real window path: Xvfb (`xvfb-run`), lavapipe's X11
+//! surface, the swapchain, egui, validation on (any message fails the command, and so
+//! the test). A script's screenshots must equal `sparsevol render` of the same source,
+//! size, camera and colormap, before and after colormap edits and a resize.
+#![cfg(feature = "viewer")]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use sparsevol::core::metrics::psnr;
+
+const SOURCE: [&str; 4] = ["--dataset", "molecule", "--scale", "0.25"];
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_sparsevol")
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sparsevol-view-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs `sparsevol view ARGS` under `xvfb-run` (fails clearly when it is missing).
+fn view_under_xvfb(args: &[&str]) -> std::process::Output {
+    let have = Command::new("sh")
+        .args(["-c", "command -v xvfb-run"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        have,
+        "xvfb-run is not installed (Debian: apt-get install xvfb); the viewer tests need it"
+    );
+    Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1280x1024x24", bin(), "view"])
+        .args(args)
+        .output()
+        .expect("xvfb-run runs")
+}
+
+fn render(out: &Path, size: &str, camera: &str, extra: &[&str]) -> image::RgbaImage {
+    let o = Command::new(bin())
+        .args(["render"])
+        .args(SOURCE)
+        .args([
+            "--size",
+            size,
+            "--camera",
+            camera,
+            "--slices",
+            "300",
+            "--validation",
+        ])
+        .args(extra)
+        .args(["--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "render failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    image::open(out).unwrap().to_rgba8()
+}
+
+#[test]
+fn script_screenshots_equal_render_across_edits_and_resize() {
+    let d = dir("psnr");
+    let p = |n: &str| d.join(n).to_str().unwrap().to_string();
+    let script = format!(
+        "# the key test\n\
+         size 320 240\n\
+         camera 30 20 1.6\n\
+         slices 300\n\
+         wait 2\n\
+         screenshot {a}\n\
+         tf magma\n\
+         opacity 40 255 0.7   # edits in a row coalesce\n\
+         wait 1\n\
+         screenshot {b}\n\
+         alpha-thres 0.05\n\
+         size 360 300\n\
+         orbit 10 5\n\
+         wait 3\n\
+         screenshot {c}\n\
+         quit\n",
+        a = p("a.png"),
+        b = p("b.png"),
+        c = p("c.png")
+    );
+    std::fs::write(d.join("s.txt"), script).unwrap();
+    let report = d.join("r.json");
+    let mut args: Vec<&str> = SOURCE.to_vec();
+    let (s, r) = (p("s.txt"), report.to_str().unwrap().to_string());
+    args.extend(["--validation", "--script", &s, "--report", &r]);
+    let o = view_under_xvfb(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "view failed:\n{stderr}");
+    assert!(
+        !stderr.contains("vulkan: ["),
+        "validation output:\n{stderr}"
+    );
+
+    let cases = [
+        ("a.png", "320x240", "30,20,1.6", vec![]),
+        (
+            "b.png",
+            "320x240",
+            "30,20,1.6",
+            vec!["--tf", "magma", "--opacity", "40:255:0.7"],
+        ),
+        (
+            "c.png",
+            "360x300",
+            "40,25,1.6",
+            vec![
+                "--tf",
+                "magma",
+                "--opacity",
+                "40:255:0.7",
+                "--alpha-thres",
+                "0.05",
+            ],
+        ),
+    ];
+    let mut shots = Vec::new();
+    for (name, size, cam, extra) in &cases {
+        let shot = image::open(d.join(name)).unwrap().to_rgba8();
+        let (w, h) = size.split_once('x').unwrap();
+        assert_eq!(
+            (shot.width(), shot.height()),
+            (w.parse().unwrap(), h.parse().unwrap()),
+            "{name}: the screenshot has the window's size"
+        );
+        let want = render(&d.join(format!("ref-{name}")), size, cam, extra);
+        let db = psnr(&shot, &want).unwrap();
+        assert!(db >= 40.0, "{name}: {db:.1} dB against render");
+        // Not a blank picture: the test must be able to fail on a wrong colormap.
+        assert!(
+            shot.pixels().any(|px| px.0[..3].iter().any(|&c| c > 40)),
+            "{name} is black"
+        );
+        shots.push(shot);
+    }
+    // The edits changed the picture (so equality above is not trivial).
+    assert!(psnr(&shots[0], &shots[1]).unwrap() < 35.0);
+
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    for key in [
+        "device",
+        "present_mode",
+        "frames",
+        "frame_ms",
+        "edits",
+        "edit_latency_ms",
+    ] {
+        assert!(rep.get(key).is_some(), "report lacks {key}: {rep}");
+    }
+    assert_eq!(rep["present_mode"], "fifo");
+    assert!(rep["frames"].as_u64().unwrap() >= 6, "{rep}");
+    assert!(rep["frame_ms"]["p50"].as_f64().unwrap() > 0.0);
+    let edits = rep["edits"].as_array().unwrap();
+    assert_eq!(edits.len(), 3, "tf, opacity, alpha-thres: {rep}");
+    for e in edits {
+        for key in ["command", "latency_ms", "rebrick_ms", "upload_ms", "bricks"] {
+            assert!(e.get(key).is_some(), "edit lacks {key}: {e}");
+        }
+        assert!(e["latency_ms"].as_f64().unwrap() > 0.0, "{e}");
+        assert!(e["bricks"].as_u64().unwrap() > 0, "{e}");
+    }
+    assert_eq!(edits[0]["command"], "tf magma");
+    assert!(rep["edit_latency_ms"]["p95"].as_f64().unwrap() > 0.0);
+    assert_eq!(rep["validation_messages"].as_array().unwrap().len(), 0);
+    assert_eq!(rep["screenshots"].as_array().unwrap().len(), 3);
+}
+
+#[test]
+fn without_a_display_it_says_so_and_fails() {
+    let o = Command::new(bin())
+        .args(["view"])
+        .args(SOURCE)
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("no display"), "{stderr}");
+    assert!(stderr.contains("xvfb-run"), "{stderr}");
+}
+
+#[test]
+fn a_bad_script_line_is_named_before_any_window() {
+    let d = dir("bad");
+    let s = d.join("bad.txt");
+    std::fs::write(&s, "wait 1\nzoom -2\n").unwrap();
+    let o = Command::new(bin())
+        .args(["view"])
+        .args(SOURCE)
+        .args(["--script", s.to_str().unwrap()])
+        .env_remove("DISPLAY")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("bad.txt:2"), "{stderr}");
+    assert!(stderr.contains("positive"), "{stderr}");
+}
+
+#[test]
+fn unknown_present_mode_is_refused() {
+    let o = Command::new(bin())
+        .args(["view"])
+        .args(SOURCE)
+        .args(["--present-mode", "vsync"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("fifo, mailbox or immediate"));
+}
