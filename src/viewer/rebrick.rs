@@ -152,7 +152,7 @@ mod tests {
             let r = rb.submit(Request {
                 id,
                 tf: tf.clone(),
-                options: options.clone(),
+                options,
             });
             replaced.extend(r);
         }
