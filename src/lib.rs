@@ -10,6 +10,7 @@
 
 pub mod core;
 pub mod gpu;
+pub mod headless;
 #[cfg(feature = "viewer")]
 pub mod viewer;
 

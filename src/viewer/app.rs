@@ -57,8 +57,11 @@ struct Edit {
     id: u64,
     command: String,
     applied_at: Instant,
-    /// Filled in when its brick set (or a newer one) is on the GPU; presented next.
+    /// Filled in when its brick set (or a newer one) was handed to the renderer; it is
+    /// on screen at the first present of a frame that drew that set complete.
     ready: Option<EditReport>,
+    /// When the set went to the renderer.
+    handed_at: Option<Instant>,
 }
 
 /// Where the script is.
@@ -100,6 +103,7 @@ pub(super) struct App {
     last_present: Option<Instant>,
     frame_ms: Vec<f64>,
     rebrick_frame_ms: Vec<f64>,
+    uploaded_since_apply: u64,
     fps_window: Vec<f64>,
     pub(super) error: Option<ViewerError>,
 }
@@ -143,6 +147,7 @@ impl App {
             last_present: None,
             frame_ms: Vec::new(),
             rebrick_frame_ms: Vec::new(),
+            uploaded_since_apply: 0,
             fps_window: Vec::new(),
             error: None,
         }
@@ -209,7 +214,7 @@ impl App {
                 &self.desc.options,
             )
             .map_err(ViewerError::from)
-            .and_then(|p| scene.apply(p, &self.desc.tf));
+            .and_then(|p| scene.apply(p, &self.desc.tf, self.desc.options.pack));
             if let Err(e) = first {
                 scene.destroy();
                 return Err(e);
@@ -308,6 +313,7 @@ impl App {
             command,
             applied_at: Instant::now(),
             ready: None,
+            handed_at: None,
         });
         Ok(())
     }
@@ -345,9 +351,11 @@ impl App {
             .scene
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
-        let applied = scene.apply(prepared, &done.tf)?;
+        scene.apply(prepared, &done.tf, done.options.pack)?;
+        scene.take_uploaded();
+        let handed = Instant::now();
         self.hud.message = None;
-        self.hud.last_change = Some([t.relevance, t.cluster, t.pack, applied.upload_ms]);
+        self.hud.last_change = Some([t.relevance, t.cluster, t.pack, 0.0]);
         if self.inflight == Some(done.id) {
             self.inflight = None;
         }
@@ -356,6 +364,7 @@ impl App {
             .iter_mut()
             .filter(|e| e.id <= done.id && e.ready.is_none())
         {
+            ed.handed_at = Some(handed);
             ed.ready = Some(EditReport {
                 command: ed.command.clone(),
                 latency_ms: 0.0,
@@ -363,8 +372,8 @@ impl App {
                 relevance_ms: t.relevance,
                 cluster_ms: t.cluster,
                 pack_ms: t.pack,
-                upload_ms: applied.upload_ms,
-                upload_bytes: applied.bytes,
+                upload_ms: 0.0,
+                upload_bytes: 0,
                 bricks,
                 coalesced_into: (ed.id != done.id).then_some(done.id),
                 error: None,
@@ -426,7 +435,15 @@ impl App {
                 }
                 Command::Screenshot(p) => {
                     // The picture of the complete, newest brick set at the asked size.
-                    if self.inflight.is_some() || self.edits.iter().any(|e| e.ready.is_some()) {
+                    let complete = self
+                        .gpu
+                        .as_ref()
+                        .and_then(|g| g.scene.as_ref())
+                        .is_some_and(|s| s.is_complete());
+                    if self.inflight.is_some()
+                        || self.edits.iter().any(|e| e.ready.is_some())
+                        || !complete
+                    {
                         return Ok(());
                     }
                     self.screenshot = Some(p.clone());
@@ -588,15 +605,7 @@ impl App {
             .scene
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
-        let needs_sync = scene.set_camera(&cam, slices)?;
-        if needs_sync {
-            let fences: Vec<_> = gpu.slots.iter().map(|s| s.fence).collect();
-            let others: Vec<_> = fences.into_iter().filter(|f| *f != fence).collect();
-            if !others.is_empty() {
-                // SAFETY: our fences.
-                unsafe { d.wait_for_fences(&others, true, u64::MAX) }.vk("vkWaitForFences")?;
-            }
-        }
+        let complete = scene.set_camera(&cam, slices)?;
         let shot = self.screenshot.is_some();
         let swap_image = sc_images(gpu, image_index)?;
         let (swap_view, render_done) = {
@@ -625,9 +634,8 @@ impl App {
             .scene
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
-        // SAFETY: recording outside a pass; the image is acquired and the submit below
-        // waits for it at ALL_TRANSFER; this slot's previous frame finished (fence), and
-        // with `needs_sync` every other one too.
+        // SAFETY: recording outside a pass; submitted below, in order; the image is
+        // acquired and the submit waits for it at ALL_TRANSFER; set_camera came first.
         let recorded = unsafe {
             scene.record(
                 cb,
@@ -642,7 +650,7 @@ impl App {
             .egui_renderer
             .as_mut()
             .ok_or_else(|| ViewerError::Egui("no renderer".into()))?;
-        let overlay = recorded.and_then(|()| {
+        let overlay = recorded.and_then(|signal| {
             // SAFETY: recording; the swap image was left in TRANSFER_DST by the blit.
             unsafe {
                 record_overlay(
@@ -656,10 +664,11 @@ impl App {
                     &primitives,
                 )
             }
+            .map(|()| signal)
         });
         // SAFETY: recording; ended even after a failure so the buffer can be reset.
         let ended = unsafe { d.end_command_buffer(cb) }.vk("vkEndCommandBuffer");
-        overlay?;
+        let signal = overlay?;
         ended?;
         let waits = [vk::SemaphoreSubmitInfo::default()
             .semaphore(acquired)
@@ -667,16 +676,26 @@ impl App {
                 vk::PipelineStageFlags2::ALL_TRANSFER
                     | vk::PipelineStageFlags2::COLOR_ATTACHMENT_OUTPUT,
             )];
-        let signals = [vk::SemaphoreSubmitInfo::default()
-            .semaphore(render_done)
-            .stage_mask(vk::PipelineStageFlags2::ALL_COMMANDS)];
+        let signals = [
+            vk::SemaphoreSubmitInfo::default()
+                .semaphore(render_done)
+                .stage_mask(vk::PipelineStageFlags2::ALL_COMMANDS),
+            signal.submit_info(),
+        ];
         let cbs = [vk::CommandBufferSubmitInfo::default().command_buffer(cb)];
         let submit = vk::SubmitInfo2::default()
             .wait_semaphore_infos(&waits)
             .command_buffer_infos(&cbs)
             .signal_semaphore_infos(&signals);
         // SAFETY: fully recorded; the fence was reset above.
-        unsafe { d.queue_submit2(gpu.host.queue, &[submit], fence) }.vk("vkQueueSubmit2")?;
+        let submitted =
+            unsafe { d.queue_submit2(gpu.host.queue, &[submit], fence) }.vk("vkQueueSubmit2");
+        if let Err(e) = submitted {
+            if let Some(s) = gpu.scene.as_ref() {
+                s.submit_failed(signal);
+            }
+            return Err(e);
+        }
         let swapchains = [sc_raw];
         let indices = [image_index];
         let wait = [render_done];
@@ -700,7 +719,7 @@ impl App {
         if let Some(prev) = self.last_present {
             let ms = (now - prev).as_secs_f64() * 1e3;
             self.frame_ms.push(ms);
-            if self.inflight.is_some() {
+            if self.inflight.is_some() || !self.edits.is_empty() {
                 self.rebrick_frame_ms.push(ms);
             }
             self.fps_window.push(ms);
@@ -712,19 +731,35 @@ impl App {
             self.hud.fps = 1e3 / mean.max(1e-6);
         }
         self.last_present = Some(now);
-        // Edits whose brick set this frame drew are on screen now.
+        // Edits whose brick set this frame drew complete are on screen now.
+        let uploaded = gpu.scene.as_mut().map_or(0, |s| s.take_uploaded());
+        self.uploaded_since_apply += uploaded;
         let mut i = 0;
         while i < self.edits.len() {
-            if self.edits[i].ready.is_some() {
+            let failed = self.edits[i]
+                .ready
+                .as_ref()
+                .is_some_and(|r| r.error.is_some());
+            if self.edits[i].ready.is_some() && (complete || failed) {
                 let e = self.edits.remove(i);
                 let mut r = e
                     .ready
                     .unwrap_or_else(|| EditReport::failed(&e.command, "lost".into()));
                 r.latency_ms = (now - e.applied_at).as_secs_f64() * 1e3;
+                if let Some(h) = e.handed_at {
+                    r.upload_ms = (now - h).as_secs_f64() * 1e3;
+                    r.upload_bytes = self.uploaded_since_apply;
+                    if let Some(lc) = self.hud.last_change.as_mut() {
+                        lc[3] = r.upload_ms;
+                    }
+                }
                 self.done_edits.push(r);
             } else {
                 i += 1;
             }
+        }
+        if self.edits.is_empty() {
+            self.uploaded_since_apply = 0;
         }
         if self.script.wait_frames > 0 {
             self.script.wait_frames -= 1;

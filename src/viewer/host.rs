@@ -251,13 +251,18 @@ impl Host {
             .queue_family_index(queue_family)
             .queue_priorities(&priorities)];
         let device_ext = [ash::khr::swapchain::NAME.as_ptr()];
+        // What the renderer's embedding contract asks of a host device.
         let mut f13 = vk::PhysicalDeviceVulkan13Features::default()
             .dynamic_rendering(true)
             .synchronization2(true);
+        let mut f12 = vk::PhysicalDeviceVulkan12Features::default()
+            .timeline_semaphore(true)
+            .host_query_reset(true);
         let info = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
             .enabled_extension_names(&device_ext)
-            .push_next(&mut f13);
+            .push_next(&mut f13)
+            .push_next(&mut f12);
         // SAFETY: physical device of this instance; `info` lives through the call.
         let device =
             unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;

@@ -261,12 +261,13 @@ mod tests {
 
     #[test]
     fn histogram_counts_every_sample_in_log() {
-        // 0,0,0,255: three in the first bin, one in the last.
-        let v = Volume::new([4, 1, 1], [1.0; 3], VoxelData::U8(vec![0, 0, 0, 255])).unwrap();
+        // Six zeros in the first bin, two 255s in the last.
+        let data = vec![0, 0, 0, 255, 0, 0, 0, 255];
+        let v = Volume::new([2, 2, 2], [1.0; 3], VoxelData::U8(data)).unwrap();
         let h = histogram(&v);
         assert_eq!(h.len(), BINS);
-        assert!((h[0] - 4f32.ln()).abs() < 1e-6);
-        assert!((h[BINS - 1] - 2f32.ln()).abs() < 1e-6);
+        assert!((h[0] - 7f32.ln()).abs() < 1e-6);
+        assert!((h[BINS - 1] - 3f32.ln()).abs() < 1e-6);
         assert!(h[1..BINS - 1].iter().all(|&x| x == 0.0));
     }
 }

@@ -4,36 +4,36 @@
 //! `sparsevol render`), records uploads and slice draws into the frame's command buffer,
 //! blits the scene into the swapchain image and reads screenshots back.
 //!
-//! The renderer on `main` keeps one copy of atlas and colormap and refuses to draw
-//! while uploads are pending, so a new brick set is applied between frames: the device
-//! is waited for, the set is placed (bricks that keep their place are not sent again)
-//! and uploaded in staging-sized chunks on a command buffer of our own. The new set is
-//! therefore complete in the first frame drawn with it (never a half-uploaded atlas).
+//! A new brick set streams in while frames are drawn: the renderer repacks it against
+//! what is resident (surviving bricks keep their place and texels), uploads a few staging
+//! chunks per frame and says which bricks are complete; each frame slices only those
+//! (the renderer's consistency rule: old survivors plus finished new bricks, never a
+//! brick whose texels are not there). A set is *complete* once every brick is drawable.
 
 use std::sync::Arc;
-use std::time::Instant;
 
 use ash::vk;
 use gpu_allocator::MemoryLocation;
 
 use crate::core::bricking::Prepared;
-use crate::core::slice::{slice_bricks, spacing_for_slices};
-use crate::core::{Camera, TransferFunction, Volume};
+use crate::core::frame::{FrameScene, Slicing, slice_frame};
+use crate::core::{Camera, PackOptions, TransferFunction, Volume};
 use crate::gpu::buffer::{Buffer, BufferDesc};
 use crate::gpu::image::{Image, ImageDesc};
-use crate::gpu::{Context, DrawView, HostHandles, Renderer, RendererDesc, TargetFormat};
+use crate::gpu::{
+    Context, DrawView, HostHandles, Renderer, RendererDesc, SubmitSignal, TargetFormat,
+};
 
-use super::error::{Result, ViewerError, VkExt};
+use super::error::{Result, ViewerError};
 use super::host::Host;
 use super::swapchain::color_range;
 
-/// What applying a brick set cost.
+/// What placing a brick set did.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Applied {
-    /// Wall time of placing and uploading, ms.
-    pub upload_ms: f64,
-    /// Bytes uploaded (bricks and colormap).
-    pub bytes: u64,
+    /// Bricks queued for upload (the rest kept their place and texels).
+    pub bricks_queued: usize,
+    pub bricks_kept: usize,
 }
 
 /// The scene's colour target and its readback buffer, sized like the window.
@@ -52,9 +52,8 @@ pub struct Scene {
     target: Option<Target>,
     volume: Arc<Volume>,
     prepared: Option<Prepared>,
-    pool: vk::CommandPool,
-    upload_cb: vk::CommandBuffer,
-    upload_fence: vk::Fence,
+    /// Bytes uploaded since the last [`Scene::take_uploaded`].
+    uploaded: u64,
     /// Polygons of the last frame's geometry.
     pub polygons: u32,
 }
@@ -66,16 +65,21 @@ impl Scene {
             .allocator
             .clone()
             .ok_or_else(|| ViewerError::Unsupported("host has no allocator".into()))?;
-        let ctx = Context::from_host(HostHandles {
-            entry: host.entry.clone(),
-            instance: host.instance.clone(),
-            physical_device: host.physical_device,
-            device: host.device.clone(),
-            queue_family: host.queue_family,
-            queue: host.queue,
-            allocator,
-            debug_utils: host.debug_utils,
-        })?;
+        // SAFETY: the handles are the host's, made together for one device with the
+        // features the renderer needs (see `Host::new`); the host outlives the scene
+        // (`Scene::destroy` comes first at teardown) and submits only from this thread.
+        let ctx = unsafe {
+            Context::from_host(HostHandles {
+                entry: host.entry.clone(),
+                instance: host.instance.clone(),
+                physical_device: host.physical_device,
+                device: host.device.clone(),
+                queue_family: host.queue_family,
+                queue: host.queue,
+                allocator,
+                debug_utils: host.debug_utils,
+            })
+        }?;
         let format = TargetFormat::best(&ctx);
         let mut scene = Scene {
             ctx,
@@ -84,9 +88,7 @@ impl Scene {
             target: None,
             volume,
             prepared: None,
-            pool: vk::CommandPool::null(),
-            upload_cb: vk::CommandBuffer::null(),
-            upload_fence: vk::Fence::null(),
+            uploaded: 0,
             polygons: 0,
         };
         match scene.create(frames_in_flight) {
@@ -103,8 +105,8 @@ impl Scene {
         // SAFETY: plain query.
         let props = unsafe {
             self.ctx
-                .instance
-                .get_physical_device_format_properties(self.ctx.physical_device, self.format.vk())
+                .instance()
+                .get_physical_device_format_properties(self.ctx.physical_device(), self.format.vk())
         };
         if !props.optimal_tiling_features.contains(need) {
             return Err(ViewerError::Unsupported(format!(
@@ -115,31 +117,12 @@ impl Scene {
         let mut desc = RendererDesc::dynamic(self.format.vk());
         desc.frames_in_flight = frames_in_flight;
         self.renderer = Some(Renderer::new(&self.ctx, &desc)?);
-        let d = &self.ctx.device;
-        let info = vk::CommandPoolCreateInfo::default()
-            .queue_family_index(self.ctx.queue_family)
-            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
-        // SAFETY: valid device and family.
-        self.pool = unsafe { d.create_command_pool(&info, None) }.vk("vkCreateCommandPool")?;
-        self.ctx.name(self.pool, "viewer upload pool");
-        let info = vk::CommandBufferAllocateInfo::default()
-            .command_pool(self.pool)
-            .level(vk::CommandBufferLevel::PRIMARY)
-            .command_buffer_count(1);
-        // SAFETY: our pool.
-        self.upload_cb =
-            unsafe { d.allocate_command_buffers(&info) }.vk("vkAllocateCommandBuffers")?[0];
-        self.ctx.name(self.upload_cb, "viewer upload commands");
-        // SAFETY: valid device.
-        self.upload_fence =
-            unsafe { d.create_fence(&vk::FenceCreateInfo::default(), None) }.vk("vkCreateFence")?;
-        self.ctx.name(self.upload_fence, "viewer upload fence");
         Ok(())
     }
 
     /// The device's largest 3D image extent (the bricking's `max_extent`).
     pub fn max_extent(&self) -> u32 {
-        self.ctx.properties.limits.max_image_dimension3_d
+        self.ctx.properties().limits.max_image_dimension3_d
     }
 
     /// The brick set being drawn.
@@ -147,11 +130,15 @@ impl Scene {
         self.prepared.as_ref()
     }
 
-    /// Places and uploads a new brick set with its colormap. Waits for the device first
-    /// (the renderer keeps one copy of the atlas) and returns once the set is complete.
-    pub fn apply(&mut self, prepared: Prepared, tf: &TransferFunction) -> Result<Applied> {
-        let t0 = Instant::now();
-        self.ctx.wait_idle()?;
+    /// Hands a new brick set and its colormap to the renderer, which repacks it
+    /// against what is resident and streams the rest in over the next frames (see
+    /// [`Scene::is_complete`]). Never waits for the device.
+    pub fn apply(
+        &mut self,
+        prepared: Prepared,
+        tf: &TransferFunction,
+        pack: PackOptions,
+    ) -> Result<Applied> {
         let volume = self.volume.clone();
         let d0 = tf.unit_distance(volume.spacing());
         let ctx = &self.ctx;
@@ -159,60 +146,23 @@ impl Scene {
             .renderer
             .as_mut()
             .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
-        r.set_volume(ctx, volume, &prepared.tree.bricks, &prepared.layout)?;
+        let change = r.set_bricks(ctx, volume, &prepared.tree.bricks, pack)?;
         r.set_colormap(ctx, tf, d0)?;
-        let bytes = self.upload_all()?;
         self.prepared = Some(prepared);
         Ok(Applied {
-            upload_ms: t0.elapsed().as_secs_f64() * 1e3,
-            bytes,
+            bricks_queued: change.bricks_queued,
+            bricks_kept: change.bricks_kept,
         })
     }
 
-    /// Uploads everything pending, one staging chunk per submission, waiting for each.
-    fn upload_all(&mut self) -> Result<u64> {
-        let mut bytes = 0;
-        loop {
-            let cb = self.upload_cb;
-            let d = self.ctx.device.clone();
-            // SAFETY: our command buffer, not pending (every submission is waited for).
-            unsafe {
-                d.reset_command_buffer(cb, vk::CommandBufferResetFlags::empty())
-                    .vk("vkResetCommandBuffer")?;
-                d.begin_command_buffer(
-                    cb,
-                    &vk::CommandBufferBeginInfo::default()
-                        .flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
-                )
-                .vk("vkBeginCommandBuffer")?;
-            }
-            let ctx = &self.ctx;
-            let r = self
-                .renderer
-                .as_mut()
-                .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
-            // SAFETY: recording, outside a pass; the previous chunk was waited for and
-            // no frame is in flight (`apply` waited for idle).
-            let chunk = unsafe { r.record_uploads(ctx, cb) };
-            // SAFETY: recording; ended even when recording failed.
-            let ended = unsafe { d.end_command_buffer(cb) }.vk("vkEndCommandBuffer");
-            let chunk = chunk?;
-            ended?;
-            let cbs = [cb];
-            let submit = vk::SubmitInfo::default().command_buffers(&cbs);
-            // SAFETY: fully recorded; the fence is unsignalled (reset after each wait).
-            unsafe {
-                d.queue_submit(ctx.queue, &[submit], self.upload_fence)
-                    .vk("vkQueueSubmit")?;
-                d.wait_for_fences(&[self.upload_fence], true, u64::MAX)
-                    .vk("vkWaitForFences")?;
-                d.reset_fences(&[self.upload_fence]).vk("vkResetFences")?;
-            }
-            bytes += chunk.bytes;
-            if !chunk.more {
-                return Ok(bytes);
-            }
-        }
+    /// True when every brick of the current set is on the device (drawable).
+    pub fn is_complete(&self) -> bool {
+        self.renderer.as_ref().is_some_and(|r| r.is_complete())
+    }
+
+    /// Bytes uploaded since the last call.
+    pub fn take_uploaded(&mut self) -> u64 {
+        std::mem::take(&mut self.uploaded)
     }
 
     /// (Re)creates the scene target for a `width × height` window. The device must
@@ -265,39 +215,45 @@ impl Scene {
         Ok(())
     }
 
-    /// Cuts this frame's slices for `cam` (`slices` through the volume's depth) and hands
-    /// them to the renderer. True when that queued an upload (the colormap, re-corrected
-    /// for a new slice spacing): then the caller must wait for every frame in flight
-    /// before [`Scene::record`] (the renderer has one staging buffer).
+    /// Learns which copies completed, cuts this frame's slices for `cam` (`slices`
+    /// through the volume's depth) from the bricks that are complete on the device, and
+    /// hands them to the renderer (which waits for the frame that last used this
+    /// vertex slot). True when the frame draws the whole current set.
     pub fn set_camera(&mut self, cam: &Camera, slices: u32) -> Result<bool> {
-        let Some(p) = self.prepared.as_ref() else {
-            return Ok(false);
-        };
-        let s = self.volume.spacing();
-        let bounds = self.volume.world_bounds();
-        let delta = spacing_for_slices(bounds, cam.view_dir(), slices);
-        let order = p.tree.back_to_front([0, 1, 2].map(|a| cam.eye[a] / s[a]));
-        let geo = slice_bricks(&p.tree.bricks, &order, &p.layout, s, cam, delta);
-        self.polygons = geo.polygons;
         let ctx = &self.ctx;
         let r = self
             .renderer
             .as_mut()
             .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
+        r.poll(ctx)?;
+        let Some(p) = self.prepared.as_ref() else {
+            return Ok(false);
+        };
+        let complete = r.is_complete();
+        let scene = FrameScene {
+            tree: &p.tree,
+            layout: r.layout(),
+            voxel_spacing: self.volume.spacing(),
+            bounds: self.volume.world_bounds(),
+            drawable: Some(r.drawable()),
+        };
+        let geo = slice_frame(&scene, cam, Slicing::Count(slices));
+        self.polygons = geo.polygons;
         r.set_geometry(ctx, &geo)?;
-        Ok(r.has_pending_uploads())
+        Ok(complete)
     }
 
     /// Records the scene into `cb`: pending uploads, the slices over `background` into
     /// the scene target, and a blit of it into `swap_image` (left in
     /// `TRANSFER_DST_OPTIMAL`); with `screenshot` also a copy into the readback buffer.
+    /// Returns the renderer's timeline value, which the submission carrying `cb` must
+    /// signal (or, if that submission fails, [`Scene::submit_failed`]).
     ///
     /// # Safety
     /// `cb` is a recording primary command buffer of the host's device, outside a
-    /// pass; `swap_image` is an acquired swapchain image of `swap_extent` whose acquire
-    /// semaphore the submission waits on at `ALL_TRANSFER`; the previous frame that used
-    /// the renderer's next frame slot has finished; the contract of
-    /// `Renderer::record_uploads` holds when [`Scene::set_camera`] returned true.
+    /// pass, submitted on the host's queue after every earlier `record`'s; `swap_image`
+    /// is an acquired swapchain image of `swap_extent` whose acquire semaphore the
+    /// submission waits on at `ALL_TRANSFER`; [`Scene::set_camera`] came first.
     pub unsafe fn record(
         &mut self,
         cb: vk::CommandBuffer,
@@ -306,7 +262,7 @@ impl Scene {
         swap_image: vk::Image,
         swap_extent: vk::Extent2D,
         screenshot: bool,
-    ) -> Result<()> {
+    ) -> Result<SubmitSignal> {
         let Some(t) = self.target.as_ref() else {
             return Err(ViewerError::Unsupported(
                 "no scene target (window size 0?)".into(),
@@ -319,14 +275,22 @@ impl Scene {
         };
         let has_set = self.prepared.is_some();
         let ctx = &self.ctx;
-        let d = &ctx.device;
+        let d = ctx.device();
         let r = self
             .renderer
             .as_mut()
             .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
-        if has_set {
-            // SAFETY: forwarded caller's contract.
-            unsafe { r.record_uploads(ctx, cb) }?;
+        // A few staging chunks per frame, as long as the ring has free ones.
+        for _ in 0..r.stream().chunk_count.max(1) {
+            if !r.has_pending_uploads() {
+                break;
+            }
+            // SAFETY: outside a pass; submitted in order with the renderer's signal.
+            let chunk = unsafe { r.record_uploads(ctx, cb) }?;
+            self.uploaded += chunk.bytes;
+            if chunk.ring_full || !chunk.more {
+                break;
+            }
         }
         // The previous frame's blit/copy read the target: wait for it, then discard.
         let to_attachment = vk::ImageMemoryBarrier2::default()
@@ -449,7 +413,15 @@ impl Scene {
                 barrier(d, cb, &[], &[to_host]);
             }
         }
-        Ok(())
+        Ok(r.end_submission())
+    }
+
+    /// The submission that should have signalled `signal` failed: signal it on the host
+    /// so nothing waits for it forever.
+    pub fn submit_failed(&self, signal: SubmitSignal) {
+        if let Some(r) = &self.renderer {
+            r.signal_on_host(&self.ctx, signal.value);
+        }
     }
 
     /// The screenshot copied by the last `record(.., screenshot = true)`, as RGBA8 the
@@ -481,23 +453,20 @@ impl Scene {
         self.ctx.allocator().generate_report().total_allocated_bytes
     }
 
-    /// Destroys target, upload objects and renderer (waits for the device first). The
-    /// host context destroys nothing of the host's.
+    /// Destroys target and renderer (waits for the device first). The host context
+    /// destroys nothing of the host's.
     pub fn destroy(mut self) {
         let _ = self.ctx.wait_idle();
         if let Some(t) = self.target.take() {
             t.image.destroy(&self.ctx);
             t.readback.destroy(&self.ctx);
         }
-        // SAFETY: ours; the device is idle; null handles are no-ops.
-        unsafe {
-            self.ctx.device.destroy_fence(self.upload_fence, None);
-            self.ctx.device.destroy_command_pool(self.pool, None);
-        }
         if let Some(r) = self.renderer.take() {
-            r.destroy(&self.ctx);
+            // SAFETY: the device is idle.
+            unsafe { r.destroy(&self.ctx) };
         }
-        self.ctx.destroy();
+        // SAFETY: a host context destroys nothing; everything made with it is gone.
+        unsafe { self.ctx.destroy() };
     }
 }
 
