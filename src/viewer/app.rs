@@ -119,6 +119,7 @@ impl App {
             method: desc.options.method,
             slices: desc.slices,
             show_boxes: false,
+            alpha_curve: panel::alpha_curve(&desc.tf, volume.range()),
         };
         App {
             rebricker: Rebricker::start(volume.clone(), pyramid.clone()),
@@ -352,6 +353,7 @@ impl App {
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
         scene.apply(prepared, &done.tf, done.options.pack)?;
+        self.panel.alpha_curve = panel::alpha_curve(&done.tf, self.volume.range());
         scene.take_uploaded();
         let handed = Instant::now();
         self.hud.message = None;

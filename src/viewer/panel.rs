@@ -49,6 +49,19 @@ pub struct PanelState {
     pub method: Method,
     pub slices: u32,
     pub show_boxes: bool,
+    /// Opacity of the colormap in use at [`BINS`] points over the data range: drawn
+    /// over the histogram until an opacity window is set (the data set's own map).
+    pub alpha_curve: Vec<f32>,
+}
+
+/// The opacity of `tf` at [`BINS`] points over `range` (for [`PanelState::alpha_curve`]).
+pub fn alpha_curve(tf: &crate::core::TransferFunction, range: (f32, f32)) -> Vec<f32> {
+    (0..BINS)
+        .map(|i| {
+            let v = range.0 + (i as f32 + 0.5) / BINS as f32 * (range.1 - range.0);
+            tf.lookup(v)[3].clamp(0.0, 1.0)
+        })
+        .collect()
 }
 
 /// What the user asked for this frame.
@@ -215,14 +228,24 @@ fn opacity_editor(
     let to_x = |v: f32| rect.left() + (v - lo_r) / span * rect.width();
     let to_v = |x: f32| lo_r + (x - rect.left()) / rect.width() * span;
     let to_y = |a: f32| rect.bottom() - a * rect.height();
-    let ramp = [
-        Pos2::new(rect.left(), rect.bottom()),
-        Pos2::new(to_x(lo), rect.bottom()),
-        Pos2::new(to_x(hi), to_y(max)),
-        Pos2::new(rect.right(), to_y(max)),
-    ];
+    let ramp: Vec<Pos2> = if state.opacity.is_none() && !state.alpha_curve.is_empty() {
+        let n = state.alpha_curve.len() as f32;
+        state
+            .alpha_curve
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| Pos2::new(rect.left() + (i as f32 + 0.5) / n * rect.width(), to_y(a)))
+            .collect()
+    } else {
+        vec![
+            Pos2::new(rect.left(), rect.bottom()),
+            Pos2::new(to_x(lo), rect.bottom()),
+            Pos2::new(to_x(hi), to_y(max)),
+            Pos2::new(rect.right(), to_y(max)),
+        ]
+    };
     painter.add(egui::Shape::line(
-        ramp.to_vec(),
+        ramp,
         Stroke::new(2.0, Color32::from_rgb(255, 200, 60)),
     ));
     let mut changed = false;
