@@ -221,7 +221,10 @@ impl Renderer {
         self.completed = self.timeline.completed(ctx)?;
         self.residency.completed(self.completed);
         self.release.collect(ctx, self.completed);
-        self.harvest_upload_times(ctx)
+        self.harvest_upload_times(ctx)?;
+        // After the timestamps of finished chunks were read (they index the ring).
+        self.uploader.trim(ctx, self.completed);
+        Ok(())
     }
 
     /// Blocks until the timeline reaches `value` (a value from
@@ -407,9 +410,10 @@ impl Renderer {
                 texels.extend(v.iter().flat_map(|x| x.to_le_bytes()));
             } else {
                 let v = [c[0], c[1], c[2], -tau / LOG_T_MAX];
-                texels.extend(v.iter().flat_map(|x| {
-                    ((x.clamp(0.0, 1.0) * 65535.0).round() as u16).to_le_bytes()
-                }));
+                texels
+                    .extend(v.iter().flat_map(|x| {
+                        ((x.clamp(0.0, 1.0) * 65535.0).round() as u16).to_le_bytes()
+                    }));
             }
         }
         self.uploader.queue_colormap(texels)?;
@@ -507,9 +511,15 @@ impl Renderer {
         self.uploader.has_pending()
     }
 
-    /// The uploader's knobs and staging size.
+    /// The uploader's knobs (chunk size after clamping).
     pub fn stream(&self) -> StreamDesc {
         self.uploader.desc()
+    }
+
+    /// Staging bytes allocated now (chunks are made on demand and released by
+    /// [`Renderer::poll`] once a set finished uploading).
+    pub fn staging_bytes(&self) -> u64 {
+        self.uploader.staging_bytes()
     }
 
     fn rebind_if_needed(&mut self, ctx: &Context) -> Result<()> {
@@ -709,28 +719,6 @@ impl Renderer {
     /// Vertices of the current slot's geometry.
     pub fn vertex_count(&self) -> u64 {
         self.draw.vertex_count()
-    }
-
-    /// Device bytes by category: atlas, colormap, staging, vertex (from our objects'
-    /// sizes; the CLI reports gpu-allocator's view).
-    pub fn memory(&self) -> [(&'static str, u64); 4] {
-        let atlas: u64 = self
-            .residency
-            .atlases()
-            .iter()
-            .map(|a| {
-                let e = a.image.extent;
-                e.width as u64 * e.height as u64 * e.depth as u64
-            })
-            .sum::<u64>()
-            * self.residency.layout().texel_bytes as u64;
-        let colormap = self.colormap.as_ref().map_or(0, |c| c.entries as u64 * 16);
-        [
-            ("atlas", atlas),
-            ("colormap", colormap),
-            ("staging", self.uploader.staging_bytes()),
-            ("vertex", self.draw.vertex_bytes()),
-        ]
     }
 
     /// Destroys everything in reverse order of creation.
