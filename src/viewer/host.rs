@@ -250,19 +250,17 @@ impl Host {
         let queues = [vk::DeviceQueueCreateInfo::default()
             .queue_family_index(queue_family)
             .queue_priorities(&priorities)];
-        let device_ext = [ash::khr::swapchain::NAME.as_ptr()];
+        let device_ext: Vec<_> = std::iter::once(ash::khr::swapchain::NAME)
+            .chain(crate::gpu::REQUIRED_DEVICE_EXTENSIONS.iter().copied())
+            .map(CStr::as_ptr)
+            .collect();
         // What the renderer's embedding contract asks of a host device.
-        let mut f13 = vk::PhysicalDeviceVulkan13Features::default()
-            .dynamic_rendering(true)
-            .synchronization2(true);
-        let mut f12 = vk::PhysicalDeviceVulkan12Features::default()
-            .timeline_semaphore(true)
-            .host_query_reset(true);
+        let mut f = crate::gpu::required_device_features();
         let info = vk::DeviceCreateInfo::default()
             .queue_create_infos(&queues)
             .enabled_extension_names(&device_ext)
-            .push_next(&mut f13)
-            .push_next(&mut f12);
+            .push_next(&mut f.vulkan12)
+            .push_next(&mut f.vulkan13);
         // SAFETY: physical device of this instance; `info` lives through the call.
         let device =
             unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
@@ -346,7 +344,11 @@ fn pick_device(
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         seen.push(name.clone());
-        if props.api_version < vk::API_VERSION_1_3 {
+        if props.api_version < crate::gpu::REQUIRED_API_VERSION
+            || !crate::gpu::required_device_features()
+                .missing(instance, pd)
+                .is_empty()
+        {
             continue;
         }
         if let Some(f) = filter
