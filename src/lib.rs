@@ -11,6 +11,8 @@
 pub mod core;
 pub mod gpu;
 pub mod headless;
+#[cfg(feature = "viewer")]
+pub mod viewer;
 
 /// The Vulkan bindings our GPU API is expressed in.
 pub use ash;

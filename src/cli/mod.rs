@@ -13,6 +13,8 @@ mod raycast;
 mod render;
 mod source;
 mod stats;
+#[cfg(feature = "viewer")]
+mod view;
 
 use std::process::ExitCode;
 
@@ -48,6 +50,9 @@ enum Command {
     Calibrate(calibrate::CalibrateArgs),
     /// Write a data source to a file (.nrrd, or .mha MetaImage).
     Convert(convert::ConvertArgs),
+    /// Open an interactive window: orbit, edit the colormap live, script sessions.
+    #[cfg(feature = "viewer")]
+    View(Box<view::ViewArgs>),
 }
 
 pub fn main() -> ExitCode {
@@ -72,6 +77,8 @@ pub fn main() -> ExitCode {
         Command::BenchUpload(args) => bench_upload::run(args),
         Command::Calibrate(args) => calibrate::run(args),
         Command::Convert(args) => convert::run(&args),
+        #[cfg(feature = "viewer")]
+        Command::View(args) => view::run(*args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
