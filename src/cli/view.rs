@@ -9,7 +9,6 @@ use clap::Args;
 
 use sparsevol::core::Orbit;
 use sparsevol::core::io::colormap::OpacityRamp;
-use sparsevol::core::pyramid::PyramidOptions;
 use sparsevol::viewer::{self, PresentMode, ViewerDesc};
 
 use super::prepare::BrickingArgs;
@@ -25,16 +24,16 @@ pub struct ViewArgs {
     #[command(flatten)]
     pub bricking: BrickingArgs,
     /// Window inner size WxH.
-    #[arg(long, default_value = "764x793")]
+    #[arg(long, default_value = "764x793", value_parser = super::args::size, value_name = super::args::SIZE_TEXT)]
     pub size: String,
     /// View-aligned slices through the volume's depth (a quarter while dragging).
-    #[arg(long, default_value_t = 1200)]
+    #[arg(long, default_value_t = 1200, value_parser = super::args::slices, value_name = super::args::SLICES.text)]
     pub slices: u32,
     /// Start camera: azimuth, elevation (degrees), distance (bounds diagonals).
-    #[arg(long, default_value = "30,20,1.6")]
+    #[arg(long, default_value = "30,20,1.6", allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
     pub camera: String,
     /// Background colour R,G,B in 0..1.
-    #[arg(long, default_value = "0,0,0")]
+    #[arg(long, default_value = "0,0,0", value_parser = super::args::background, value_name = super::args::RGB_TEXT)]
     pub background: String,
     /// Presentation: fifo (vsync), mailbox or immediate (fall back to fifo).
     #[arg(long = "present-mode", default_value = "fifo")]
@@ -78,7 +77,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
         .map(viewer::load_script)
         .transpose()?;
     viewer::check_display()?;
-    let loaded = args.source.load()?;
+    let loaded = args.source.load_for_bricking(&args.bricking)?;
     let tf = args.tf.resolve(&loaded)?;
     let opacity = args
         .tf
@@ -86,9 +85,9 @@ pub fn run(args: ViewArgs) -> Result<()> {
         .as_deref()
         .map(OpacityRamp::parse)
         .transpose()?;
-    let options = args
-        .bricking
-        .options(loaded.volume.voxel_type().texel_size() as u32)?;
+    let mut bricking = args.bricking.clone();
+    bricking.slices_hint = Some(args.slices);
+    let options = bricking.options(&loaded.volume)?;
     let desc = ViewerDesc {
         name: loaded.name.clone(),
         volume: Arc::new(loaded.volume),
@@ -96,10 +95,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
         tf_spec: args.tf.tf.clone(),
         opacity,
         options,
-        pyramid: PyramidOptions {
-            min_extent: args.bricking.min_extent,
-            ..Default::default()
-        },
+        pyramid: args.bricking.pyramid_options(),
         orbit,
         slices: args.slices,
         background,
@@ -113,7 +109,10 @@ pub fn run(args: ViewArgs) -> Result<()> {
     let report = viewer::run(desc)?;
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+        sparsevol::core::output::write_atomic(path, |w| {
+            use std::io::Write;
+            w.write_all(json.as_bytes())
+        })?;
     }
     for m in &report.validation_messages {
         eprintln!("validation: {m}");

@@ -1,6 +1,6 @@
 //! Re-bricking off the render thread. A colormap or bricking change becomes a
 //! [`Request`]; one worker thread runs relevance → clustering → packing for it
-//! (`core::bricking::prepare`) while the window keeps drawing the current set. Requests
+//! (`core::bricking::prepare_cached`) while the window keeps drawing the current set. Requests
 //! that arrive while one is being prepared coalesce: only the newest waiting one runs
 //! next, the ones it replaced are reported as superseded by it.
 
@@ -9,6 +9,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use crate::core::amr::AmrCache;
 use crate::core::bricking::{self, BrickingOptions, Prepared};
 use crate::core::pyramid::Pyramid;
 use crate::core::{TransferFunction, Volume};
@@ -104,6 +105,9 @@ fn work(
     tx: &Sender<Done>,
 ) {
     let (lock, cv) = mailbox;
+    // The previous colormap's AMR hierarchy: a change re-clusters only the boxes it can
+    // reach (the result equals a from-scratch `prepare` exactly).
+    let mut cache = AmrCache::new();
     loop {
         let req = {
             let mut w = lock.lock().unwrap_or_else(|e| e.into_inner());
@@ -118,7 +122,7 @@ fn work(
             }
         };
         let t = Instant::now();
-        let prepared = bricking::prepare(volume, pyramid, &req.tf, &req.options);
+        let prepared = bricking::prepare_cached(volume, pyramid, &req.tf, &req.options, &mut cache);
         let done = Done {
             id: req.id,
             tf: req.tf,
