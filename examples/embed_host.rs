@@ -476,6 +476,7 @@ fn render_with(ctx: &Context, f: &Frame, made: &mut Made) -> Result<image::RgbaI
             },
             stream: StreamDesc::default(),
             frames_in_flight: 1,
+            blend: Default::default(),
         },
     )?);
     let Made {

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::core::{AtlasLayout, Brick, SliceGeometry, TransferFunction, Volume};
+use crate::core::{AtlasLayout, Blend, Brick, SliceGeometry, TransferFunction, Volume};
 use crate::gpu::offscreen::{FrameReport, Offscreen, UploadReport};
 use crate::gpu::{Context, Result};
 
@@ -39,11 +39,13 @@ pub struct StillDesc<'a> {
     pub height: u32,
     /// Opaque background RGB in 0..1.
     pub background: [f32; 3],
+    /// Composite or a projection (MIP / minIP).
+    pub blend: Blend,
 }
 
 /// Uploads, draws once, reads back, cleans up (also on errors).
 pub fn render_to_image(ctx: &Context, d: &StillDesc<'_>) -> Result<(image::RgbaImage, Timings)> {
-    let mut off = Offscreen::new(ctx, d.width, d.height)?;
+    let mut off = Offscreen::with_blend(ctx, d.width, d.height, d.blend)?;
     let result = (|| {
         let (_, upload) = off.load(ctx, d.volume.clone(), d.tf, d.bricks, d.layout)?;
         let frame = off.draw(ctx, d.geometry, d.view_proj, d.background)?;

@@ -253,6 +253,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 parallel_gather: true,
             },
             frames_in_flight: 2,
+            blend: Default::default(),
         },
     )
     .expect("renderer");
@@ -427,6 +428,7 @@ fn renderer_builds_against_a_render_pass_with_depth() {
             },
             stream: StreamDesc::default(),
             frames_in_flight: 2,
+            blend: Default::default(),
         },
     )
     .expect("renderer against a colour + depth render pass");

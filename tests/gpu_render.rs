@@ -42,6 +42,7 @@ fn transparent_colormap_gives_the_background_exactly() {
             width: W,
             height: H,
             background: bg,
+            blend: Default::default(),
         },
     )
     .expect("render");
@@ -144,6 +145,7 @@ fn camera_up_is_the_top_row() {
             width: 64,
             height: 64,
             background: [0.0; 3],
+            blend: Default::default(),
         },
     )
     .expect("render");

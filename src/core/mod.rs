@@ -3,6 +3,7 @@
 //!
 //! Nothing here imports `ash`; a test keeps it that way.
 
+pub mod blend;
 pub mod brick;
 pub mod budget;
 pub mod camera;
@@ -18,6 +19,7 @@ pub mod slice;
 pub mod transfer;
 pub mod volume;
 
+pub use blend::Blend;
 pub use brick::{Brick, BrickTree, CellBox, Node};
 pub use camera::{Camera, Orbit};
 pub use error::{Error, Result};

@@ -69,6 +69,7 @@ pub mod image;
 pub mod memory;
 pub mod offscreen;
 pub mod pipeline;
+pub mod projection;
 pub mod release;
 pub mod renderer;
 pub mod slices;

@@ -19,7 +19,9 @@ use super::error::{Error, Result, VkResultExt};
 use super::image::{COLOR_LAYERS, Image, ImageDesc};
 use super::renderer::{DrawView, Renderer, RendererDesc};
 use super::stream::StreamDesc;
-use crate::core::{AtlasLayout, Brick, PackOptions, SliceGeometry, TransferFunction, Volume};
+use crate::core::{
+    AtlasLayout, Blend, Brick, PackOptions, SliceGeometry, TransferFunction, Volume,
+};
 
 /// The colour format blending accumulates in. Read back, both become RGBA8.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
@@ -81,6 +83,8 @@ pub struct OffscreenDesc {
     pub format: TargetFormat,
     /// Staging ring knobs for uploads.
     pub stream: StreamDesc,
+    /// Composite or a projection (MIP / minIP).
+    pub blend: Blend,
 }
 
 impl OffscreenDesc {
@@ -91,6 +95,7 @@ impl OffscreenDesc {
             height,
             format: TargetFormat::default(),
             stream: StreamDesc::default(),
+            blend: Blend::Composite,
         }
     }
 }
@@ -200,8 +205,14 @@ impl Offscreen {
     /// A `width × height` target in the most exact blendable format
     /// ([`TargetFormat::best`]) with a renderer for it.
     pub fn new(ctx: &Context, width: u32, height: u32) -> Result<Offscreen> {
+        Self::with_blend(ctx, width, height, Blend::Composite)
+    }
+
+    /// As [`Offscreen::new`], drawing with `blend`.
+    pub fn with_blend(ctx: &Context, width: u32, height: u32, blend: Blend) -> Result<Offscreen> {
         let mut desc = OffscreenDesc::new(width, height);
         desc.format = TargetFormat::best(ctx);
+        desc.blend = blend;
         Self::with_desc(ctx, &desc)
     }
 
@@ -226,6 +237,7 @@ impl Offscreen {
         check_size(ctx, width, height)?;
         let mut desc = RendererDesc::dynamic(od.format.vk());
         desc.stream = od.stream;
+        desc.blend = od.blend;
         let renderer = Renderer::new(ctx, &desc)?;
         let target = match Image::create(
             ctx,
@@ -501,7 +513,13 @@ impl Offscreen {
                 height: self.height,
             },
         };
+        let view = DrawView { view_proj, area };
         self.submit(ctx, true, |s, cb| {
+            if s.renderer.blend().is_projection() {
+                // SAFETY: recording, outside a pass; the resolve follows below in the
+                // same submission.
+                unsafe { s.renderer.record_values(ctx, cb, &view)? };
+            }
             let from = s.target_state;
             // SAFETY: recording, outside a pass; the target is ours.
             unsafe {
@@ -526,7 +544,6 @@ impl Offscreen {
                 .color_attachments(&attachments);
             // SAFETY: dynamic rendering into our target, in COLOR_ATTACHMENT_OPTIMAL.
             unsafe { ctx.device().cmd_begin_rendering(cb, &info) };
-            let view = DrawView { view_proj, area };
             // SAFETY: inside dynamic rendering compatible with the pipeline's format.
             let drawn = unsafe { s.renderer.record_draw(ctx, cb, &view) };
             // SAFETY: matches the begin above; ended even when the draw failed.

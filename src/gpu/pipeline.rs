@@ -15,6 +15,35 @@ use crate::core::SliceVertex;
 
 static SLICE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.vert.spv"));
 static SLICE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.frag.spv"));
+static VALUE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_value.frag.spv"));
+static RESOLVE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.vert.spv"));
+static RESOLVE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.frag.spv"));
+
+/// Which of the three pipelines (same set layout: binding 0 the atlas or the value
+/// image, binding 1 the colormap).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PipelineKind {
+    /// Slices, colour + opacity, blended `ONE, ONE_MINUS_SRC_ALPHA` (composite).
+    Composite,
+    /// Slices writing the sampled value into a one-channel float target with blend op
+    /// `MAX` or `MIN` (MIP / minIP).
+    Values(vk::BlendOp),
+    /// One full-screen triangle mapping the value target through the colormap,
+    /// blended `ONE, ONE_MINUS_SRC_ALPHA` over the host's target; no vertex input.
+    Resolve,
+}
+
+/// Push constants of `resolve.frag` (the first 48 bytes of the shared range).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ResolvePushConstants {
+    /// Unused, unused, colormap domain low, 1/(high − low).
+    pub value_map: [f32; 4],
+    /// Colormap entries, unused, texel alpha → log-transmittance scale, unused.
+    pub colormap: [f32; 4],
+    /// Draw-area offset x, y in the target; +1 for MIP, −1 for minIP; unused.
+    pub area: [f32; 4],
+}
 
 /// Push constants of both slice shaders; matches `shaders/slice_common.glsl`.
 #[repr(C)]
@@ -88,8 +117,17 @@ fn shader_module(ctx: &Context, bytes: &[u8], name: &str) -> Result<vk::ShaderMo
 }
 
 impl SlicePipeline {
-    /// Creates set layout, pipeline layout and pipeline for `target`.
+    /// Creates set layout, pipeline layout and the composite slice pipeline for `target`.
     pub fn create(ctx: &Context, target: &RenderTarget) -> Result<SlicePipeline> {
+        Self::create_kind(ctx, target, PipelineKind::Composite)
+    }
+
+    /// Creates set layout, pipeline layout and the pipeline `kind` for `target`.
+    pub fn create_kind(
+        ctx: &Context,
+        target: &RenderTarget,
+        kind: PipelineKind,
+    ) -> Result<SlicePipeline> {
         let bindings = [
             vk::DescriptorSetLayoutBinding::default()
                 .binding(0)
@@ -112,7 +150,7 @@ impl SlicePipeline {
             layout: vk::PipelineLayout::null(),
             raw: vk::Pipeline::null(),
         };
-        match out.create_rest(ctx, target) {
+        match out.create_rest(ctx, target, kind) {
             Ok(()) => Ok(out),
             Err(e) => {
                 out.destroy(ctx);
@@ -121,7 +159,12 @@ impl SlicePipeline {
         }
     }
 
-    fn create_rest(&mut self, ctx: &Context, target: &RenderTarget) -> Result<()> {
+    fn create_rest(
+        &mut self,
+        ctx: &Context,
+        target: &RenderTarget,
+        kind: PipelineKind,
+    ) -> Result<()> {
         let ranges = [vk::PushConstantRange::default()
             .stage_flags(vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT)
             .offset(0)
@@ -135,8 +178,13 @@ impl SlicePipeline {
             .vk("vkCreatePipelineLayout")?;
         ctx.name(self.layout, "slice pipeline layout");
 
-        let vert = shader_module(ctx, SLICE_VERT, "slice.vert")?;
-        let frag = match shader_module(ctx, SLICE_FRAG, "slice.frag") {
+        let (vs, fs, names) = match kind {
+            PipelineKind::Composite => (SLICE_VERT, SLICE_FRAG, ["slice.vert", "slice.frag"]),
+            PipelineKind::Values(_) => (SLICE_VERT, VALUE_FRAG, ["slice.vert", "slice_value.frag"]),
+            PipelineKind::Resolve => (RESOLVE_VERT, RESOLVE_FRAG, ["resolve.vert", "resolve.frag"]),
+        };
+        let vert = shader_module(ctx, vs, names[0])?;
+        let frag = match shader_module(ctx, fs, names[1]) {
             Ok(f) => f,
             Err(e) => {
                 // SAFETY: unused, just created.
@@ -144,14 +192,21 @@ impl SlicePipeline {
                 return Err(e);
             }
         };
-        let result = self.create_pipeline(ctx, target, vert, frag);
+        let result = self.create_pipeline(ctx, target, kind, vert, frag);
         // SAFETY: modules are only needed during pipeline creation.
         unsafe {
             ctx.device().destroy_shader_module(vert, None);
             ctx.device().destroy_shader_module(frag, None);
         }
         self.raw = result?;
-        ctx.name(self.raw, "slice pipeline");
+        ctx.name(
+            self.raw,
+            match kind {
+                PipelineKind::Composite => "slice pipeline",
+                PipelineKind::Values(_) => "slice value pipeline",
+                PipelineKind::Resolve => "projection resolve pipeline",
+            },
+        );
         Ok(())
     }
 
@@ -159,6 +214,7 @@ impl SlicePipeline {
         &self,
         ctx: &Context,
         target: &RenderTarget,
+        kind: PipelineKind,
         vert: vk::ShaderModule,
         frag: vk::ShaderModule,
     ) -> Result<vk::Pipeline> {
@@ -188,9 +244,13 @@ impl SlicePipeline {
                 .format(vk::Format::R32G32B32_SFLOAT)
                 .offset(std::mem::offset_of!(SliceVertex, texcoord) as u32),
         ];
-        let vertex_input = vk::PipelineVertexInputStateCreateInfo::default()
-            .vertex_binding_descriptions(&vertex_bindings)
-            .vertex_attribute_descriptions(&attributes);
+        let vertex_input = if kind == PipelineKind::Resolve {
+            vk::PipelineVertexInputStateCreateInfo::default()
+        } else {
+            vk::PipelineVertexInputStateCreateInfo::default()
+                .vertex_binding_descriptions(&vertex_bindings)
+                .vertex_attribute_descriptions(&attributes)
+        };
         let input_assembly = vk::PipelineInputAssemblyStateCreateInfo::default()
             .topology(vk::PrimitiveTopology::TRIANGLE_LIST);
         let viewport = vk::PipelineViewportStateCreateInfo::default()
@@ -211,10 +271,10 @@ impl SlicePipeline {
         // Slices are drawn back to front and composited by blending, so they never write
         // depth; with a host depth buffer they are tested against it (read-only).
         let depth = vk::PipelineDepthStencilStateCreateInfo::default()
-            .depth_test_enable(target.has_depth())
+            .depth_test_enable(target.has_depth() && kind == PipelineKind::Composite)
             .depth_write_enable(false)
             .depth_compare_op(vk::CompareOp::LESS_OR_EQUAL);
-        let blend_attachments = [vk::PipelineColorBlendAttachmentState::default()
+        let over = vk::PipelineColorBlendAttachmentState::default()
             .blend_enable(true)
             .src_color_blend_factor(vk::BlendFactor::ONE)
             .dst_color_blend_factor(vk::BlendFactor::ONE_MINUS_SRC_ALPHA)
@@ -222,7 +282,19 @@ impl SlicePipeline {
             .src_alpha_blend_factor(vk::BlendFactor::ONE)
             .dst_alpha_blend_factor(vk::BlendFactor::ONE_MINUS_SRC_ALPHA)
             .alpha_blend_op(vk::BlendOp::ADD)
-            .color_write_mask(vk::ColorComponentFlags::RGBA)];
+            .color_write_mask(vk::ColorComponentFlags::RGBA);
+        let blend_attachments = [match kind {
+            PipelineKind::Values(op) => vk::PipelineColorBlendAttachmentState::default()
+                .blend_enable(true)
+                .src_color_blend_factor(vk::BlendFactor::ONE)
+                .dst_color_blend_factor(vk::BlendFactor::ONE)
+                .color_blend_op(op)
+                .src_alpha_blend_factor(vk::BlendFactor::ONE)
+                .dst_alpha_blend_factor(vk::BlendFactor::ONE)
+                .alpha_blend_op(op)
+                .color_write_mask(vk::ColorComponentFlags::R),
+            PipelineKind::Composite | PipelineKind::Resolve => over,
+        }];
         let blend =
             vk::PipelineColorBlendStateCreateInfo::default().attachments(&blend_attachments);
         let dynamic_states = [vk::DynamicState::VIEWPORT, vk::DynamicState::SCISSOR];

@@ -14,6 +14,12 @@
 //! 4. calls [`Renderer::end_submission`] and signals the returned timeline value in the
 //!    submission that carries the commands of steps 2–3.
 //!
+//! For MIP / minIP ([`RendererDesc::blend`], SPEC §12) step 3 is two calls:
+//! [`Renderer::record_values`] *outside* the host's pass (the slices into the
+//! renderer's own value target, see [`super::projection`]), then
+//! [`Renderer::record_draw`] inside it (one full-screen resolve triangle), both in the
+//! same submission.
+//!
 //! The opacity correction for the slice spacing happens in the fragment shader (a push
 //! constant), so moving the camera uploads nothing; the colormap is uploaded only when
 //! [`Renderer::set_colormap`] changes it.
@@ -27,13 +33,14 @@ use super::barrier::ImageState;
 use super::context::Context;
 use super::error::{Error, Result, VkResultExt};
 use super::image::{Image, ImageDesc};
-use super::pipeline::{RenderTarget, SlicePushConstants};
+use super::pipeline::{PipelineKind, RenderTarget, ResolvePushConstants, SlicePushConstants};
+use super::projection::{self, Projection};
 use super::release::{DeferredRelease, Garbage};
 use super::slices::SliceDraw;
 use super::stream::{ChunkStats, StreamDesc, StreamingUploader};
 use super::timeline::Timeline;
 use crate::core::{
-    AtlasLayout, Brick, Interpolation, PackOptions, SliceGeometry, TransferFunction, Volume,
+    AtlasLayout, Blend, Brick, Interpolation, PackOptions, SliceGeometry, TransferFunction, Volume,
 };
 
 /// How to build a [`Renderer`].
@@ -47,15 +54,21 @@ pub struct RendererDesc {
     /// timestamps; [`Renderer::set_geometry`] moves to the next one and waits until the
     /// device finished the frame that used it last.
     pub frames_in_flight: u32,
+    /// Composite, or a projection (MIP / minIP: the renderer then owns a one-channel
+    /// float value target and the host calls [`Renderer::record_values`] before
+    /// [`Renderer::record_draw`]; depth-tested targets are refused).
+    pub blend: Blend,
 }
 
 impl RendererDesc {
-    /// Dynamic rendering into `color_format`, one sample, no depth, default staging.
+    /// Dynamic rendering into `color_format`, one sample, no depth, default staging,
+    /// composite.
     pub fn dynamic(color_format: vk::Format) -> Self {
         RendererDesc {
             target: RenderTarget::dynamic(color_format),
             stream: StreamDesc::default(),
             frames_in_flight: 1,
+            blend: Blend::Composite,
         }
     }
 }
@@ -131,13 +144,34 @@ pub struct Renderer {
     slot_stamped: Vec<bool>,
     upload_gpu_ms: f64,
     upload_timed: bool,
+    /// MIP / minIP: the value target and the resolve pass.
+    projection: Option<Projection>,
+    /// The submission (timeline value) whose values were recorded, and whether any
+    /// were drawn.
+    values_for: Option<(u64, bool)>,
 }
 
 impl Renderer {
     /// Creates pipeline, samplers, the staging ring, the timeline and the query pool;
     /// a failure destroys what was made.
     pub fn new(ctx: &Context, desc: &RendererDesc) -> Result<Renderer> {
-        let draw = SliceDraw::new(ctx, &desc.target, desc.frames_in_flight)?;
+        let draw = match projection::blend_op(desc.blend) {
+            None => SliceDraw::new(
+                ctx,
+                &desc.target,
+                desc.frames_in_flight,
+                PipelineKind::Composite,
+            )?,
+            Some(op) => {
+                projection::check_support(ctx)?;
+                SliceDraw::new(
+                    ctx,
+                    &RenderTarget::dynamic(projection::VALUE_FORMAT),
+                    desc.frames_in_flight,
+                    PipelineKind::Values(op),
+                )?
+            }
+        };
         let uploader = match StreamingUploader::new(ctx, desc.stream) {
             Ok(u) => u,
             Err(e) => {
@@ -171,8 +205,10 @@ impl Renderer {
             slot_stamped: vec![false; slots],
             upload_gpu_ms: 0.0,
             upload_timed: false,
+            projection: None,
+            values_for: None,
         };
-        match r.create_rest(ctx) {
+        match r.create_rest(ctx, desc) {
             Ok(()) => Ok(r),
             Err(e) => {
                 // SAFETY: nothing was submitted.
@@ -182,8 +218,11 @@ impl Renderer {
         }
     }
 
-    fn create_rest(&mut self, ctx: &Context) -> Result<()> {
+    fn create_rest(&mut self, ctx: &Context, desc: &RendererDesc) -> Result<()> {
         self.colormap_format = pick_colormap_format(ctx)?;
+        if desc.blend.is_projection() {
+            self.projection = Some(Projection::new(ctx, &desc.target, desc.blend)?);
+        }
         if ctx.timestamp_period().is_some() {
             let n = (self.chunk_stamped.len() + self.slot_reset.len()) as u32 * QUERIES_PER;
             let info = vk::QueryPoolCreateInfo::default()
@@ -614,36 +653,13 @@ impl Renderer {
         cb: vk::CommandBuffer,
         view: &DrawView,
     ) -> Result<()> {
-        let Some(cm) = &self.colormap else {
-            return Err(Error::invalid("record_draw", "no colormap set"));
-        };
-        if cm.state != ImageState::FragmentShaderRead
-            || self.bindings_dirty
-            || !self.draw.bound(self.residency.atlases().len())
-        {
+        if self.projection.is_some() {
+            // SAFETY: forwarded contract.
+            return unsafe { self.record_resolve(ctx, cb, view) };
+        }
+        let Some(push) = self.slice_push(view)? else {
             // Not recorded for upload yet: nothing can be sampled.
             return Ok(());
-        }
-        let (lo, hi) = cm.domain;
-        let (scale, offset) = self
-            .residency
-            .volume()
-            .map_or((1.0, 0.0), |v| v.texel_to_value());
-        let spacing = self.draw.spacing();
-        let push = SlicePushConstants {
-            view_proj: view.view_proj.to_cols_array(),
-            value_map: [scale, offset, lo, 1.0 / (hi - lo)],
-            colormap: [
-                cm.entries as f32,
-                spacing / cm.unit_distance,
-                // Texel alpha → log-transmittance (see `set_colormap`).
-                if self.colormap_format == vk::Format::R32G32B32A32_SFLOAT {
-                    1.0
-                } else {
-                    -LOG_T_MAX
-                },
-                0.0,
-            ],
         };
         let slot = self.draw.slot();
         let timed = self.slot_reset[slot] && !self.slot_stamped[slot];
@@ -671,6 +687,186 @@ impl Renderer {
             }
         }
         Ok(())
+    }
+
+    /// The blend mode the renderer was built for.
+    pub fn blend(&self) -> Blend {
+        self.projection
+            .as_ref()
+            .map_or(Blend::Composite, |p| p.blend())
+    }
+
+    /// MIP / minIP: records the current slot's slices into the renderer's value target
+    /// (blend op MAX / MIN), which follows `view.area`'s extent: barrier, dynamic
+    /// rendering cleared to the blend op's identity, slices, end, barrier to
+    /// fragment-shader read (see [`super::projection`]). Records nothing while no
+    /// colormap has been recorded for upload yet (the following `record_draw` then
+    /// draws nothing). The draw's GPU time is measured here.
+    ///
+    /// # Safety
+    /// `cb` belongs to `ctx.device()`, is recording *outside* any render pass, and is
+    /// submitted on `ctx.queue()` after the command buffers of earlier
+    /// `record_uploads` calls, in the submission signalling the value of the next
+    /// [`Renderer::end_submission`] — the same submission as the `record_draw` of
+    /// this frame, which comes after it. The geometry was sliced from bricks
+    /// [`Renderer::drawable`] reported after the last brick-set change.
+    pub unsafe fn record_values(
+        &mut self,
+        ctx: &Context,
+        cb: vk::CommandBuffer,
+        view: &DrawView,
+    ) -> Result<()> {
+        if self.projection.is_none() {
+            return Err(Error::invalid(
+                "record_values",
+                "the renderer was built for composite blending",
+            ));
+        }
+        let tag = self.timeline.pending();
+        self.values_for = Some((tag, false));
+        let Some(push) = self.slice_push(view)? else {
+            return Ok(());
+        };
+        let (Some(cm), Some(proj)) = (&self.colormap, self.projection.as_mut()) else {
+            return Ok(());
+        };
+        let sampler = self.draw.colormap_sampler(cm.interpolation);
+        let slot = self.draw.slot();
+        let timed = self.slot_reset[slot] && !self.slot_stamped[slot];
+        let q = (self.chunk_stamped.len() + slot) as u32 * QUERIES_PER;
+        proj.prepare(
+            ctx,
+            &mut self.release,
+            tag,
+            view.area.extent,
+            cm.image.view,
+            sampler,
+        )?;
+        // SAFETY: the caller's contract (outside a pass); begin/end pair up below; the
+        // slot's queries were reset in set_geometry.
+        unsafe {
+            if timed {
+                ctx.device().cmd_write_timestamp2(
+                    cb,
+                    vk::PipelineStageFlags2::NONE,
+                    self.query_pool,
+                    q,
+                );
+            }
+            if proj.begin_values(ctx, cb) {
+                if let Some(area) = proj.values_area() {
+                    self.draw.record(ctx, cb, area, &push, tag);
+                }
+                proj.end_values(ctx, cb);
+            }
+            if timed {
+                ctx.device().cmd_write_timestamp2(
+                    cb,
+                    vk::PipelineStageFlags2::ALL_COMMANDS,
+                    self.query_pool,
+                    q + 1,
+                );
+                self.slot_stamped[slot] = true;
+            }
+        }
+        self.values_for = Some((tag, true));
+        Ok(())
+    }
+
+    /// The projection's resolve into the host's pass.
+    ///
+    /// # Safety
+    /// As [`Renderer::record_draw`].
+    unsafe fn record_resolve(
+        &mut self,
+        ctx: &Context,
+        cb: vk::CommandBuffer,
+        view: &DrawView,
+    ) -> Result<()> {
+        let tag = self.timeline.pending();
+        match self.values_for {
+            Some((t, drawn)) if t == tag => {
+                if !drawn {
+                    return Ok(());
+                }
+            }
+            _ => {
+                return Err(Error::invalid(
+                    "record_draw",
+                    "a MIP/minIP frame needs record_values earlier in the same submission",
+                ));
+            }
+        }
+        let (Some(cm), Some(proj)) = (&self.colormap, &self.projection) else {
+            return Ok(());
+        };
+        let same = proj
+            .values_area()
+            .is_some_and(|a| a.extent == view.area.extent);
+        if !proj.ready() || !same {
+            return Err(Error::invalid(
+                "record_draw",
+                "the draw area differs from the one given to record_values",
+            ));
+        }
+        let (lo, hi) = cm.domain;
+        let push = ResolvePushConstants {
+            value_map: [0.0, 0.0, lo, 1.0 / (hi - lo)],
+            colormap: [cm.entries as f32, 1.0, self.tau_scale(), 0.0],
+            area: [
+                view.area.offset.x as f32,
+                view.area.offset.y as f32,
+                if proj.blend() == Blend::Mip {
+                    1.0
+                } else {
+                    -1.0
+                },
+                0.0,
+            ],
+        };
+        // SAFETY: the caller's contract; the values were recorded earlier in this
+        // submission and left in fragment-shader read.
+        unsafe { proj.record_resolve(ctx, cb, view.area, &push) };
+        Ok(())
+    }
+
+    /// Texel alpha → log-transmittance (see `set_colormap`).
+    fn tau_scale(&self) -> f32 {
+        if self.colormap_format == vk::Format::R32G32B32A32_SFLOAT {
+            1.0
+        } else {
+            -LOG_T_MAX
+        }
+    }
+
+    /// The slices' push constants for `view`, or None while nothing can be sampled
+    /// (the colormap or the descriptor sets are not recorded for upload yet).
+    fn slice_push(&self, view: &DrawView) -> Result<Option<SlicePushConstants>> {
+        let Some(cm) = &self.colormap else {
+            return Err(Error::invalid("record_draw", "no colormap set"));
+        };
+        if cm.state != ImageState::FragmentShaderRead
+            || self.bindings_dirty
+            || !self.draw.bound(self.residency.atlases().len())
+        {
+            return Ok(None);
+        }
+        let (lo, hi) = cm.domain;
+        let (scale, offset) = self
+            .residency
+            .volume()
+            .map_or((1.0, 0.0), |v| v.texel_to_value());
+        let spacing = self.draw.spacing();
+        Ok(Some(SlicePushConstants {
+            view_proj: view.view_proj.to_cols_array(),
+            value_map: [scale, offset, lo, 1.0 / (hi - lo)],
+            colormap: [
+                cm.entries as f32,
+                spacing / cm.unit_distance,
+                self.tau_scale(),
+                0.0,
+            ],
+        }))
     }
 
     /// The frame slot the last `set_geometry` moved to (0 .. frames_in_flight).
@@ -723,6 +919,9 @@ impl Renderer {
             c.image.destroy(ctx);
         }
         self.residency.destroy(ctx);
+        if let Some(p) = self.projection {
+            p.destroy(ctx);
+        }
         // SAFETY: ours; null handles are no-ops.
         unsafe { ctx.device().destroy_query_pool(self.query_pool, None) };
         self.timeline.destroy(ctx);

@@ -14,7 +14,7 @@ use super::buffer::{Buffer, BufferDesc};
 use super::context::Context;
 use super::error::{Error, Result, VkResultExt};
 use super::image::Image;
-use super::pipeline::{RenderTarget, SlicePipeline, SlicePushConstants};
+use super::pipeline::{PipelineKind, RenderTarget, SlicePipeline, SlicePushConstants};
 use super::release::{DeferredRelease, Garbage};
 use super::timeline::Timeline;
 use crate::core::{DrawRange, Interpolation, SliceGeometry};
@@ -43,10 +43,15 @@ pub struct SliceDraw {
 }
 
 impl SliceDraw {
-    /// Pipeline for `target`, samplers, `frames_in_flight` empty slots. A failure
-    /// destroys what was made.
-    pub fn new(ctx: &Context, target: &RenderTarget, frames_in_flight: u32) -> Result<SliceDraw> {
-        let pipeline = SlicePipeline::create(ctx, target)?;
+    /// Pipeline `kind` for `target`, samplers, `frames_in_flight` empty slots. A
+    /// failure destroys what was made.
+    pub fn new(
+        ctx: &Context,
+        target: &RenderTarget,
+        frames_in_flight: u32,
+        kind: PipelineKind,
+    ) -> Result<SliceDraw> {
+        let pipeline = SlicePipeline::create_kind(ctx, target, kind)?;
         let mut d = SliceDraw {
             pipeline,
             atlas_sampler: vk::Sampler::null(),
@@ -88,6 +93,14 @@ impl SliceDraw {
         self.linear_sampler = sampler(vk::Filter::LINEAR, "colormap sampler (linear)")?;
         self.nearest_sampler = sampler(vk::Filter::NEAREST, "colormap sampler (nearest)")?;
         Ok(())
+    }
+
+    /// The colormap sampler for `interpolation`.
+    pub fn colormap_sampler(&self, interpolation: Interpolation) -> vk::Sampler {
+        match interpolation {
+            Interpolation::Linear => self.linear_sampler,
+            Interpolation::Nearest => self.nearest_sampler,
+        }
     }
 
     /// Frame slots (frames in flight).

@@ -40,7 +40,10 @@ pub mod render;
 pub mod skip;
 
 pub use integrate::{AdaptiveParams, Integral, Sample, StandardParams, Workspace};
-pub use render::{Image, Mode, RenderOptions, RenderStats, Rendered, Scene, reference_image};
+pub use render::{
+    Image, Mode, RenderOptions, RenderStats, Rendered, Scene, reference_image,
+    reference_image_blend,
+};
 pub use skip::Occupancy;
 
 #[cfg(test)]

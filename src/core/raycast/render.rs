@@ -9,6 +9,7 @@ use rayon::prelude::*;
 use super::field::{Field, Voxels};
 use super::integrate::{self, AdaptiveParams, Integral, StandardParams, Workspace};
 use super::skip::Occupancy;
+use crate::core::blend::Blend;
 use crate::core::camera::Camera;
 use crate::core::error::{Error, Result};
 use crate::core::transfer::TransferFunction;
@@ -80,6 +81,10 @@ pub struct RenderOptions {
     pub max_intervals: usize,
     /// Background colour composited behind the remaining transparency.
     pub background: [f32; 3],
+    /// Composite (the integral above), or a projection: MIP / minIP take the largest /
+    /// smallest value sampled every `step` voxels (standard mode's step; both modes)
+    /// and show `rgb·α` of it over the background (SPEC §12).
+    pub blend: Blend,
 }
 
 impl Default for RenderOptions {
@@ -93,6 +98,7 @@ impl Default for RenderOptions {
             max_depth: 12,
             max_intervals: 1 << 14,
             background: [0.0; 3],
+            blend: Blend::Composite,
         }
     }
 }
@@ -298,6 +304,9 @@ impl<'a> Scene<'a> {
             }
             None => scratch.spans.push((t0, t1)),
         }
+        if opts.blend.is_projection() {
+            return project(field, os, ds, &scratch.spans, opts, voxel, stats);
+        }
         let f = |s: f64| field.sample((os + (s as f32) * ds).to_array());
         let r: Integral = match opts.mode {
             Mode::Standard => integrate::standard(
@@ -418,6 +427,51 @@ impl<'a> Scene<'a> {
     }
 }
 
+/// A MIP / minIP ray: the extreme value sampled at `t0, t0 + h, …` and `t1` of each
+/// span (`h` = `opts.step` voxels), mapped through the colormap without opacity
+/// correction and put over the background. A ray with no sample shows the background.
+fn project<V: Voxels + ?Sized>(
+    field: &Field<V>,
+    os: Vec3,
+    ds: Vec3,
+    spans: &[(f64, f64)],
+    opts: &RenderOptions,
+    voxel: f64,
+    stats: &mut RenderStats,
+) -> [f32; 4] {
+    let h = opts.step as f64 * voxel;
+    let max = opts.blend == Blend::Mip;
+    let mut best: Option<f32> = None;
+    let mut n = 0u32;
+    for &(a, b) in spans {
+        let steps = ((b - a) / h).floor() as u64;
+        for k in 0..=steps + 1 {
+            let s = if k > steps { b } else { a + k as f64 * h };
+            let v = field.trilinear((os + (s as f32) * ds).to_array());
+            n += 1;
+            best = Some(match best {
+                Some(x) if max => x.max(v),
+                Some(x) => x.min(v),
+                None => v,
+            });
+        }
+    }
+    stats.evaluations += n as u64;
+    stats.max_ray_evaluations = stats.max_ray_evaluations.max(n);
+    let bg = opts.background;
+    let Some(v) = best else {
+        return [bg[0], bg[1], bg[2], 0.0];
+    };
+    let [r, g, b, a] = field.lookup(v);
+    let a = a.clamp(0.0, 1.0);
+    [
+        r * a + (1.0 - a) * bg[0],
+        g * a + (1.0 - a) * bg[1],
+        b * a + (1.0 - a) * bg[2],
+        a,
+    ]
+}
+
 /// The parameter interval `[t0, t1]` (`t0 ≥ 0`) where the ray `o + t·d` lies inside the
 /// box, or `None` when it misses.
 pub fn clip(o: Vec3, d: Vec3, bounds: ([f32; 3], [f32; 3])) -> Option<(f64, f64)> {
@@ -457,11 +511,32 @@ pub fn reference_image(
     height: u32,
     background: [f32; 3],
 ) -> Result<Image> {
+    reference_image_blend(
+        volume,
+        tf,
+        camera,
+        (width, height),
+        background,
+        Blend::Composite,
+    )
+}
+
+/// [`reference_image`] in any blend mode (projections sample every
+/// [`REFERENCE_STEP`] voxels).
+pub fn reference_image_blend(
+    volume: &Volume,
+    tf: &TransferFunction,
+    camera: &Camera,
+    (width, height): (u32, u32),
+    background: [f32; 3],
+    blend: Blend,
+) -> Result<Image> {
     let opts = RenderOptions {
         mode: Mode::Standard,
         step: REFERENCE_STEP,
         min_transparency: 0.0,
         background,
+        blend,
         ..RenderOptions::default()
     };
     Ok(Scene::new(volume, tf, *camera, width, height)
