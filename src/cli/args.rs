@@ -162,6 +162,10 @@ int_flag!(
     FRAMES, frames, u32, 1, 100_000, "1..=100000"
 );
 int_flag!(
+    /// `render --turntable`: frames around the volume.
+    TURNTABLE, turntable, u32, 1, 3600, "1..=3600"
+);
+int_flag!(
     /// `--repeat`.
     REPEAT, repeat, u32, 1, 1000, "1..=1000"
 );
@@ -275,6 +279,31 @@ pub fn validate_bricking(o: &BrickingOptions, what: &str) -> Result<()> {
         i(&BUDGET_MIB, b.div_ceil(1 << 20), "atlas budget (MiB)")?;
     }
     Ok(())
+}
+
+/// `--blend` of `render` and `raycast`: how the samples along a ray become a pixel
+/// (VTK's blend modes; SPEC §12).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum BlendArg {
+    /// Emission–absorption, back to front (VTK: composite).
+    #[default]
+    Composite,
+    /// Maximum intensity projection: the colormap of the largest value on the ray,
+    /// no opacity correction (VTK: maximum intensity).
+    Mip,
+    /// Minimum intensity projection: the colormap of the smallest value on the ray
+    /// (VTK: minimum intensity).
+    Minip,
+}
+
+impl From<BlendArg> for sparsevol::core::Blend {
+    fn from(b: BlendArg) -> Self {
+        match b {
+            BlendArg::Composite => sparsevol::core::Blend::Composite,
+            BlendArg::Mip => sparsevol::core::Blend::Mip,
+            BlendArg::Minip => sparsevol::core::Blend::Minip,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -13,6 +13,7 @@ mod raycast;
 mod render;
 mod source;
 mod stats;
+mod turntable;
 
 use std::process::ExitCode;
 

@@ -92,6 +92,10 @@ pub struct RaycastArgs {
     /// the GPU path drops them; --alpha-thres 0 makes skipping exact).
     #[arg(long)]
     pub skip: bool,
+    /// How samples along a ray become a pixel (MIP / minIP sample every --step voxels
+    /// in either --mode; with --skip the bricks follow the mode's relevance).
+    #[arg(long, value_enum, default_value_t = args::BlendArg::Composite)]
+    pub blend: args::BlendArg,
     /// With --skip: edge of the occupancy blocks in cells.
     #[arg(long, default_value_t = 4, value_parser = args::skip_block, value_name = args::SKIP_BLOCK.text)]
     pub skip_block: u32,
@@ -227,7 +231,12 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let mut skip_info = serde_json::Value::Null;
     let occupancy = if args.skip {
         let t = Instant::now();
-        let prepared = prepare::prepare(&loaded, tf.clone(), &args.bricking, 1)?;
+        let relevance_tf = sparsevol::core::blend::relevance_colormap(
+            &tf,
+            args.blend.into(),
+            args.bricking.alpha_thres,
+        );
+        let prepared = prepare::prepare(&loaded, relevance_tf, &args.bricking, 1)?;
         let bricks = &prepared.prepared.tree.bricks;
         let occ = Occupancy::from_bricks(bricks, volume.cell_dims(), args.skip_block);
         skip_info = json!({
@@ -254,6 +263,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         min_transparency: args.early_termination,
         max_depth: args.max_depth,
         background,
+        blend: args.blend.into(),
         ..RenderOptions::default()
     };
     base.validate()?;

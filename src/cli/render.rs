@@ -8,11 +8,13 @@ use anyhow::{Context as _, Result, bail};
 use clap::Args;
 use serde_json::json;
 
+use sparsevol::core::blend::relevance_colormap;
 use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::{Camera, Orbit};
 use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, memory};
 use sparsevol::headless::save_png;
 
+use super::args::BlendArg;
 use super::prepare::{BrickingArgs, median, prepare, spinner};
 use super::source::{SourceArgs, TfArgs};
 
@@ -39,9 +41,20 @@ pub struct RenderArgs {
     /// Background colour R,G,B in 0..1.
     #[arg(long, default_value = "0,0,0", value_parser = super::args::background, value_name = super::args::RGB_TEXT)]
     pub background: String,
-    /// Output PNG (top row is the camera's up).
+    /// Output PNG (top row is the camera's up); with --turntable a directory.
     #[arg(long, default_value = "sparsevol.png")]
     pub out: PathBuf,
+    /// How samples along a ray become a pixel.
+    #[arg(long, value_enum, default_value_t = BlendArg::Composite)]
+    pub blend: BlendArg,
+    /// Write N frames around the volume into the --out directory (frame_0000.png, …;
+    /// the azimuth steps by 360/N degrees from --camera's) and their cameras in
+    /// frames.json; uploaded once, drawn N times.
+    #[arg(long, value_parser = super::args::turntable, value_name = super::args::TURNTABLE.text, conflicts_with_all = ["frames", "orbit"])]
+    pub turntable: Option<u32>,
+    /// With --turntable: also write DIR/turntable.gif (looping).
+    #[arg(long, requires = "turntable")]
+    pub gif: bool,
     /// Render this many timed frames and report the median; the PNG is the picture of
     /// `--camera` either way.
     #[arg(long, default_value_t = 1, value_parser = super::args::frames, value_name = super::args::FRAMES.text)]
@@ -116,7 +129,11 @@ pub fn run(args: RenderArgs) -> Result<()> {
         },
     })
     .context("creating the Vulkan device")?;
-    let result = render_with(&ctx, &args, (width, height), orbit, background);
+    let result = if args.turntable.is_some() {
+        super::turntable::render(&ctx, &args, (width, height), orbit, background)
+    } else {
+        render_with(&ctx, &args, (width, height), orbit, background)
+    };
     let messages = ctx.validation_log().take();
     // SAFETY: `render_with` destroyed everything it made with the context.
     unsafe { ctx.destroy() };
@@ -149,18 +166,21 @@ fn render_with(
     bricking.max_extent = bricking
         .max_extent
         .min(ctx.properties().limits.max_image_dimension3_d);
+    let blend = args.blend.into();
     let t = Instant::now();
-    let scene = prepare(&loaded, tf, &bricking, 1)?;
+    // Bricks from the mode's relevance (SPEC §12); the picture uses `tf` itself.
+    let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
+    let scene = prepare(&loaded, relevance_tf, &bricking, 1)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let volume = Arc::new(loaded.volume);
     let p = &scene.prepared;
     super::prepare::check_slices(&volume, p, args.slices, args.slice_spacing)?;
 
-    let mut off = Offscreen::new(ctx, w, h)
+    let mut off = Offscreen::with_blend(ctx, w, h, blend)
         .with_context(|| format!("creating the {w}x{h} offscreen target (try a smaller --size)"))?;
     let frames = (|| -> Result<_> {
         let pb = spinner("uploading bricks");
-        let (_, upload) = off.load(ctx, volume.clone(), &scene.tf, &p.tree.bricks, &p.layout)?;
+        let (_, upload) = off.load(ctx, volume.clone(), &tf, &p.tree.bricks, &p.layout)?;
         pb.finish_and_clear();
         let s = volume.spacing();
         let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
@@ -250,6 +270,7 @@ fn render_with(
         "dataset": loaded.name,
         "dims": volume.dims(),
         "method": scene.options.method,
+        "blend": blend,
         "device": ctx.device_name(),
         "bricks": p.tree.bricks.len(),
         "levels": p.tree.levels,
