@@ -7,6 +7,7 @@ mod gpu_common;
 
 use gpu_common::*;
 use sparsevol::ash::vk;
+use sparsevol::core::Blend;
 use sparsevol::gpu::buffer::{Buffer, BufferDesc};
 use sparsevol::gpu::image::{COLOR_LAYERS, Image, ImageDesc};
 use sparsevol::gpu::{
@@ -74,6 +75,42 @@ fn host_render_pass(host: &Context) -> vk::RenderPass {
 
 #[test]
 fn renderer_in_a_host_render_pass_matches_offscreen() {
+    host_pass_matches_offscreen(Blend::Composite);
+}
+
+/// MIP through the embedding API: `record_values` outside the host's render pass,
+/// `record_draw` (the resolve) inside it; equal to the offscreen host's MIP.
+#[test]
+fn mip_in_a_host_render_pass_matches_offscreen() {
+    host_pass_matches_offscreen(Blend::Mip);
+}
+
+/// A projection cannot be depth-tested: refused at creation, nothing leaked.
+#[test]
+fn mip_into_a_depth_target_is_refused_without_leaks() {
+    let ctx = context();
+    let desc = RendererDesc {
+        target: RenderTarget::Dynamic {
+            color_format: FORMAT,
+            depth_format: Some(vk::Format::D32_SFLOAT),
+            samples: vk::SampleCountFlags::TYPE_1,
+        },
+        stream: StreamDesc::default(),
+        frames_in_flight: 1,
+        blend: Blend::Mip,
+    };
+    match Renderer::new(&ctx, &desc) {
+        Ok(r) => {
+            // SAFETY: nothing was submitted.
+            unsafe { r.destroy(&ctx) };
+            panic!("MIP with a depth target was accepted");
+        }
+        Err(e) => assert!(e.to_string().contains("depth"), "{e}"),
+    }
+    finish(ctx);
+}
+
+fn host_pass_matches_offscreen(blend: Blend) {
     let owner = context();
     let volume = smooth_u8([49, 41, 37]);
     let (tree, layout) = full_bricks(&volume, 9, 4096);
@@ -97,6 +134,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
     // References: the offscreen host in the same format.
     let mut desc = OffscreenDesc::new(W, H);
     desc.format = TargetFormat::Rgba8;
+    desc.blend = blend;
     let mut off = Offscreen::with_desc(&owner, &desc).expect("offscreen");
     off.load(&owner, volume.clone(), &tf, &tree.bricks, &layout)
         .expect("upload");
@@ -253,7 +291,7 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 parallel_gather: true,
             },
             frames_in_flight: 2,
-            blend: Default::default(),
+            blend,
         },
     )
     .expect("renderer");
@@ -294,6 +332,16 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
         // SAFETY: recording outside, then inside the host's pass; all handles alive.
         unsafe {
             renderer.record_uploads(&host, cb).expect("record uploads");
+            let view = DrawView {
+                view_proj: cam.view_projection(),
+                area,
+            };
+            if blend.is_projection() {
+                // The slices into the renderer's value target, before the host's pass.
+                renderer
+                    .record_values(&host, cb, &view)
+                    .expect("record values");
+            }
             let clear = [vk::ClearValue {
                 color: vk::ClearColorValue {
                     float32: [0.0, 0.0, 0.0, 1.0],
@@ -305,10 +353,6 @@ fn renderer_in_a_host_render_pass_matches_offscreen() {
                 .render_area(area)
                 .clear_values(&clear);
             d.cmd_begin_render_pass(cb, &rp_begin, vk::SubpassContents::INLINE);
-            let view = DrawView {
-                view_proj: cam.view_projection(),
-                area,
-            };
             renderer.record_draw(&host, cb, &view).expect("record draw");
             d.cmd_end_render_pass(cb);
             let region = vk::BufferImageCopy::default()

@@ -638,7 +638,11 @@ impl Renderer {
     }
 
     /// Records the current slot's slice draws, opacity corrected for its slice spacing.
-    /// Draws nothing while no colormap has been recorded for upload yet.
+    /// Draws nothing while no colormap has been recorded for upload yet. For MIP /
+    /// minIP it records the resolve instead (one full-screen triangle over `view.area`,
+    /// blended over what the host drew), and is an error unless
+    /// [`Renderer::record_values`] with the same area extent came earlier in the same
+    /// submission.
     ///
     /// # Safety
     /// `cb` belongs to `ctx.device()` and is recording inside a render pass (or dynamic
