@@ -6,6 +6,7 @@ use std::cell::RefCell;
 use super::integrate::{self, AdaptiveParams, Sample, StandardParams, Workspace};
 use super::render::{Mode, RenderOptions, Scene, reference_image};
 use super::skip::{Occupancy, relevant_blocks};
+use crate::core::blend::Blend;
 use crate::core::camera::{Camera, Orbit};
 use crate::core::metrics::psnr;
 use crate::core::transfer::{ControlPoint, TransferFunction};
@@ -499,4 +500,74 @@ fn bad_options_are_errors() {
     }
     let empty = Scene::new(&v, &tf, camera(&v, 8, 8), 0, 8);
     assert!(empty.render(&RenderOptions::default(), None).is_err());
+}
+
+#[test]
+fn projections_of_a_constant_box_are_the_uncorrected_colormap() {
+    let v = Volume::new([9, 8, 7], [1.0; 3], VoxelData::F32(vec![50.0; 9 * 8 * 7])).unwrap();
+    let tf = peak_tf();
+    let [r, g, b, a] = tf.lookup(50.0);
+    let bg = [0.1, 0.2, 0.3];
+    let (w, h) = (24, 20);
+    for blend in [Blend::Mip, Blend::Minip] {
+        let opts = RenderOptions {
+            mode: Mode::Standard,
+            step: 0.3,
+            background: bg,
+            blend,
+            ..RenderOptions::default()
+        };
+        let img = Scene::new(&v, &tf, camera(&v, w, h), w, h)
+            .render(&opts, None)
+            .unwrap()
+            .image;
+        let mut hit = 0;
+        for p in &img.pixels {
+            if p[3] == 0.0 {
+                assert_eq!(p[..3], bg, "a missed ray shows the background");
+                continue;
+            }
+            hit += 1;
+            // No opacity correction for the step or the path length.
+            let want = [
+                r * a + (1.0 - a) * bg[0],
+                g * a + (1.0 - a) * bg[1],
+                b * a + (1.0 - a) * bg[2],
+                a,
+            ];
+            for c in 0..4 {
+                assert!((p[c] - want[c]).abs() < 1e-5, "{blend}: {p:?} vs {want:?}");
+            }
+        }
+        assert!(hit > 100, "{blend}: {hit} rays hit the box");
+    }
+}
+
+#[test]
+fn mip_is_at_least_minip_under_a_rising_opacity() {
+    // peak_tf's opacity rises with the value, so α(max) ≥ α(min) on every ray.
+    let (v, tf) = (peak(24), peak_tf());
+    let (w, h) = (32, 32);
+    let render = |blend| {
+        let opts = RenderOptions {
+            mode: Mode::Standard,
+            step: 0.25,
+            blend,
+            ..RenderOptions::default()
+        };
+        Scene::new(&v, &tf, camera(&v, w, h), w, h)
+            .render(&opts, None)
+            .unwrap()
+            .image
+    };
+    let (mip, minip) = (render(Blend::Mip), render(Blend::Minip));
+    let mut strictly = 0;
+    for (a, b) in mip.pixels.iter().zip(&minip.pixels) {
+        assert!(a[3] >= b[3], "MIP α {} < minIP α {}", a[3], b[3]);
+        strictly += (a[3] > b[3] + 0.1) as u32;
+    }
+    assert!(
+        strictly > 20,
+        "MIP and minIP barely differ ({strictly} pixels)"
+    );
 }
