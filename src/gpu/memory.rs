@@ -47,7 +47,7 @@ pub struct MemoryReport {
     pub staging: u64,
     /// Per-frame vertex buffers (`slice vertices N`).
     pub vertex: u64,
-    /// Render target and readback (`offscreen …`).
+    /// Render target and readback (`offscreen …`), and a MIP/minIP value target.
     pub target: u64,
     /// Anything else (a host's allocations in a shared allocator, readback of tools).
     pub other: u64,
@@ -72,7 +72,7 @@ pub fn report(ctx: &Context) -> MemoryReport {
             &mut m.staging
         } else if n.starts_with("slice vertices") {
             &mut m.vertex
-        } else if n.starts_with("offscreen") {
+        } else if n.starts_with("offscreen") || n.starts_with("projection value") {
             &mut m.target
         } else {
             &mut m.other
