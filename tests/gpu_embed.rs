@@ -321,6 +321,38 @@ fn host_pass_matches_offscreen(blend: Blend) {
             height: H,
         },
     };
+    if blend.is_projection() {
+        // The contract: a projection's record_draw without record_values earlier in the
+        // same submission is an error, and records nothing into the host's pass.
+        let cb = begin(0);
+        let clear = [vk::ClearValue {
+            color: vk::ClearColorValue {
+                float32: [0.0, 0.0, 0.0, 1.0],
+            },
+        }];
+        let rp_begin = vk::RenderPassBeginInfo::default()
+            .render_pass(render_pass)
+            .framebuffer(framebuffer)
+            .render_area(area)
+            .clear_values(&clear);
+        let view = DrawView {
+            view_proj: views[0].0.view_projection(),
+            area,
+        };
+        // SAFETY: recording inside the host's pass; all handles alive.
+        let e = unsafe {
+            d.cmd_begin_render_pass(cb, &rp_begin, vk::SubpassContents::INLINE);
+            let e = renderer.record_draw(&host, cb, &view);
+            d.cmd_end_render_pass(cb);
+            e
+        };
+        let msg = e
+            .expect_err("record_draw without record_values")
+            .to_string();
+        assert!(msg.contains("record_values"), "{msg}");
+        submit(0, renderer.end_submission());
+        wait(0);
+    }
     // Two frames in flight: frame 1's geometry is written while frame 0 may still run.
     let mut slots = Vec::new();
     for (i, (cam, geo)) in views.iter().enumerate() {
