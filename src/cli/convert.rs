@@ -43,10 +43,11 @@ pub fn run(args: &ConvertArgs) -> Result<()> {
     }
     let [x, y, z] = v.dims();
     eprintln!(
-        "wrote {}: {x}x{y}x{z} {} spacing {:?}{}",
+        "wrote {}: {x}x{y}x{z} {} spacing {:?} world_from_voxel {}{}",
         args.out.display(),
         v.voxel_type(),
         v.spacing(),
+        sparsevol::core::world::format_rows(&v.world_from_voxel()),
         if args.gzip { " (compressed)" } else { "" }
     );
     Ok(())

@@ -6,6 +6,7 @@ mod bench;
 mod bench_upload;
 mod calibrate;
 mod convert;
+mod info;
 mod message;
 mod plot;
 mod prepare;
@@ -35,7 +36,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Print what a data source holds.
-    Info(source::SourceArgs),
+    Info(info::InfoArgs),
     /// Render a data set on the GPU (headless) to a PNG.
     Render(render::RenderArgs),
     /// Software ray casting, standard or adaptive (`--compare`: both, seed Table 4.1).
@@ -61,17 +62,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result: anyhow::Result<()> = match cli.command {
         Command::Raycast(args) => raycast::run(&args),
-        Command::Info(src) => src.load().map(|l| {
-            let v = &l.volume;
-            println!(
-                "{}: {:?} {} spacing {:?} range {:?}",
-                l.name,
-                v.dims(),
-                v.voxel_type(),
-                v.spacing(),
-                v.range()
-            );
-        }),
+        Command::Info(args) => info::run(&args),
         Command::Render(args) => render::run(args),
         Command::Stats(args) => stats::run(args),
         Command::Bench(args) => bench::run(args),

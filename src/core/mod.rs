@@ -18,6 +18,7 @@ pub mod raycast;
 pub mod slice;
 pub mod transfer;
 pub mod volume;
+pub mod world;
 
 pub use blend::Blend;
 pub use brick::{Brick, BrickTree, CellBox, Node};

@@ -100,6 +100,8 @@ pub struct Volume {
     spacing: [f32; 3],
     data: VoxelData,
     range: (f32, f32),
+    /// Sample index → world (SPEC §13); the spacing diagonal unless a header gives more.
+    world_from_voxel: glam::DMat4,
 }
 
 /// Checks that `dims` describe a volume with at least one cell and a sane sample count.
@@ -195,7 +197,27 @@ impl Volume {
             spacing,
             data,
             range,
+            world_from_voxel: super::world::spacing_diagonal(spacing),
         })
+    }
+
+    /// The affine from sample index (i, j, k) to world coordinates (SPEC §13), f64
+    /// (see [`super::world`] for why). [`Volume::new`] sets the spacing diagonal.
+    pub fn world_from_voxel(&self) -> glam::DMat4 {
+        self.world_from_voxel
+    }
+
+    /// Replaces the affine. `spacing()` becomes the lengths of its direction columns
+    /// (the physical distance between samples per index axis), validated as in
+    /// [`Volume::new`]. Fails on a non-finite, non-affine or singular matrix and
+    /// leaves the volume unchanged then.
+    pub fn set_world_from_voxel(&mut self, m: glam::DMat4) -> Result<()> {
+        super::world::validate(&m, "world_from_voxel")?;
+        let spacing = super::world::column_lengths(&m).map(|l| l as f32);
+        validate_spacing(spacing)?;
+        self.spacing = spacing;
+        self.world_from_voxel = m;
+        Ok(())
     }
 
     /// Samples per axis.

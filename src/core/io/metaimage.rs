@@ -30,6 +30,34 @@ pub struct MetaHeader {
     pub data_file: Option<String>,
     /// −1: the data are the last bytes of the file.
     pub header_size: i64,
+    /// `TransformMatrix` (also `Rotation`, `Orientation`): the unit direction of
+    /// index axis 0, then 1, then 2 (ITK's order), when present.
+    pub transform: Option<Vec<f64>>,
+    /// `Offset` (also `Origin`, `Position`), when present.
+    pub offset: Option<Vec<f64>>,
+    /// `AnatomicalOrientation` (e.g. `RAI`), when present.
+    pub anatomical: Option<String>,
+}
+
+impl MetaHeader {
+    /// The world affine (SPEC §13): column a = direction a × `spacing[a]`, translation
+    /// `Offset`. None without `TransformMatrix` and `Offset` (spacing diagonal then).
+    pub fn affine(&self, spacing: [f32; 3]) -> Option<glam::DMat4> {
+        if self.transform.is_none() && self.offset.is_none() {
+            return None;
+        }
+        let t = match &self.transform {
+            Some(t) if t.len() == 9 => t.clone(),
+            Some(_) => return None,
+            None => vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        };
+        let cols = [0, 1, 2].map(|a| [0, 1, 2].map(|r| t[3 * a + r] * spacing[a] as f64));
+        let o = match &self.offset {
+            Some(o) => <[f64; 3]>::try_from(o.as_slice()).ok()?,
+            None => [0.0; 3],
+        };
+        Some(crate::core::world::from_columns(cols, o))
+    }
 }
 
 /// True when the bytes look like a MetaImage header (`Key = Value` lines with a known
@@ -71,6 +99,9 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
     let mut channels = 1usize;
     let mut data_file: Option<Option<String>> = None;
     let mut header_size = 0i64;
+    let mut transform: Option<Vec<f64>> = None;
+    let mut offset: Option<Vec<f64>> = None;
+    let mut anatomical: Option<String> = None;
     for line in text.lines() {
         let line = line.trim();
         if line.is_empty() {
@@ -108,6 +139,11 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
             }
             "DimSize" => sizes = Some(parse_list(path, "DimSize", value, ndims)?),
             "ElementSpacing" => spacing = Some(parse_list(path, "ElementSpacing", value, ndims)?),
+            "TransformMatrix" | "Rotation" | "Orientation" => {
+                transform = Some(parse_list(path, key, value, ndims.map(|n| n * n))?)
+            }
+            "Offset" | "Origin" | "Position" => offset = Some(parse_list(path, key, value, ndims)?),
+            "AnatomicalOrientation" => anatomical = Some(value.to_ascii_uppercase()),
             "ElementSize" => size_fallback = Some(parse_list(path, "ElementSize", value, ndims)?),
             "BinaryDataByteOrderMSB" | "ElementByteOrderMSB" | "ByteOrderMSB" => {
                 endian = if parse_bool(path, key, value)? {
@@ -224,6 +260,9 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
         compressed,
         data_file,
         header_size,
+        transform,
+        offset,
+        anatomical,
     })
 }
 
@@ -267,6 +306,8 @@ pub fn read(path: &Path) -> Result<Loaded> {
             [1.0; 3]
         }
     };
+    let affine = h.affine(spacing);
+    let had_geometry = h.transform.is_some() || h.offset.is_some();
     let (file, offset) = match &h.data_file {
         Some(name) => (sibling(path, name), 0),
         None => (path.to_path_buf(), offset),
@@ -294,7 +335,14 @@ pub fn read(path: &Path) -> Result<Loaded> {
         spacing,
         sizes_field: "DimSize",
     };
-    load_described(path, &desc, notes)
+    let (mut vol, mut notes) = load_described(path, &desc, notes)?;
+    if let Some(m) = affine {
+        vol.set_world_from_voxel(m)
+            .map_err(|e| Error::format(path, "TransformMatrix", e.to_string()))?;
+    } else if had_geometry {
+        notes.push("TransformMatrix/Offset not 3-D: spacing only".into());
+    }
+    Ok((vol, notes))
 }
 
 fn met_type(data: &VoxelData) -> &'static str {
@@ -313,11 +361,29 @@ pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
     let mut out = crate::core::output::AtomicFile::create(path)?;
     let w = out.writer();
     let [x, y, z] = volume.dims();
-    let [sx, sy, sz] = volume.spacing();
+    let m = volume.world_from_voxel();
+    // Spacing-only volumes keep the wave-1 header; any other affine is written as
+    // `TransformMatrix` (unit columns) + `Offset` + `ElementSpacing` (column lengths).
+    let geometry = if crate::core::world::is_spacing_diagonal(&m) {
+        let [sx, sy, sz] = volume.spacing();
+        format!("ElementSpacing = {sx} {sy} {sz}\n")
+    } else {
+        let cols = [m.x_axis, m.y_axis, m.z_axis].map(|c| c.truncate());
+        let l = cols.map(|c| c.length());
+        let t = [0, 1, 2].map(|a| {
+            let u = cols[a] / l[a];
+            format!("{} {} {}", u.x, u.y, u.z)
+        });
+        let o = m.w_axis;
+        format!(
+            "TransformMatrix = {} {} {}\nOffset = {} {} {}\nElementSpacing = {} {} {}\n",
+            t[0], t[1], t[2], o.x, o.y, o.z, l[0], l[1], l[2]
+        )
+    };
     write!(
         w,
         "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n\
-         CompressedData = {}\nElementSpacing = {sx} {sy} {sz}\nDimSize = {x} {y} {z}\n\
+         CompressedData = {}\n{geometry}DimSize = {x} {y} {z}\n\
          ElementType = {}\nElementDataFile = LOCAL\n",
         if compress { "True" } else { "False" },
         met_type(volume.data())

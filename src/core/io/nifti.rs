@@ -2,8 +2,9 @@
 //! `nifti` crate, and NIfTI-2 (540-byte header) parsed here. The samples are streamed
 //! from the (possibly gzip-compressed) file into one buffer by our own decoder, so the
 //! volume is never held twice. `scl_slope`/`scl_inter` are applied (→ f32);
-//! 4-D and higher files give their first 3-D volume with a note. Spacing is
-//! `|pixdim[1..=3]|`; the orientation (qform/sform) is not used.
+//! 4-D and higher files give their first 3-D volume with a note. The world affine
+//! (RAS+, SPEC §13) is the sform when `sform_code > 0`, else the qform (quaternion)
+//! when `qform_code > 0`, else `|pixdim[1..=3]|` on the diagonal.
 
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
@@ -28,6 +29,47 @@ pub struct NiftiInfo {
     pub endian: Endian,
     /// True for `ni1`/`ni2` (data in a separate `.img`).
     pub pair: bool,
+    /// The orientation fields.
+    pub orient: Orientation,
+}
+
+/// The NIfTI orientation fields (qform and sform), in f64.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Orientation {
+    pub qform_code: i32,
+    pub sform_code: i32,
+    /// `quatern_b`, `quatern_c`, `quatern_d`.
+    pub quatern: [f64; 3],
+    /// `qoffset_x`, `qoffset_y`, `qoffset_z`.
+    pub qoffset: [f64; 3],
+    /// `pixdim[0]`: −1 flips the third axis of the qform.
+    pub qfac: f64,
+    /// `srow_x`, `srow_y`, `srow_z`.
+    pub srow: [[f64; 4]; 3],
+}
+
+impl Orientation {
+    /// The world affine and which field gave it: sform (`sform_code > 0`), else qform
+    /// (`qform_code > 0`), else the diagonal of `spacing`.
+    pub fn affine(&self, spacing: [f32; 3]) -> (glam::DMat4, &'static str) {
+        use crate::core::world;
+        if self.sform_code > 0 {
+            let r = self.srow;
+            let cols = [0, 1, 2].map(|c| [r[0][c], r[1][c], r[2][c]]);
+            (
+                world::from_columns(cols, [r[0][3], r[1][3], r[2][3]]),
+                "sform",
+            )
+        } else if self.qform_code > 0 {
+            let pix = spacing.map(|s| s as f64);
+            (
+                world::from_nifti_quaternion(self.quatern, self.qoffset, pix, self.qfac),
+                "qform",
+            )
+        } else {
+            (world::spacing_diagonal(spacing), "pixdim")
+        }
+    }
 }
 
 /// True when `head` (the first bytes of a file, uncompressed) is a NIfTI header.
@@ -128,6 +170,14 @@ pub fn parse_header(path: &Path, bytes: &[u8]) -> Result<(NiftiInfo, usize)> {
             inter: h.scl_inter as f64,
             endian,
             pair: &h.magic == b"ni1\0",
+            orient: Orientation {
+                qform_code: h.qform_code as i32,
+                sform_code: h.sform_code as i32,
+                quatern: [h.quatern_b, h.quatern_c, h.quatern_d].map(|x| x as f64),
+                qoffset: [h.quatern_x, h.quatern_y, h.quatern_z].map(|x| x as f64),
+                qfac: h.pixdim[0] as f64,
+                srow: [h.srow_x, h.srow_y, h.srow_z].map(|r| r.map(|x| x as f64)),
+            },
         },
         348,
     ))
@@ -183,6 +233,10 @@ fn parse_header_2(path: &Path, b: &[u8]) -> Result<NiftiInfo> {
     };
     let i64_at = |o| i64::from_le_bytes(arr(o, 8));
     let f64_at = |o| f64::from_le_bytes(arr(o, 8));
+    let i32_at = |o| {
+        let a = arr(o, 4);
+        i32::from_le_bytes([a[0], a[1], a[2], a[3]])
+    };
     let datatype = i16_at(12) as i32;
     let n = i64_at(16);
     if !(1..=7).contains(&n) {
@@ -205,6 +259,16 @@ fn parse_header_2(path: &Path, b: &[u8]) -> Result<NiftiInfo> {
         inter: f64_at(184),
         endian: if le { Endian::Little } else { Endian::Big },
         pair: &b[4..8] == b"ni2\0",
+        // NIfTI-2 offsets: qform_code 344, sform_code 348, quatern_b..d 352, qoffset
+        // 376, srow_x/y/z 400/432/464, pixdim[0] 104.
+        orient: Orientation {
+            qform_code: i32_at(344),
+            sform_code: i32_at(348),
+            quatern: [352, 360, 368].map(f64_at),
+            qoffset: [376, 384, 392].map(f64_at),
+            qfac: f64_at(104),
+            srow: [400, 432, 464].map(|o| [0, 1, 2, 3].map(|i| f64_at(o + 8 * i))),
+        },
     })
 }
 
@@ -365,7 +429,13 @@ pub fn read(path: &Path) -> Result<Loaded> {
     } else if slope != 0.0 && (slope != 1.0 || inter != 0.0) {
         data = decode::apply_scale(data, slope, inter, &mut notes);
     }
-    let vol =
+    let mut vol =
         Volume::new(dims, spacing, data).map_err(|e| Error::format(path, "data", e.to_string()))?;
+    let (m, source) = info.orient.affine(spacing);
+    if let Err(e) = vol.set_world_from_voxel(m) {
+        // A broken orientation must not make the data unreadable: fall back to
+        // pixdim, never silently.
+        notes.push(format!("{source} ignored ({e}): pixdim spacing used"));
+    }
     Ok((vol, notes))
 }

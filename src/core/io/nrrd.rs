@@ -34,6 +34,30 @@ pub struct NrrdHeader {
     pub byte_skip: i64,
     /// `kinds:` per axis, lower case (None when absent).
     pub kinds: Option<Vec<String>>,
+    /// `space directions:` per axis (None for `none`), when present.
+    pub directions: Option<Vec<Option<Vec<f64>>>>,
+    /// `space origin:`, when present.
+    pub origin: Option<Vec<f64>>,
+    /// `space:` (e.g. `left-posterior-superior`), lower case, when present.
+    pub space: Option<String>,
+}
+
+impl NrrdHeader {
+    /// The world affine from `space directions` and `space origin` (SPEC §13), when
+    /// the first three axes have 3-vectors; None otherwise (spacing diagonal then).
+    pub fn affine(&self) -> Option<glam::DMat4> {
+        let d = self.directions.as_ref()?;
+        let mut cols = [[0.0; 3]; 3];
+        for (a, col) in cols.iter_mut().enumerate() {
+            let v = d.get(a)?.as_ref()?;
+            *col = <[f64; 3]>::try_from(v.as_slice()).ok()?;
+        }
+        let origin = match &self.origin {
+            Some(o) => <[f64; 3]>::try_from(o.as_slice()).ok()?,
+            None => [0.0; 3],
+        };
+        Some(crate::core::world::from_columns(cols, origin))
+    }
 }
 
 /// NRRD kinds of axes that hold positions (or nothing): the only kinds our three
@@ -69,7 +93,7 @@ fn parse_type(path: &Path, s: &str) -> Result<SampleType> {
     })
 }
 
-fn parse_vector(path: &Path, tok: &str) -> Result<Option<f64>> {
+fn parse_vector(path: &Path, field: &str, tok: &str) -> Result<Option<Vec<f64>>> {
     let t = tok.trim();
     if t == "none" {
         return Ok(None);
@@ -80,22 +104,22 @@ fn parse_vector(path: &Path, tok: &str) -> Result<Option<f64>> {
         .ok_or_else(|| {
             Error::format(
                 path,
-                "space directions",
+                field,
                 format!("`{t}` is not a vector like (1,0,0) or none"),
             )
         })?;
-    let mut sq = 0.0f64;
+    let mut v = Vec::new();
     for c in inner.split(',') {
         let x: f64 = c.trim().parse().map_err(|_| {
             Error::format(
                 path,
-                "space directions",
+                field,
                 format!("`{}` in `{t}` is not a number", c.trim()),
             )
         })?;
-        sq += x * x;
+        v.push(x);
     }
-    Ok(Some(sq.sqrt()))
+    Ok(Some(v))
 }
 
 /// Parses an NRRD header (magic line included, up to but not including the blank line
@@ -119,7 +143,9 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
     let mut encoding = None;
     let mut endian = None;
     let mut spacings: Option<Vec<Option<f64>>> = None;
-    let mut directions: Option<Vec<Option<f64>>> = None;
+    let mut directions: Option<Vec<Option<Vec<f64>>>> = None;
+    let mut origin: Option<Vec<f64>> = None;
+    let mut space: Option<String> = None;
     let mut data_file = None;
     let mut line_skip = 0u64;
     let mut byte_skip = 0i64;
@@ -201,10 +227,20 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
             "space directions" => {
                 let mut v = Vec::new();
                 for tok in value.split_whitespace() {
-                    v.push(parse_vector(path, tok)?);
+                    v.push(parse_vector(path, "space directions", tok)?);
                 }
                 directions = Some(v);
             }
+            "space origin" => {
+                origin = Some(parse_vector(path, "space origin", value)?.ok_or_else(|| {
+                    Error::format(
+                        path,
+                        "space origin",
+                        "`none`; expected a vector like (0,0,0)",
+                    )
+                })?)
+            }
+            "space" => space = Some(value.to_ascii_lowercase()),
             "data file" | "datafile" => {
                 if value.starts_with("LIST") || value.split_whitespace().count() > 1 {
                     return Err(Error::format(
@@ -245,7 +281,7 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
                         .collect(),
                 )
             }
-            _ => {} // content, space, space origin, units, ...: not needed
+            _ => {} // content, units, ...: not needed
         }
     }
     let ty =
@@ -301,8 +337,25 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
             ));
         }
     }
-    let directions = per_axis(directions, "space directions")?;
-    let spacing = directions
+    let directions = match directions {
+        Some(d) if d.len() != dimension => {
+            return Err(Error::format(
+                path,
+                "space directions",
+                format!("{} values for dimension {dimension}", d.len()),
+            ));
+        }
+        d => d,
+    };
+    let lengths = directions.as_ref().map(|d| {
+        d.iter()
+            .map(|v| {
+                v.as_ref()
+                    .map(|v| v.iter().map(|x| x * x).sum::<f64>().sqrt())
+            })
+            .collect()
+    });
+    let spacing = lengths
         .or(spacings)
         .unwrap_or_else(|| vec![None; dimension]);
     Ok(NrrdHeader {
@@ -315,6 +368,9 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
         line_skip,
         byte_skip,
         kinds,
+        directions,
+        origin,
+        space,
     })
 }
 
@@ -381,6 +437,8 @@ pub fn read(path: &Path) -> Result<Loaded> {
     if h.spacing.iter().take(3).any(|s| s.is_none()) {
         notes.push("an axis has no spacing: 1.0 assumed".into());
     }
+    let affine = h.affine();
+    let had_directions = h.directions.is_some();
     let (file, offset) = match &h.data_file {
         Some(name) => (sibling(path, name), 0),
         None => (path.to_path_buf(), offset),
@@ -404,7 +462,14 @@ pub fn read(path: &Path) -> Result<Loaded> {
         spacing,
         sizes_field: "sizes",
     };
-    load_described(path, &desc, notes)
+    let (mut vol, mut notes) = load_described(path, &desc, notes)?;
+    if let Some(m) = affine {
+        vol.set_world_from_voxel(m)
+            .map_err(|e| Error::format(path, "space directions", e.to_string()))?;
+    } else if had_directions {
+        notes.push("space directions are not 3-vectors: their lengths used as spacing".into());
+    }
+    Ok((vol, notes))
 }
 
 /// NRRD type name and little-endian sample bytes of a volume.
@@ -445,11 +510,27 @@ pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
     let mut out = crate::core::output::AtomicFile::create(path)?;
     let w = out.writer();
     let [x, y, z] = volume.dims();
-    let [sx, sy, sz] = volume.spacing();
+    let m = volume.world_from_voxel();
+    // Spacing-only volumes keep the wave-1 header (`spacings`); any other affine is
+    // written as `space directions` + `space origin` (f64 `{}` is the shortest text
+    // that reads back bit-exact).
+    let geometry = if crate::core::world::is_spacing_diagonal(&m) {
+        let [sx, sy, sz] = volume.spacing();
+        format!("spacings: {sx} {sy} {sz}\n")
+    } else {
+        let v = |c: glam::DVec3| format!("({},{},{})", c.x, c.y, c.z);
+        format!(
+            "space dimension: 3\nspace directions: {} {} {}\nspace origin: {}\n",
+            v(m.x_axis.truncate()),
+            v(m.y_axis.truncate()),
+            v(m.z_axis.truncate()),
+            v(m.w_axis.truncate())
+        )
+    };
     write!(
         w,
         "NRRD0004\n# written by sparsevol\ntype: {}\ndimension: 3\nsizes: {x} {y} {z}\n\
-         spacings: {sx} {sy} {sz}\nkinds: domain domain domain\nendian: little\nencoding: {}\n\n",
+         {geometry}kinds: domain domain domain\nendian: little\nencoding: {}\n\n",
         type_name(volume.data()),
         if gzip { "gzip" } else { "raw" }
     )
