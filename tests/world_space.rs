@@ -241,3 +241,48 @@ fn nrrd_singular_directions_are_refused_by_field() {
         "{e}"
     );
 }
+
+#[test]
+fn nifti_qform_is_used_when_there_is_no_sform() {
+    // A hand-built NIfTI-1 header (nifti1.h offsets): qform_code 1, sform_code 0, a
+    // quarter turn about z (d = sin 45°), qfac −1, pixdim 2 3 4, qoffset 1 2 3.
+    let mut h = vec![0u8; 352];
+    let put_i16 = |h: &mut Vec<u8>, o: usize, v: i16| h[o..o + 2].copy_from_slice(&v.to_le_bytes());
+    let put_f32 = |h: &mut Vec<u8>, o: usize, v: f32| h[o..o + 4].copy_from_slice(&v.to_le_bytes());
+    h[0..4].copy_from_slice(&348i32.to_le_bytes());
+    for (i, d) in [3i16, 2, 2, 2, 1, 1, 1, 1].into_iter().enumerate() {
+        put_i16(&mut h, 40 + 2 * i, d);
+    }
+    put_i16(&mut h, 70, 2); // uint8
+    put_i16(&mut h, 72, 8);
+    for (i, p) in [-1.0f32, 2.0, 3.0, 4.0].into_iter().enumerate() {
+        put_f32(&mut h, 76 + 4 * i, p);
+    }
+    put_f32(&mut h, 108, 352.0);
+    put_i16(&mut h, 252, 1);
+    put_f32(&mut h, 264, std::f32::consts::FRAC_1_SQRT_2);
+    for (i, o) in [1.0f32, 2.0, 3.0].into_iter().enumerate() {
+        put_f32(&mut h, 268 + 4 * i, o);
+    }
+    h[344..348].copy_from_slice(b"n+1\0");
+    h.extend([0u8; 8]);
+    let dir = scratch("world-qform");
+    let p = dir.join("q.nii");
+    std::fs::write(&p, h).unwrap();
+    let (v, notes) = io::read_volume(&p).unwrap();
+    let m = v.world_from_voxel();
+    let o = DVec3::new(1.0, 2.0, 3.0);
+    for (axis, want) in [
+        (DVec3::X, DVec3::new(0.0, 2.0, 0.0)),
+        (DVec3::Y, DVec3::new(-3.0, 0.0, 0.0)),
+        (DVec3::Z, DVec3::new(0.0, 0.0, -4.0)),
+    ] {
+        let got = m.transform_point3(axis) - o;
+        assert!(
+            (got - want).length() < 1e-6,
+            "{axis}: {got} vs {want} ({notes:?})"
+        );
+    }
+    assert!(m.determinant() < 0.0, "qfac −1 mirrors");
+    assert!((v.spacing()[0] - 2.0).abs() < 1e-6 && (v.spacing()[2] - 4.0).abs() < 1e-6);
+}
