@@ -28,6 +28,8 @@ use super::pyramid::{Level, Pyramid};
 use super::relevance::{Changes, Relevance};
 use super::volume::Volume;
 
+mod pairs;
+
 /// Clustering parameters.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct AmrOptions {
@@ -38,7 +40,8 @@ pub struct AmrOptions {
     /// The frame-cost model's weights. `None`: the seed's rule (accept at efficiency
     /// η). `Some`: a box is accepted when its cost as one brick is at most the cost of
     /// the best subdivision found under it (η is ignored), and a post-pass merges
-    /// subtrees into their bounding box while that lowers the cost.
+    /// subtrees into their bounding box, then face-sharing pairs whose union is a box
+    /// (kD siblings after legal rotations), while that lowers the cost.
     pub cost: Option<BoxCost>,
 }
 
@@ -88,7 +91,8 @@ pub struct AmrCounters {
     pub cluster_ms: f64,
     /// Cells whose subtree was reused from the previous colormap (incremental path).
     pub reused_cells: u64,
-    /// Subtrees merged into one brick by the cost post-pass.
+    /// Merges of the cost post-pass: subtrees into their bounding box, then
+    /// face-sharing pairs across a cut (module `pairs`).
     pub merges: u32,
 }
 
@@ -604,6 +608,7 @@ pub fn build_cached(
     tree.root = sub.as_ref().map(|s| match &opts.cost {
         Some(w) => {
             let (merged, _, _) = merge(s, w, &mut counters.merges);
+            let merged = pairs::merge_pairs(&merged, w, &mut counters.merges);
             flatten(&merged, &mut tree)
         }
         None => flatten(s, &mut tree),
