@@ -227,7 +227,13 @@ unsafe extern "system" fn debug_callback(
     vk::FALSE
 }
 
-fn messenger_info(log: &ValidationLog) -> vk::DebugUtilsMessengerCreateInfoEXT<'static> {
+/// Debug-utils messenger settings that record warnings and errors into `log` (and print
+/// them), for [`Context::new`] and for hosts that create their own instance.
+///
+/// The returned info points at `log`: keep `log` at a fixed address (e.g. boxed) until
+/// the messenger and, when the info is chained into instance creation, the instance
+/// are destroyed.
+pub fn messenger_info(log: &ValidationLog) -> vk::DebugUtilsMessengerCreateInfoEXT<'static> {
     vk::DebugUtilsMessengerCreateInfoEXT::default()
         .message_severity(
             vk::DebugUtilsMessageSeverityFlagsEXT::WARNING

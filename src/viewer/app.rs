@@ -20,13 +20,14 @@ use crate::core::pyramid::Pyramid;
 use super::ViewerDesc;
 use super::camera::{ViewCamera, slices_for};
 use super::error::{Result, ViewerError, VkExt};
-use super::host::{Host, MessageLog};
+use super::host::Host;
 use super::panel::{self, Action, Hud, PanelState};
 use super::rebrick::{Rebricker, Request};
 use super::report::{EditReport, Report, percentiles};
 use super::scene::Scene;
 use super::script::{Command, Line};
 use super::swapchain::{Swapchain, color_range, pick_format};
+use crate::gpu::ValidationLog;
 
 /// Per frame in flight.
 struct Slot {
@@ -79,7 +80,7 @@ pub(super) struct App {
     volume: Arc<Volume>,
     pyramid: Arc<Pyramid>,
     rebricker: Rebricker,
-    log: MessageLog,
+    log: ValidationLog,
     gpu: Option<Gpu>,
     egui_ctx: egui::Context,
     camera: ViewCamera,
@@ -127,7 +128,7 @@ impl App {
             camera: ViewCamera::new(desc.orbit),
             desc,
             volume,
-            log: MessageLog::default(),
+            log: ValidationLog::default(),
             gpu: None,
             egui_ctx: egui::Context::default(),
             panel,

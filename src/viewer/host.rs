@@ -3,7 +3,7 @@
 //! a device with `VK_KHR_swapchain` and a queue that can present to the window's
 //! surface, and the allocator. The renderer only borrows these (see `scene`).
 
-use std::ffi::{CStr, c_void};
+use std::ffi::CStr;
 use std::sync::{Arc, Mutex};
 
 use ash::vk;
@@ -14,63 +14,8 @@ use super::error::{Result, ViewerError, VkExt};
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
-/// Messages the debug messenger recorded (warnings and errors).
-#[derive(Clone, Default)]
-pub struct MessageLog(Arc<Mutex<Vec<String>>>);
-
-impl MessageLog {
-    /// Removes and returns everything recorded so far.
-    pub fn take(&self) -> Vec<String> {
-        std::mem::take(&mut *self.0.lock().unwrap_or_else(|e| e.into_inner()))
-    }
-
-    fn push(&self, m: String) {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).push(m);
-    }
-}
-
-/// Records a message into the `MessageLog` given as user data.
-///
-/// # Safety
-/// Called by the loader only; `data` is valid for the call and `user` points to the
-/// boxed `MessageLog` of [`Host`], alive until the messenger and instance are gone.
-unsafe extern "system" fn on_message(
-    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
-    types: vk::DebugUtilsMessageTypeFlagsEXT,
-    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
-    user: *mut c_void,
-) -> vk::Bool32 {
-    // SAFETY: see the function's contract.
-    let (message, log) = unsafe {
-        let m = data
-            .as_ref()
-            .and_then(|d| d.message_as_c_str())
-            .map(|m| m.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        (m, (user as *const MessageLog).as_ref())
-    };
-    let line = format!("[{severity:?} {types:?}] {message}");
-    eprintln!("vulkan: {line}");
-    if let Some(log) = log {
-        log.push(line);
-    }
-    vk::FALSE
-}
-
-fn messenger_info(log: &MessageLog) -> vk::DebugUtilsMessengerCreateInfoEXT<'static> {
-    vk::DebugUtilsMessengerCreateInfoEXT::default()
-        .message_severity(
-            vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
-                | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
-        )
-        .message_type(
-            vk::DebugUtilsMessageTypeFlagsEXT::GENERAL
-                | vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
-                | vk::DebugUtilsMessageTypeFlagsEXT::PERFORMANCE,
-        )
-        .pfn_user_callback(Some(on_message))
-        .user_data(log as *const MessageLog as *mut c_void)
-}
+use crate::gpu::ValidationLog;
+use crate::gpu::context::messenger_info;
 
 /// Instance, surface, device, queue and allocator of the window.
 pub struct Host {
@@ -87,7 +32,7 @@ pub struct Host {
     pub device_name: String,
     messenger: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
     /// Pointed to by the messenger; dropped after the instance.
-    log_box: Box<MessageLog>,
+    log_box: Box<ValidationLog>,
 }
 
 /// What is made so far, undone in reverse when a later step fails.
@@ -127,7 +72,7 @@ impl Host {
         window: &(impl HasDisplayHandle + HasWindowHandle),
         validation: bool,
         device_filter: Option<&str>,
-        log: MessageLog,
+        log: ValidationLog,
     ) -> Result<Host> {
         // SAFETY: loading the system's Vulkan loader.
         let entry = unsafe { ash::Entry::load() }
@@ -155,7 +100,7 @@ impl Host {
         window: &(impl HasDisplayHandle + HasWindowHandle),
         validation: bool,
         device_filter: Option<&str>,
-        log_box: &MessageLog,
+        log_box: &ValidationLog,
         partial: &mut Partial,
     ) -> Result<Host> {
         let display = window
