@@ -905,7 +905,7 @@ fn render_with(ctx: &Context, f: &Frame, made: &mut Made) -> Result<image::RgbaI
     let scene = FrameScene {
         tree: &prepared.tree,
         layout: renderer.layout(),
-        voxel_spacing: volume.spacing(),
+        world_from_voxel: volume.world_from_voxel(),
         bounds,
         drawable: Some(renderer.drawable()),
     };

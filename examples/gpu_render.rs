@@ -66,7 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let scene = FrameScene {
         tree: &prepared.tree,
         layout: &prepared.layout,
-        voxel_spacing: volume.spacing(),
+        world_from_voxel: volume.world_from_voxel(),
         bounds: volume.world_bounds(),
         drawable: None,
     };

@@ -277,6 +277,107 @@ fn back_to_front_matches_brute_force_occlusion() {
     );
 }
 
+/// Whether the segment `o + t·d`, t ∈ [0, 1], crosses the parallelepiped `m·[lo, hi]`
+/// (world space), by clipping against its three slabs: each slab's normal is the cross
+/// product of the other two world edges, so no inverse of `m` is used.
+fn segment_hits_parallelepiped(o: Vec3, d: Vec3, m: &glam::DMat4, lo: Vec3, hi: Vec3) -> bool {
+    let col = |k: usize| m.col(k).truncate().as_vec3();
+    let w = |p: Vec3| sparsevol::core::world::world_point(m, p);
+    let (wlo, whi) = (w(lo), w(hi));
+    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    for a in 0..3 {
+        let n = col((a + 1) % 3).cross(col((a + 2) % 3));
+        let (mut s0, mut s1) = (n.dot(wlo), n.dot(whi));
+        if s0 > s1 {
+            std::mem::swap(&mut s0, &mut s1);
+        }
+        let (on, dn) = (n.dot(o), n.dot(d));
+        if dn.abs() < 1e-12 {
+            if on <= s0 || on >= s1 {
+                return false;
+            }
+            continue;
+        }
+        let (mut ta, mut tb) = ((s0 - on) / dn, (s1 - on) / dn);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        t0 = t0.max(ta);
+        t1 = t1.min(tb);
+    }
+    t1 - t0 > 1e-4
+}
+
+/// The kd-tree order with the eye mapped into voxel space (what `slice_frame` does) is
+/// back to front in world space under an oblique, mirrored affine.
+#[test]
+fn back_to_front_holds_in_world_space_under_an_affine() {
+    use sparsevol::core::world;
+    let r3 = glam::DMat3::from_rotation_y(0.6) * glam::DMat3::from_rotation_z(-0.4);
+    let m = world::from_columns(
+        [
+            (r3.x_axis * 1.2).to_array(),
+            (r3.y_axis * -0.5).to_array(),
+            (r3.z_axis * 2.0).to_array(),
+        ],
+        [15.0, -40.0, 7.5],
+    );
+    let mut r = Rng(7);
+    let mut checked = 0;
+    let mut v = blob_volume([40, 30, 36], 8, 123);
+    v.set_world_from_voxel(m).unwrap();
+    let pyr = pyramid(&v, 2);
+    let tf = step_tf(70.0);
+    let (lo, hi) = v.world_bounds();
+    let (lo, hi) = (Vec3::from(lo), Vec3::from(hi));
+    for opts in strategies() {
+        let p = bricking::prepare(&v, &pyr, &tf, &opts).unwrap();
+        let boxes: Vec<(Vec3, Vec3)> = p
+            .tree
+            .bricks
+            .iter()
+            .map(|b| {
+                (
+                    Vec3::from(b.cells.lo.map(|x| x as f32)),
+                    Vec3::from(b.cells.hi.map(|x| x as f32)),
+                )
+            })
+            .collect();
+        for _ in 0..12 {
+            let eye = lo + (Vec3::new(r.f(), r.f(), r.f()) * 3.0 - 1.0) * (hi - lo);
+            let order = p.tree.back_to_front(world::voxel_point(&m, eye).to_array());
+            let mut rank = vec![0; boxes.len()];
+            for (i, &b) in order.iter().enumerate() {
+                rank[b as usize] = i;
+            }
+            for (ia, a) in boxes.iter().enumerate() {
+                for (ib, b) in boxes.iter().enumerate() {
+                    if ia == ib {
+                        continue;
+                    }
+                    for _ in 0..6 {
+                        let pb = b.0 + (b.1 - b.0) * Vec3::new(r.f(), r.f(), r.f());
+                        let pb = world::world_point(&m, pb);
+                        if segment_hits_parallelepiped(eye, pb - eye, &m, a.0, a.1) {
+                            checked += 1;
+                            assert!(
+                                rank[ib] < rank[ia],
+                                "{:?}: brick {ia} occludes {ib} from {eye:?} but is drawn first",
+                                opts.method
+                            );
+                            break;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        checked > 300,
+        "only {checked} occluding pairs: test too weak"
+    );
+}
+
 #[test]
 fn orthographic_order_is_back_to_front() {
     let v = blob_volume([40, 30, 36], 8, 7);

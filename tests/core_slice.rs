@@ -1,11 +1,11 @@
 //! Slicing against brute-force plane–box intersection, and seamless slices across bricks.
 
-use glam::Vec3;
+use glam::{DMat4, Vec3};
 use sparsevol::core::pack::{PackOptions, pack};
 use sparsevol::core::slice::{
     EDGE_TABLE, EDGES, corner, plane_box_polygon, slice_bricks, spacing_for_slices,
 };
-use sparsevol::core::{Brick, Camera, CellBox, Orbit, SliceGeometry};
+use sparsevol::core::{Brick, Camera, CellBox, Orbit, SliceGeometry, world};
 
 struct Rng(u64);
 impl Rng {
@@ -154,9 +154,13 @@ fn area_per_plane(g: &SliceGeometry, cam: &Camera) -> std::collections::BTreeMap
 }
 
 fn geometry(bricks: &[Brick], spacing: [f32; 3], cam: &Camera, delta: f32) -> SliceGeometry {
+    geometry_in(bricks, &world::spacing_diagonal(spacing), cam, delta)
+}
+
+fn geometry_in(bricks: &[Brick], m: &DMat4, cam: &Camera, delta: f32) -> SliceGeometry {
     let layout = pack(bricks, PackOptions::default()).unwrap();
     let order: Vec<u32> = (0..bricks.len() as u32).collect();
-    let g = slice_bricks(bricks, &order, &layout, spacing, cam, delta);
+    let g = slice_bricks(bricks, &order, &layout, m, cam, delta);
     // Texture coordinates stay inside each brick's sample-centre range.
     let mut v = 0;
     for d in &g.draws {
@@ -270,4 +274,73 @@ fn slices_back_to_front_and_near_plane_drops() {
             .all(|v| n.dot(Vec3::from(v.position) - inside.eye) >= 0.5 - 1e-4)
     );
     assert!((30..=33).contains(&g.slices), "{}", g.slices);
+}
+
+/// Under an oblique, anisotropic affine, with and without a mirror: the vertices lie on
+/// the world planes, inside the transformed box, two face-sharing bricks slice like
+/// their union, and every triangle is counter-clockwise seen from the eye.
+#[test]
+fn oblique_and_mirrored_affines_slice_on_world_planes() {
+    let a = Brick {
+        cells: CellBox::new([0, 0, 0], [8, 10, 6]),
+    };
+    let b = Brick {
+        cells: CellBox::new([8, 0, 0], [20, 10, 6]),
+    };
+    let u = Brick {
+        cells: CellBox::new([0, 0, 0], [20, 10, 6]),
+    };
+    let rot = glam::DMat3::from_rotation_z(0.5) * glam::DMat3::from_rotation_x(0.35);
+    let cols = |mirror: f64| {
+        let c = [
+            rot.x_axis * 0.9,
+            rot.y_axis * 1.6,
+            rot.z_axis * 0.6 * mirror,
+        ];
+        world::from_columns(c.map(|v| v.to_array()), [-30.0, 12.5, 4.0])
+    };
+    for mirror in [1.0, -1.0] {
+        let m = cols(mirror);
+        assert_eq!(world::preserves_orientation(&m), mirror > 0.0);
+        let (lo, hi) = world::bounds(&m, [21, 11, 7]);
+        let bounds = (lo.map(|x| x as f32), hi.map(|x| x as f32));
+        for i in 0..8 {
+            let cam = camera(
+                Orbit {
+                    azimuth_deg: 47.0 * i as f32,
+                    elevation_deg: -50.0 + 13.0 * i as f32,
+                    distance: 1.7,
+                },
+                bounds,
+            );
+            let delta = spacing_for_slices(bounds, cam.view_dir(), 29);
+            let split = geometry_in(&[a, b], &m, &cam, delta);
+            let whole = geometry_in(&[u], &m, &cam, delta);
+            assert!(whole.polygons > 10, "{}", whole.polygons);
+            let (ps, pw) = (area_per_plane(&split, &cam), area_per_plane(&whole, &cam));
+            assert_eq!(ps.keys().collect::<Vec<_>>(), pw.keys().collect::<Vec<_>>());
+            for (k, w) in &pw {
+                assert!((ps[k] - w).abs() <= 1e-3 * w.max(1.0), "plane {k}");
+            }
+            for tri in whole.vertices.chunks_exact(3) {
+                let p: Vec<Vec3> = tri.iter().map(|v| Vec3::from(v.position)).collect();
+                for q in &p {
+                    let v = world::voxel_point(&m, *q);
+                    assert!(
+                        v.cmpge(Vec3::splat(-1e-3)).all()
+                            && v.cmple(Vec3::new(20.0, 10.0, 6.0) + 1e-3).all(),
+                        "vertex {q} maps to {v}, outside the grid"
+                    );
+                }
+                let normal = (p[1] - p[0]).cross(p[2] - p[0]);
+                if normal.length() < 1e-5 {
+                    continue; // a sliver through a corner: no orientation
+                }
+                assert!(
+                    normal.dot(cam.eye - p[0]) > 0.0,
+                    "mirror {mirror}: a triangle is clockwise seen from the eye"
+                );
+            }
+        }
+    }
 }

@@ -97,6 +97,12 @@ fn ch2_matrix_is_the_header_sform() {
     }
     assert_eq!(j["dims"], serde_json::json!(v.dims()));
     assert!(j["type"].is_string() && j["range"].is_array() && j["spacing"].is_array());
+    // An sform is RAS+ by definition.
+    assert_eq!(
+        v.anatomical_space(),
+        Some(sparsevol::core::anatomy::AnatomicalSpace::RAS)
+    );
+    assert_eq!(j["space"], "RAS");
 }
 
 /// A rotated (30° about z, then 20° about x), mirrored (z column negated), scaled
@@ -285,4 +291,61 @@ fn nifti_qform_is_used_when_there_is_no_sform() {
     }
     assert!(m.determinant() < 0.0, "qfac −1 mirrors");
     assert!((v.spacing()[0] - 2.0).abs() < 1e-6 && (v.spacing()[2] - 4.0).abs() < 1e-6);
+}
+
+#[test]
+fn anatomical_spaces_are_read_and_written() {
+    use sparsevol::core::anatomy::AnatomicalSpace;
+    let dir = scratch("world-space");
+    let nrrd = |name: &str, space: &str| {
+        let p = dir.join(name);
+        let mut bytes = format!(
+            "NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2 2\n{space}\
+             space directions: (1,0,0) (0,1,0) (0,0,1)\nencoding: raw\n\n"
+        )
+        .into_bytes();
+        bytes.extend([0u8; 8]);
+        std::fs::write(&p, bytes).unwrap();
+        io::read_volume(&p).unwrap().0
+    };
+    let ras = nrrd("ras.nrrd", "space: right-anterior-superior\n");
+    assert_eq!(ras.anatomical_space(), Some(AnatomicalSpace::RAS));
+    assert_eq!(
+        nrrd("lps.nrrd", "space: LPS\n").anatomical_space(),
+        Some(AnatomicalSpace::LPS)
+    );
+    assert_eq!(
+        nrrd("xyz.nrrd", "space: scanner-xyz\n").anatomical_space(),
+        None
+    );
+    assert_eq!(
+        nrrd("none.nrrd", "space dimension: 3\n").anatomical_space(),
+        None
+    );
+    // Written back as `space:` (even for an identity affine) and read again.
+    let p = dir.join("back.nrrd");
+    io::nrrd::write(&p, &ras, false).unwrap();
+    let t = String::from_utf8_lossy(&std::fs::read(&p).unwrap()).into_owned();
+    assert!(
+        t.contains("space: right-anterior-superior\n") && !t.contains("space dimension"),
+        "{t}"
+    );
+    assert_eq!(
+        io::read_volume(&p).unwrap().0.anatomical_space(),
+        Some(AnatomicalSpace::RAS)
+    );
+    // MetaImage: a valid AnatomicalOrientation marks ITK's LPS world; a bad one none.
+    let mha = |name: &str, orient: &str| {
+        let p = dir.join(name);
+        let mut bytes = format!(
+            "ObjectType = Image\nNDims = 3\nDimSize = 2 2 2\nElementType = MET_UCHAR\n\
+             AnatomicalOrientation = {orient}\nElementDataFile = LOCAL\n"
+        )
+        .into_bytes();
+        bytes.extend([0u8; 8]);
+        std::fs::write(&p, bytes).unwrap();
+        io::read_volume(&p).unwrap().0.anatomical_space()
+    };
+    assert_eq!(mha("rai.mha", "RAI"), Some(AnatomicalSpace::LPS));
+    assert_eq!(mha("bad.mha", "???"), None);
 }

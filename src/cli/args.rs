@@ -8,8 +8,10 @@
 
 use anyhow::Result;
 
+use sparsevol::core::Volume;
+use sparsevol::core::anatomy::Side;
 use sparsevol::core::bricking::BrickingOptions;
-use sparsevol::core::camera::Orbit;
+use sparsevol::core::camera::{Orbit, ViewFrame};
 
 /// A closed or half-open range of a float flag.
 pub struct FloatRange {
@@ -227,6 +229,73 @@ pub fn camera(s: &str) -> std::result::Result<String, String> {
     Orbit::parse(s)
         .map(|_| s.to_string())
         .map_err(|e| e.to_string())
+}
+
+/// The `--camera` text: the one given, or the default: 30,20,1.6, and 0,0,1.6 with
+/// `--view` (straight from that side).
+pub fn camera_or_default(camera: Option<&str>, view: bool) -> &str {
+    camera.unwrap_or(if view { "0,0,1.6" } else { "30,20,1.6" })
+}
+
+/// `--view-up` as shown in `--help`.
+pub const VIEW_UP_TEXT: &str = "X,Y,Z (world, non-zero)";
+
+/// Parses `--view-up X,Y,Z`: three finite numbers, not all zero.
+pub fn parse_view_up(s: &str) -> std::result::Result<glam::Vec3, String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| format!("`{s}`: expected three numbers X,Y,Z"))?;
+    match v[..] {
+        [x, y, z] => ViewFrame::from_up(glam::Vec3::new(x, y, z))
+            .map(|f| f.up)
+            .map_err(|_| format!("`{s}`: the view-up must be finite and non-zero")),
+        _ => Err(format!("`{s}`: expected three numbers X,Y,Z")),
+    }
+}
+
+/// Clap value parser of `--view-up`: checks it, keeps the text.
+pub fn view_up(s: &str) -> std::result::Result<String, String> {
+    parse_view_up(s).map(|_| s.to_string())
+}
+
+/// `--view` as shown in `--help`.
+pub const VIEW_TEXT: &str = "anterior|posterior|left|right|superior|inferior";
+
+/// Clap value parser of `--view`: checks the name, keeps the text.
+pub fn view(s: &str) -> std::result::Result<String, String> {
+    Side::parse_view(s)
+        .map(|_| s.to_string())
+        .map_err(|e| e.to_string())
+}
+
+/// The orbit frame of `--view` / `--view-up` for `volume` (`name` in errors): the
+/// plain convention without either; `--view` needs the volume's named anatomical
+/// space and is refused, naming what would give one, when it has none.
+pub fn view_frame(
+    view: Option<&str>,
+    view_up: Option<&str>,
+    volume: &Volume,
+    name: &str,
+) -> Result<ViewFrame> {
+    if let Some(v) = view {
+        let side = Side::parse_view(v)?;
+        let Some(space) = volume.anatomical_space() else {
+            anyhow::bail!(
+                "--view {v}: {name} has no named anatomical space (NIfTI with an sform or \
+                 qform, NRRD `space:`, MetaImage `AnatomicalOrientation` give one); orient \
+                 the camera with --view-up X,Y,Z and --camera AZ,EL,DIST instead"
+            );
+        };
+        return Ok(space.view(side));
+    }
+    match view_up {
+        Some(u) => Ok(ViewFrame::from_up(
+            parse_view_up(u).map_err(|e| anyhow::anyhow!("--view-up {e}"))?,
+        )?),
+        None => Ok(ViewFrame::default()),
+    }
 }
 
 /// `--background` as shown in `--help`.

@@ -78,7 +78,7 @@ pub fn gpu_frame_ms(
         let scene = FrameScene {
             tree: &p.tree,
             layout: &p.layout,
-            voxel_spacing: volume.spacing(),
+            world_from_voxel: volume.world_from_voxel(),
             bounds: volume.world_bounds(),
             drawable: None,
         };

@@ -32,6 +32,7 @@ pub fn run(args: &InfoArgs) -> Result<()> {
             "spacing": v.spacing(),
             "range": [lo, hi],
             "world_from_voxel": world::rows(&m),
+            "space": v.anatomical_space().map(|s| s.code()),
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
     } else {
@@ -43,7 +44,8 @@ pub fn run(args: &InfoArgs) -> Result<()> {
             v.spacing(),
             v.range()
         );
-        println!("world_from_voxel:");
+        let space = v.anatomical_space().map_or("none".into(), |s| s.code());
+        println!("world_from_voxel (anatomical space {space}):");
         for r in world::rows(&m) {
             println!("  {:>12} {:>12} {:>12} {:>12}", r[0], r[1], r[2], r[3]);
         }

@@ -242,7 +242,7 @@ pub fn timed_slicing(
     let scene = FrameScene {
         tree: &prepared.tree,
         layout: &prepared.layout,
-        voxel_spacing: volume.spacing(),
+        world_from_voxel: volume.world_from_voxel(),
         bounds: volume.world_bounds(),
         drawable: None,
     };

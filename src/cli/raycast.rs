@@ -54,15 +54,22 @@ pub struct RaycastArgs {
     /// Image size WxH.
     #[arg(long, default_value = "400x400", value_parser = args::size, value_name = args::SIZE_TEXT)]
     pub size: String,
-    /// Orbit camera AZ,EL,DIST (degrees, degrees, multiples of the bounds' diagonal).
+    /// Orbit camera AZ,EL,DIST (degrees, degrees, multiples of the bounds' diagonal);
+    /// default 30,20,1.6, or 0,0,1.6 with --view (straight from that side).
     #[arg(
         long,
-        default_value = "30,20,1.6",
         allow_hyphen_values = true,
         value_parser = args::camera,
         value_name = args::CAMERA_TEXT
     )]
-    pub camera: String,
+    pub camera: Option<String>,
+    /// The world direction shown as up; the orbit turns about it (default +y).
+    #[arg(long = "view-up", allow_hyphen_values = true, conflicts_with = "view", value_parser = args::view_up, value_name = args::VIEW_UP_TEXT)]
+    pub view_up: Option<String>,
+    /// Look from this side of a volume in a named anatomical space (NIfTI sform/qform,
+    /// NRRD `space`, MetaImage); up is superior (anterior for superior/inferior).
+    #[arg(long, value_parser = args::view, value_name = args::VIEW_TEXT)]
+    pub view: Option<String>,
     /// Background colour R,G,B in 0..1.
     #[arg(long, default_value = "0,0,0", value_parser = args::background, value_name = args::RGB_TEXT)]
     pub background: String,
@@ -212,7 +219,10 @@ fn against(image: &image::RgbaImage, path: &Path) -> Result<serde_json::Value> {
 /// Runs `sparsevol raycast`.
 pub fn run(args: &RaycastArgs) -> Result<()> {
     let (width, height) = parse_size(&args.size)?;
-    let orbit = Orbit::parse(&args.camera)?;
+    let orbit = Orbit::parse(args::camera_or_default(
+        args.camera.as_deref(),
+        args.view.is_some(),
+    ))?;
     let background = parse_rgb(&args.background)?;
     // The f32 RGBA image, its RGBA8 copy, and (with --compare) a second mode's pair.
     sparsevol::core::budget::image(width, height, if args.compare { 12 } else { 6 })
@@ -226,7 +236,18 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let load_ms = t.elapsed().as_secs_f64() * 1e3;
     let tf = args.tf.resolve(&loaded)?;
     let volume = &loaded.volume;
-    let camera = Camera::orbit(volume.world_bounds(), orbit, width as f32 / height as f32);
+    let view = args::view_frame(
+        args.view.as_deref(),
+        args.view_up.as_deref(),
+        volume,
+        &loaded.name,
+    )?;
+    let camera = Camera::orbit_in(
+        volume.world_bounds(),
+        orbit,
+        view,
+        width as f32 / height as f32,
+    );
 
     let mut skip_info = serde_json::Value::Null;
     let occupancy = if args.skip {

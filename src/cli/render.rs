@@ -35,9 +35,17 @@ pub struct RenderArgs {
     /// Slice distance in units of the smallest voxel spacing (instead of --slices).
     #[arg(long = "slice-spacing", value_parser = super::args::slice_spacing, value_name = super::args::SLICE_SPACING.text)]
     pub slice_spacing: Option<f32>,
-    /// Camera: azimuth, elevation (degrees), distance (bounds diagonals).
-    #[arg(long, default_value = "30,20,1.6", allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
-    pub camera: String,
+    /// Camera: azimuth, elevation (degrees), distance (bounds diagonals); default
+    /// 30,20,1.6, or 0,0,1.6 with --view (straight from that side).
+    #[arg(long, allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
+    pub camera: Option<String>,
+    /// The world direction shown as up; the orbit turns about it (default +y).
+    #[arg(long = "view-up", allow_hyphen_values = true, conflicts_with = "view", value_parser = super::args::view_up, value_name = super::args::VIEW_UP_TEXT)]
+    pub view_up: Option<String>,
+    /// Look from this side of a volume in a named anatomical space (NIfTI sform/qform,
+    /// NRRD `space`, MetaImage); up is superior (anterior for superior/inferior).
+    #[arg(long, value_parser = super::args::view, value_name = super::args::VIEW_TEXT)]
+    pub view: Option<String>,
     /// Background colour R,G,B in 0..1.
     #[arg(long, default_value = "0,0,0", value_parser = super::args::background, value_name = super::args::RGB_TEXT)]
     pub background: String,
@@ -117,7 +125,10 @@ pub fn run(args: RenderArgs) -> Result<()> {
             "--slice-spacing {s} must be positive"
         );
     }
-    let orbit = Orbit::parse(&args.camera)?;
+    let orbit = Orbit::parse(super::args::camera_or_default(
+        args.camera.as_deref(),
+        args.view.is_some(),
+    ))?;
     let background = parse_background(&args.background)?;
     let ctx = Context::new(&ContextDesc {
         app_name: "sparsevol".into(),
@@ -161,6 +172,12 @@ fn render_with(
 ) -> Result<serde_json::Value> {
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
     let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let view = super::args::view_frame(
+        args.view.as_deref(),
+        args.view_up.as_deref(),
+        &loaded.volume,
+        &loaded.name,
+    )?;
     let tf = args.tf.resolve(&loaded)?;
     let mut bricking = args.bricking.clone();
     bricking.max_extent = bricking
@@ -192,7 +209,7 @@ fn render_with(
         let frame_scene = FrameScene {
             tree: &p.tree,
             layout: &p.layout,
-            voxel_spacing: s,
+            world_from_voxel: volume.world_from_voxel(),
             bounds: volume.world_bounds(),
             drawable: None,
         };
@@ -203,7 +220,7 @@ fn render_with(
         let camera_at = |f: u32| {
             let mut o = orbit;
             o.azimuth_deg += f as f32 * args.orbit;
-            Camera::orbit(frame_scene.bounds, o, w as f32 / h as f32)
+            Camera::orbit_in(frame_scene.bounds, o, view, w as f32 / h as f32)
         };
         let mut frame_ms = Vec::new();
         let mut upload_bytes = Vec::new();

@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
-use sparsevol::core::{Camera, Orbit};
+use sparsevol::core::{Camera, Orbit, ViewFrame};
 use sparsevol::gpu::{Context, Offscreen};
 use sparsevol::headless::save_png;
 
@@ -23,6 +23,8 @@ pub struct Turntable<'a> {
     pub scene: &'a FrameScene<'a>,
     pub slicing: Slicing,
     pub orbit: Orbit,
+    /// The orbit's frame (`--view`, `--view-up`): the turntable turns about its up.
+    pub view: ViewFrame,
     pub frames: u32,
     pub size: (u32, u32),
     pub background: [f32; 3],
@@ -70,7 +72,7 @@ pub fn write(ctx: &Context, off: &mut Offscreen, t: &Turntable<'_>) -> Result<se
     let mut gif_frames = Vec::new();
     for i in 0..t.frames {
         let o = orbit_at(t.orbit, i, t.frames);
-        let cam = Camera::orbit(t.scene.bounds, o, w as f32 / h as f32);
+        let cam = Camera::orbit_in(t.scene.bounds, o, t.view, w as f32 / h as f32);
         let geo = slice_frame(t.scene, &cam, t.slicing);
         let fr = off.draw(ctx, &geo, cam.view_projection(), t.background)?;
         let image = off.read_image(ctx)?;
@@ -155,6 +157,12 @@ pub fn render(
     let frames = args.turntable.unwrap_or(1);
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
     let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let view = super::args::view_frame(
+        args.view.as_deref(),
+        args.view_up.as_deref(),
+        &loaded.volume,
+        &loaded.name,
+    )?;
     let tf = args.tf.resolve(&loaded)?;
     let blend: sparsevol::core::Blend = args.blend.into();
     let mut bricking = args.bricking.clone();
@@ -177,7 +185,7 @@ pub fn render(
         let frame_scene = FrameScene {
             tree: &p.tree,
             layout: &p.layout,
-            voxel_spacing: s,
+            world_from_voxel: volume.world_from_voxel(),
             bounds: volume.world_bounds(),
             drawable: None,
         };
@@ -192,6 +200,7 @@ pub fn render(
                 scene: &frame_scene,
                 slicing,
                 orbit,
+                view,
                 frames,
                 size: (w, h),
                 background,

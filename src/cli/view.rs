@@ -29,9 +29,17 @@ pub struct ViewArgs {
     /// View-aligned slices through the volume's depth (a quarter while dragging).
     #[arg(long, default_value_t = 1200, value_parser = super::args::slices, value_name = super::args::SLICES.text)]
     pub slices: u32,
-    /// Start camera: azimuth, elevation (degrees), distance (bounds diagonals).
-    #[arg(long, default_value = "30,20,1.6", allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
-    pub camera: String,
+    /// Start camera: azimuth, elevation (degrees), distance (bounds diagonals); default
+    /// 30,20,1.6, or 0,0,1.6 with --view (straight from that side).
+    #[arg(long, allow_hyphen_values = true, value_parser = super::args::camera, value_name = super::args::CAMERA_TEXT)]
+    pub camera: Option<String>,
+    /// The world direction shown as up; the orbit turns about it (default +y).
+    #[arg(long = "view-up", allow_hyphen_values = true, conflicts_with = "view", value_parser = super::args::view_up, value_name = super::args::VIEW_UP_TEXT)]
+    pub view_up: Option<String>,
+    /// Look from this side of a volume in a named anatomical space (NIfTI sform/qform,
+    /// NRRD `space`, MetaImage); up is superior (anterior for superior/inferior).
+    #[arg(long, value_parser = super::args::view, value_name = super::args::VIEW_TEXT)]
+    pub view: Option<String>,
     /// Background colour R,G,B in 0..1.
     #[arg(long, default_value = "0,0,0", value_parser = super::args::background, value_name = super::args::RGB_TEXT)]
     pub background: String,
@@ -68,7 +76,10 @@ pub fn run(args: ViewArgs) -> Result<()> {
             args.present_mode
         )
     })?;
-    let orbit = Orbit::parse(&args.camera)?;
+    let orbit = Orbit::parse(super::args::camera_or_default(
+        args.camera.as_deref(),
+        args.view.is_some(),
+    ))?;
     let background = parse_background(&args.background)?;
     // Script errors and a missing display are reported before any data is loaded.
     let script = args
@@ -78,6 +89,12 @@ pub fn run(args: ViewArgs) -> Result<()> {
         .transpose()?;
     viewer::check_display()?;
     let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let frame = super::args::view_frame(
+        args.view.as_deref(),
+        args.view_up.as_deref(),
+        &loaded.volume,
+        &loaded.name,
+    )?;
     let tf = args.tf.resolve(&loaded)?;
     let opacity = args
         .tf
@@ -97,6 +114,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
         options,
         pyramid: args.bricking.pyramid_options(),
         orbit,
+        frame,
         slices: args.slices,
         background,
         size,

@@ -1,6 +1,8 @@
 //! The camera convention shared by the GPU path, the software ray caster and the VTK
 //! comparison harness: perspective, vertical field of view, orbiting the centre of the
-//! volume's bounds, view-up +y.
+//! volume's bounds, view-up +y. A [`ViewFrame`] turns the convention to another up
+//! (`--view-up`) or an anatomical view (`--view anterior`, [`crate::core::anatomy`]):
+//! the orbit is then taken in that frame.
 
 use glam::{Mat4, Vec3};
 
@@ -69,6 +71,70 @@ impl Orbit {
     }
 }
 
+/// Where the orbit convention's axes point in world space: `up` plays +y (the view-up,
+/// and the axis the azimuth turns about), `front` plays +z (where azimuth 0, elevation
+/// 0 puts the eye). Orthonormal. The default is +y, +z: the plain convention.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewFrame {
+    pub up: Vec3,
+    pub front: Vec3,
+}
+
+impl Default for ViewFrame {
+    fn default() -> Self {
+        ViewFrame {
+            up: Vec3::Y,
+            front: Vec3::Z,
+        }
+    }
+}
+
+impl ViewFrame {
+    /// The frame with view-up `up` (any length > 0): the smallest rotation that takes
+    /// +y to `up` applied to the convention, so +y gives the default frame.
+    pub fn from_up(up: Vec3) -> Result<Self> {
+        let u = up.normalize_or_zero();
+        if !u.is_finite() || u == Vec3::ZERO {
+            return Err(Error::invalid(
+                "view up",
+                format!("{up}: must be a finite, non-zero vector"),
+            ));
+        }
+        if u == Vec3::Y {
+            return Ok(ViewFrame::default());
+        }
+        let r = glam::Quat::from_rotation_arc(Vec3::Y, u);
+        Ok(ViewFrame {
+            up: u,
+            front: (r * Vec3::Z).normalize(),
+        })
+    }
+
+    /// The frame whose eye direction (azimuth 0, elevation 0) is `front` and whose up
+    /// is `up`; both unit and orthogonal.
+    pub fn new(front: Vec3, up: Vec3) -> Result<Self> {
+        let (f, u) = (front.normalize_or_zero(), up.normalize_or_zero());
+        if f == Vec3::ZERO || u == Vec3::ZERO || f.dot(u).abs() > 1e-6 {
+            return Err(Error::invalid(
+                "view frame",
+                format!("front {front} and up {up} must be non-zero and orthogonal"),
+            ));
+        }
+        Ok(ViewFrame { up: u, front: f })
+    }
+
+    /// The frame's third axis (+x of the convention): `up × front`.
+    pub fn right(&self) -> Vec3 {
+        self.up.cross(self.front)
+    }
+
+    /// `v` given in the convention's axes, in world axes. Exact for the default frame
+    /// (the products with 0 and 1 and the sums with 0 are exact).
+    pub fn to_world(&self, v: Vec3) -> Vec3 {
+        self.right() * v.x + self.up * v.y + self.front * v.z
+    }
+}
+
 /// A perspective camera in world coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
@@ -85,6 +151,17 @@ impl Camera {
     /// The orbit camera for bounds `[lo, hi]`: focal point at the centre `c`,
     /// `D = distance·|hi − lo|`, eye at `c + D·(cos el·sin az, sin el, cos el·cos az)`.
     pub fn orbit(bounds: ([f32; 3], [f32; 3]), orbit: Orbit, aspect: f32) -> Camera {
+        Camera::orbit_in(bounds, orbit, ViewFrame::default(), aspect)
+    }
+
+    /// [`Camera::orbit`] in `frame`: the direction and the up are the convention's,
+    /// turned into the frame's axes ([`ViewFrame::to_world`]).
+    pub fn orbit_in(
+        bounds: ([f32; 3], [f32; 3]),
+        orbit: Orbit,
+        frame: ViewFrame,
+        aspect: f32,
+    ) -> Camera {
         let (lo, hi) = (Vec3::from(bounds.0), Vec3::from(bounds.1));
         let c = 0.5 * (lo + hi);
         let diag = (hi - lo).length().max(f32::MIN_POSITIVE);
@@ -99,6 +176,7 @@ impl Camera {
             // Looking straight down or up: VTK keeps the last up; we pick −z.
             up = -Vec3::Z;
         }
+        let (dir, up) = (frame.to_world(dir), frame.to_world(up));
         Camera {
             eye: c + d * dir,
             target: c,
@@ -170,6 +248,48 @@ mod tests {
         assert!(e.contains("degenerate"), "{e}");
         assert!(Orbit::parse("30,-20,0.01").is_ok());
         assert_eq!(Orbit::parse("10, 20, 3").unwrap().distance, 3.0);
+    }
+
+    #[test]
+    fn view_frames_turn_the_convention() {
+        let b = ([0.0; 3], [2.0, 4.0, 6.0]);
+        let o = Orbit::default();
+        assert_eq!(
+            Camera::orbit_in(b, o, ViewFrame::from_up(Vec3::Y).unwrap(), 1.0),
+            Camera::orbit(b, o, 1.0)
+        );
+        // Up +z: the eye at azimuth 0, elevation 0 lies along the frame's front, the
+        // camera's up is +z, and the azimuth turns about +z.
+        let f = ViewFrame::from_up(Vec3::new(0.0, 0.0, 3.0)).unwrap();
+        let flat = Orbit {
+            azimuth_deg: 0.0,
+            elevation_deg: 0.0,
+            distance: 1.0,
+        };
+        let c = Camera::orbit_in(b, flat, f, 1.0);
+        assert_eq!(c.up, Vec3::Z);
+        assert!((-c.view_dir() - f.front).length() < 1e-6);
+        assert!(f.front.dot(Vec3::Z).abs() < 1e-6);
+        let turned = Camera::orbit_in(
+            b,
+            Orbit {
+                azimuth_deg: 90.0,
+                ..flat
+            },
+            f,
+            1.0,
+        );
+        assert!(
+            (turned.eye.z - c.eye.z).abs() < 1e-4,
+            "azimuth keeps the height"
+        );
+        assert!(ViewFrame::from_up(Vec3::ZERO).is_err());
+        assert!(ViewFrame::new(Vec3::Y, Vec3::Y).is_err());
+        // An anterior view of RAS data: front +y (anterior), up +z (superior).
+        let a = ViewFrame::new(Vec3::Y, Vec3::Z).unwrap();
+        let c = Camera::orbit_in(b, flat, a, 1.0);
+        assert!((c.eye - (c.target + c.eye.distance(c.target) * Vec3::Y)).length() < 1e-4);
+        assert_eq!(a.right(), -Vec3::X, "the subject's left shows on the right");
     }
 
     #[test]

@@ -2,6 +2,16 @@
 //! (back to front over the brick tree) → view-aligned slice polygons. Every host (the
 //! CLI, the offscreen path, the examples and the tests) goes through [`slice_frame`], so
 //! the eye-in-cell-units convention and the slice-spacing rule live in one place.
+//!
+//! World space (SPEC §13): bricks stay in voxel space and the frame goes through the
+//! volume's `world_from_voxel` affine `A`. The camera, the slice planes and the slice
+//! spacing are in world units; the visibility order runs on the kd-tree with the eye
+//! mapped into voxel space (`A⁻¹·eye`: an affine map keeps which side of a cut plane a
+//! point lies on, so the order stays back to front); a world plane `n·x = t` cuts the
+//! voxel-space brick corners `p` where `n·(A·p) = t`, and the polygon vertices carry
+//! `A·p` (f64, rounded once), so the GPU's world → clip transform is unchanged.
+
+use glam::DMat4;
 
 use super::brick::BrickTree;
 use super::camera::Camera;
@@ -35,8 +45,8 @@ pub struct FrameScene<'a> {
     pub tree: &'a BrickTree,
     /// Every brick's atlas place (texture coordinates).
     pub layout: &'a AtlasLayout,
-    /// World size of one cell ([`crate::core::Volume::spacing`]).
-    pub voxel_spacing: [f32; 3],
+    /// Sample index → world ([`crate::core::Volume::world_from_voxel`]).
+    pub world_from_voxel: DMat4,
     /// World bounds of the volume ([`crate::core::Volume::world_bounds`]).
     pub bounds: ([f32; 3], [f32; 3]),
     /// When set, only bricks with `drawable[i]` are sliced (a renderer that is still
@@ -44,17 +54,37 @@ pub struct FrameScene<'a> {
     pub drawable: Option<&'a [bool]>,
 }
 
+impl<'a> FrameScene<'a> {
+    /// The scene of `tree` packed as `layout` over `volume` (its affine and world
+    /// bounds), every brick drawn.
+    pub fn new(volume: &crate::core::Volume, tree: &'a BrickTree, layout: &'a AtlasLayout) -> Self {
+        FrameScene {
+            tree,
+            layout,
+            world_from_voxel: volume.world_from_voxel(),
+            bounds: volume.world_bounds(),
+            drawable: None,
+        }
+    }
+}
+
 /// Slice polygons of one frame: the bricks back to front as seen from `camera`, each
 /// cut by the global planes `slicing` gives (see [`slice_bricks`]).
 pub fn slice_frame(scene: &FrameScene<'_>, camera: &Camera, slicing: Slicing) -> SliceGeometry {
-    let s = scene.voxel_spacing;
-    let eye_cells = [0, 1, 2].map(|a| camera.eye[a] / s[a]);
-    let mut order = scene.tree.back_to_front(eye_cells);
+    let eye_cells = super::world::voxel_point(&scene.world_from_voxel, camera.eye);
+    let mut order = scene.tree.back_to_front(eye_cells.to_array());
     if let Some(d) = scene.drawable {
         order.retain(|&b| d.get(b as usize).copied().unwrap_or(false));
     }
     let delta = slicing.spacing(scene.bounds, camera);
-    slice_bricks(&scene.tree.bricks, &order, scene.layout, s, camera, delta)
+    slice_bricks(
+        &scene.tree.bricks,
+        &order,
+        scene.layout,
+        &scene.world_from_voxel,
+        camera,
+        delta,
+    )
 }
 
 #[cfg(test)]
@@ -85,7 +115,7 @@ mod tests {
         let mut scene = FrameScene {
             tree: &tree,
             layout: &layout,
-            voxel_spacing: [1.0; 3],
+            world_from_voxel: DMat4::IDENTITY,
             bounds,
             drawable: None,
         };

@@ -23,13 +23,14 @@ pub mod world;
 
 pub use blend::Blend;
 pub use brick::{Brick, BrickTree, CellBox, Node};
-pub use camera::{Camera, Orbit};
+pub use camera::{Camera, Orbit, ViewFrame};
 pub use error::{Error, Result};
 pub use pack::{AtlasLayout, PackOptions, Placement};
 pub use slice::{DrawRange, SliceGeometry, SliceVertex};
 pub use transfer::{ControlPoint, Interpolation, TransferFunction};
 pub use volume::{Volume, VoxelData, VoxelType};
 pub mod amr;
+pub mod anatomy;
 pub mod bricking;
 pub mod cost;
 pub mod full;

@@ -1,6 +1,7 @@
 //! View-aligned slice polygons per brick (SPEC §7), made with a generated edge table.
 
-/// One vertex of a slice polygon: world position and atlas texture coordinate
+/// One vertex of a slice polygon: world position (the volume's affine applied to the
+/// voxel-space point, [`crate::core::world::world_point`]) and atlas texture coordinate
 /// (normalised, at sample centres of the brick's atlas region).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -32,7 +33,7 @@ pub struct SliceGeometry {
 
 use std::sync::LazyLock;
 
-use glam::Vec3;
+use glam::{DMat4, Vec3};
 use rayon::prelude::*;
 
 use super::brick::Brick;
@@ -197,18 +198,25 @@ pub fn spacing_for_slices(bounds: ([f32; 3], [f32; 3]), dir: Vec3, slices: u32) 
 /// A brick owns the planes with `t ∈ [min, max)` of its corner projections, so two
 /// bricks sharing a face never both emit a plane lying in it. Slices nearer than the
 /// camera's near plane are dropped.
+///
+/// Bricks are in voxel space; `world_from_voxel` maps them to world, where the planes,
+/// `delta` and the camera live. The distances `n·(A·corner)` decide the cuts and the
+/// edge parameters (an affine map keeps ratios along an edge), and the vertices carry
+/// world positions. Triangles stay counter-clockwise seen from the eye when the affine
+/// mirrors (det < 0): their vertex order is reversed then.
 pub fn slice_bricks(
     bricks: &[Brick],
     order: &[u32],
     layout: &AtlasLayout,
-    voxel_spacing: [f32; 3],
+    world_from_voxel: &DMat4,
     camera: &Camera,
     delta: f32,
 ) -> SliceGeometry {
     let n = camera.view_dir();
     let a = n.dot(camera.target);
     let t_near = n.dot(camera.eye) + camera.near;
-    let s = Vec3::from(voxel_spacing);
+    let m = world_from_voxel;
+    let mirrored = !super::world::preserves_orientation(m);
     let per_brick: Vec<BrickSlices> = order
         .par_iter()
         .map(|&b| {
@@ -217,7 +225,8 @@ pub fn slice_bricks(
             let dims = Vec3::from(layout.atlases[place.atlas as usize].map(|x| x as f32));
             let lo_c = Vec3::from(brick.cells.lo.map(|x| x as f32));
             let size = Vec3::from(brick.cells.size().map(|x| x as f32));
-            let world = |c: usize| (lo_c + size * Vec3::from(corner(c))) * s;
+            let world =
+                |c: usize| super::world::world_point(m, lo_c + size * Vec3::from(corner(c)));
             let d: [f32; 8] = std::array::from_fn(|c| n.dot(world(c)));
             let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
             let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -238,14 +247,18 @@ pub fn slice_bricks(
                         * Vec3::from(corner(c0 as usize))
                             .lerp(Vec3::from(corner(c1 as usize)), lambda);
                     poly.push(SliceVertex {
-                        position: ((lo_c + local) * s).into(),
+                        position: super::world::world_point(m, lo_c + local).into(),
                         texcoord: ((origin + local) / dims).into(),
                     });
                 }
                 if poly.len() >= 3 {
                     polys += 1;
                     for k in 1..poly.len() - 1 {
-                        verts.extend_from_slice(&[poly[0], poly[k], poly[k + 1]]);
+                        if mirrored {
+                            verts.extend_from_slice(&[poly[0], poly[k + 1], poly[k]]);
+                        } else {
+                            verts.extend_from_slice(&[poly[0], poly[k], poly[k + 1]]);
+                        }
                     }
                 }
             }

@@ -102,6 +102,8 @@ pub struct Volume {
     range: (f32, f32),
     /// Sample index → world (SPEC §13); the spacing diagonal unless a header gives more.
     world_from_voxel: glam::DMat4,
+    /// The named anatomical space of the world axes, when the file gives one.
+    space: Option<super::anatomy::AnatomicalSpace>,
 }
 
 /// Checks that `dims` describe a volume with at least one cell and a sane sample count.
@@ -198,7 +200,18 @@ impl Volume {
             data,
             range,
             world_from_voxel: super::world::spacing_diagonal(spacing),
+            space: None,
         })
+    }
+
+    /// The anatomical space the world axes are named in (RAS, LPS, …), if any.
+    pub fn anatomical_space(&self) -> Option<super::anatomy::AnatomicalSpace> {
+        self.space
+    }
+
+    /// Names the world axes (readers: NIfTI RAS+, NRRD `space`, MetaImage LPS).
+    pub fn set_anatomical_space(&mut self, space: Option<super::anatomy::AnatomicalSpace>) {
+        self.space = space;
     }
 
     /// The affine from sample index (i, j, k) to world coordinates (SPEC §13), f64
@@ -296,11 +309,16 @@ impl Volume {
         y0 + fz * (y1 - y0)
     }
 
-    /// Lower and upper corner of the volume in world coordinates: sample (i,j,k) sits at
-    /// (i·sx, j·sy, k·sz).
+    /// Lower and upper corner of the volume's world bounding box: the box of the grid's
+    /// 8 corners under [`Volume::world_from_voxel`]. For a spacing diagonal, sample
+    /// (i,j,k) sits at (i·sx, j·sy, k·sz) and this is computed in f32 as in wave 1.
     pub fn world_bounds(&self) -> ([f32; 3], [f32; 3]) {
-        let hi = [0, 1, 2].map(|a| (self.dims[a] - 1) as f32 * self.spacing[a]);
-        ([0.0; 3], hi)
+        if super::world::is_spacing_diagonal(&self.world_from_voxel) {
+            let hi = [0, 1, 2].map(|a| (self.dims[a] - 1) as f32 * self.spacing[a]);
+            return ([0.0; 3], hi);
+        }
+        let (lo, hi) = super::world::bounds(&self.world_from_voxel, self.dims);
+        (lo.map(|x| x as f32), hi.map(|x| x as f32))
     }
 
     /// Bytes of the stored samples.

@@ -8,7 +8,7 @@
 //! f32 copy at the last step. Readers build it here: from direction columns and an
 //! origin (NRRD, MetaImage, NIfTI sform) or from a NIfTI quaternion (qform).
 
-use glam::{DMat3, DMat4, DVec3, DVec4};
+use glam::{DMat3, DMat4, DVec3, DVec4, Mat3, Vec3};
 
 use super::error::{Error, Result};
 
@@ -147,6 +147,37 @@ pub fn bounds(m: &DMat4, dims: [usize; 3]) -> ([f64; 3], [f64; 3]) {
     (lo.to_array(), up.to_array())
 }
 
+/// The world position of voxel-space point `p` (sample index coordinates), computed in
+/// f64 and rounded once. For a spacing diagonal this is exactly the f32 product
+/// `p·s` of wave 1 (an f32 product is exact in f64, sums with 0 are exact).
+#[inline]
+pub fn world_point(m: &DMat4, p: Vec3) -> Vec3 {
+    m.transform_point3(p.as_dvec3()).as_vec3()
+}
+
+/// The voxel-space point (sample index coordinates) of world point `w`. For a spacing
+/// diagonal this is the f32 quotient `w / s` of wave 1, bit for bit.
+pub fn voxel_point(m: &DMat4, w: Vec3) -> Vec3 {
+    if is_spacing_diagonal(m) {
+        return w / Vec3::new(m.x_axis.x as f32, m.y_axis.y as f32, m.z_axis.z as f32);
+    }
+    m.inverse().transform_point3(w.as_dvec3()).as_vec3()
+}
+
+/// True when `m` keeps orientation (det > 0); a mirror (det < 0) turns every winding
+/// seen in world space around.
+pub fn preserves_orientation(m: &DMat4) -> bool {
+    DMat3::from_mat4(*m).determinant() > 0.0
+}
+
+/// The matrix that turns a gradient taken in voxel index space (per index step) into
+/// the world gradient: the inverse transpose of the affine's linear part, `L⁻ᵀ`
+/// (diag(1/s) for a spacing diagonal). Shading multiplies its index-space central
+/// differences by this to get world normals; it is the one place that matrix is made.
+pub fn normal_matrix(m: &DMat4) -> Mat3 {
+    DMat3::from_mat4(*m).inverse().transpose().as_mat3()
+}
+
 /// The four rows of `m`, row-major (the layout of `info --json`).
 pub fn rows(m: &DMat4) -> [[f64; 4]; 4] {
     [0, 1, 2, 3].map(|r| m.row(r).to_array())
@@ -213,6 +244,43 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("finite")
+        );
+    }
+
+    #[test]
+    fn points_normals_and_orientation() {
+        let d = spacing_diagonal([0.3, 1.7, 2.9]);
+        let p = Vec3::new(3.1, -7.3, 11.9);
+        let w = world_point(&d, p);
+        assert_eq!(
+            w,
+            p * Vec3::new(0.3, 1.7, 2.9),
+            "bit-exact on a spacing diagonal"
+        );
+        assert_eq!(voxel_point(&d, w), w / Vec3::new(0.3, 1.7, 2.9));
+        assert!(preserves_orientation(&d));
+        let m = from_columns(
+            [[0.0, 2.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.5, -3.0]],
+            [10.0, -4.0, 7.0],
+        );
+        assert!(!preserves_orientation(&m));
+        let back = voxel_point(&m, world_point(&m, p));
+        assert!((back - p).length() < 1e-5, "{back}");
+        // A world plane's normal through the normal matrix: a field f(x) = g·x in
+        // voxel space has world gradient L⁻ᵀ g; check against finite differences.
+        let g = Vec3::new(0.7, -0.2, 1.3);
+        let n = normal_matrix(&m) * g;
+        let f = |w: Vec3| g.dot(voxel_point(&m, w));
+        let h = 1e-2;
+        let fd = Vec3::new(
+            f(w + h * Vec3::X) - f(w),
+            f(w + h * Vec3::Y) - f(w),
+            f(w + h * Vec3::Z) - f(w),
+        ) / h;
+        assert!((fd - n).length() < 1e-2, "{fd} vs {n}");
+        assert_eq!(
+            normal_matrix(&spacing_diagonal([2.0, 4.0, 0.5])),
+            Mat3::from_diagonal(Vec3::new(0.5, 0.25, 2.0))
         );
     }
 

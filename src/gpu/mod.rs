@@ -44,7 +44,7 @@
 //! let scene = FrameScene {
 //!     tree: &prepared.tree,
 //!     layout: &prepared.layout,
-//!     voxel_spacing: volume.spacing(),
+//!     world_from_voxel: volume.world_from_voxel(),
 //!     bounds,
 //!     drawable: None,
 //! };

@@ -125,7 +125,7 @@ impl App {
         App {
             rebricker: Rebricker::start(volume.clone(), pyramid.clone()),
             pyramid,
-            camera: ViewCamera::new(desc.orbit),
+            camera: ViewCamera::new(desc.orbit).in_frame(desc.frame),
             desc,
             volume,
             log: ValidationLog::default(),
@@ -571,12 +571,12 @@ impl App {
         } else {
             None
         };
-        let spacing = self.volume.spacing();
+        let world_from_voxel = self.volume.world_from_voxel();
         let ppp = self.egui_ctx.pixels_per_point();
         let mut output = self.egui_ctx.run_ui(raw_input, |ui| {
             actions = panel::show(ui, panel_state, hist, range, hud);
             if let Some(b) = &boxes {
-                draw_boxes(ui.ctx(), b, spacing, view_proj, extent, ppp);
+                draw_boxes(ui.ctx(), b, &world_from_voxel, view_proj, extent, ppp);
             }
         });
         // Taken apart at once: egui insists every delta is handled (or cleared).
@@ -974,7 +974,7 @@ unsafe fn record_overlay(
 fn draw_boxes(
     ctx: &egui::Context,
     boxes: &[crate::core::CellBox],
-    spacing: [f32; 3],
+    world_from_voxel: &glam::DMat4,
     view_proj: glam::Mat4,
     extent: vk::Extent2D,
     ppp: f32,
@@ -986,14 +986,16 @@ fn draw_boxes(
     );
     let (w, h) = (extent.width as f32 / ppp, extent.height as f32 / ppp);
     for b in boxes {
-        let lo = glam::Vec3::from(b.lo.map(|x| x as f32)) * glam::Vec3::from(spacing);
-        let hi = glam::Vec3::from(b.hi.map(|x| x as f32)) * glam::Vec3::from(spacing);
+        let lo = glam::Vec3::from(b.lo.map(|x| x as f32));
+        let hi = glam::Vec3::from(b.hi.map(|x| x as f32));
         let corner = |i: usize| {
             let p = glam::Vec3::new(
                 if i & 1 == 0 { lo.x } else { hi.x },
                 if i & 2 == 0 { lo.y } else { hi.y },
                 if i & 4 == 0 { lo.z } else { hi.z },
             );
+            // Boxes are in voxel space; the corners go to world through the affine.
+            let p = crate::core::world::world_point(world_from_voxel, p);
             let c = view_proj * p.extend(1.0);
             (c.w > 1e-6)
                 .then(|| egui::pos2((c.x / c.w * 0.5 + 0.5) * w, (c.y / c.w * 0.5 + 0.5) * h))

@@ -11,7 +11,7 @@
 
 use glam::Vec3;
 
-use crate::core::{Camera, Orbit};
+use crate::core::{Camera, Orbit, ViewFrame};
 
 /// Fewest slices drawn while dragging.
 pub const MIN_DRAG_SLICES: u32 = 64;
@@ -62,6 +62,8 @@ pub struct ViewCamera {
     /// Offset of the focal point from the bounds' centre, world units.
     pub pan: Vec3,
     home: Orbit,
+    /// The orbit's frame (`--view`, `--view-up`); the default is the plain convention.
+    pub frame: ViewFrame,
 }
 
 impl ViewCamera {
@@ -71,12 +73,19 @@ impl ViewCamera {
             orbit,
             pan: Vec3::ZERO,
             home: orbit,
+            frame: ViewFrame::default(),
         }
+    }
+
+    /// The same camera orbiting in `frame`.
+    pub fn in_frame(mut self, frame: ViewFrame) -> Self {
+        self.frame = frame;
+        self
     }
 
     /// The core camera for `bounds` and a window of `aspect` = width / height.
     pub fn camera(&self, bounds: ([f32; 3], [f32; 3]), aspect: f32) -> Camera {
-        let mut c = Camera::orbit(bounds, self.orbit, aspect);
+        let mut c = Camera::orbit_in(bounds, self.orbit, self.frame, aspect);
         c.eye += self.pan;
         c.target += self.pan;
         c
@@ -115,7 +124,7 @@ impl ViewCamera {
 
     /// Back to the starting orbit, no pan.
     pub fn reset(&mut self) {
-        *self = ViewCamera::new(self.home);
+        *self = ViewCamera::new(self.home).in_frame(self.frame);
     }
 
     /// Looks along a named axis, keeping the distance; the pan is cleared.

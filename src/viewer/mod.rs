@@ -51,6 +51,8 @@ pub struct ViewerDesc {
     pub options: BrickingOptions,
     pub pyramid: PyramidOptions,
     pub orbit: Orbit,
+    /// The orbit's frame (`--view`, `--view-up`).
+    pub frame: crate::core::ViewFrame,
     pub slices: u32,
     pub background: [f32; 3],
     /// Initial window inner size.

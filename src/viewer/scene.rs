@@ -233,7 +233,7 @@ impl Scene {
         let scene = FrameScene {
             tree: &p.tree,
             layout: r.layout(),
-            voxel_spacing: self.volume.spacing(),
+            world_from_voxel: self.volume.world_from_voxel(),
             bounds: self.volume.world_bounds(),
             drawable: Some(r.drawable()),
         };

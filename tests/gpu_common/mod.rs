@@ -150,7 +150,7 @@ pub fn scene<'a>(volume: &Volume, tree: &'a BrickTree, layout: &'a AtlasLayout) 
     FrameScene {
         tree,
         layout,
-        voxel_spacing: volume.spacing(),
+        world_from_voxel: volume.world_from_voxel(),
         bounds: volume.world_bounds(),
         drawable: None,
     }

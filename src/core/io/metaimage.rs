@@ -336,6 +336,14 @@ pub fn read(path: &Path) -> Result<Loaded> {
         sizes_field: "DimSize",
     };
     let (mut vol, mut notes) = load_described(path, &desc, notes)?;
+    // MetaImage is ITK's format and ITK's world is LPS+; a valid AnatomicalOrientation
+    // (which describes the index axes, e.g. `RAI`) marks the file as anatomical.
+    if h.anatomical
+        .as_deref()
+        .is_some_and(crate::core::anatomy::is_orientation_code)
+    {
+        vol.set_anatomical_space(Some(crate::core::anatomy::AnatomicalSpace::LPS));
+    }
     if let Some(m) = affine {
         vol.set_world_from_voxel(m)
             .map_err(|e| Error::format(path, "TransformMatrix", e.to_string()))?;

@@ -432,10 +432,16 @@ pub fn read(path: &Path) -> Result<Loaded> {
     let mut vol =
         Volume::new(dims, spacing, data).map_err(|e| Error::format(path, "data", e.to_string()))?;
     let (m, source) = info.orient.affine(spacing);
-    if let Err(e) = vol.set_world_from_voxel(m) {
+    match vol.set_world_from_voxel(m) {
+        // The sform and qform give RAS+ coordinates by definition (nifti1.h); pixdim
+        // alone names no space.
+        Ok(()) if source != "pixdim" => {
+            vol.set_anatomical_space(Some(crate::core::anatomy::AnatomicalSpace::RAS))
+        }
+        Ok(()) => {}
         // A broken orientation must not make the data unreadable: fall back to
         // pixdim, never silently.
-        notes.push(format!("{source} ignored ({e}): pixdim spacing used"));
+        Err(e) => notes.push(format!("{source} ignored ({e}): pixdim spacing used")),
     }
     Ok((vol, notes))
 }

@@ -463,6 +463,12 @@ pub fn read(path: &Path) -> Result<Loaded> {
         sizes_field: "sizes",
     };
     let (mut vol, mut notes) = load_described(path, &desc, notes)?;
+    // `space` names the anatomical axes (RAS, LAS, LPS); others (scanner-xyz, …) none.
+    vol.set_anatomical_space(
+        h.space
+            .as_deref()
+            .and_then(crate::core::anatomy::AnatomicalSpace::from_nrrd),
+    );
     if let Some(m) = affine {
         vol.set_world_from_voxel(m)
             .map_err(|e| Error::format(path, "space directions", e.to_string()))?;
@@ -514,13 +520,19 @@ pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
     // Spacing-only volumes keep the wave-1 header (`spacings`); any other affine is
     // written as `space directions` + `space origin` (f64 `{}` is the shortest text
     // that reads back bit-exact).
-    let geometry = if crate::core::world::is_spacing_diagonal(&m) {
+    // A named anatomical space is written as `space:` (which replaces `space dimension`
+    // and needs `space directions`).
+    let space = volume.anatomical_space();
+    let geometry = if crate::core::world::is_spacing_diagonal(&m) && space.is_none() {
         let [sx, sy, sz] = volume.spacing();
         format!("spacings: {sx} {sy} {sz}\n")
     } else {
         let v = |c: glam::DVec3| format!("({},{},{})", c.x, c.y, c.z);
+        let space = space.map_or("space dimension: 3".to_string(), |s| {
+            format!("space: {}", s.nrrd_name())
+        });
         format!(
-            "space dimension: 3\nspace directions: {} {} {}\nspace origin: {}\n",
+            "{space}\nspace directions: {} {} {}\nspace origin: {}\n",
             v(m.x_axis.truncate()),
             v(m.y_axis.truncate()),
             v(m.z_axis.truncate()),

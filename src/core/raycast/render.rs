@@ -1,9 +1,14 @@
 //! The image loop: one ray per pixel through the camera of the GPU path, clipped to the
 //! volume's bounds, integrated in either mode, parallel over 16×16 tiles with rayon.
+//!
+//! Rays are cast in world space and marched in voxel space: the ray `o + t·d` (world,
+//! `|d| = 1`) maps through the inverse affine to `A⁻¹o + t·L⁻¹d`, with the same `t`,
+//! so every step length and the integral stay in world units. For a spacing diagonal
+//! this is the wave-1 arithmetic (`o / s`, `d / s`, clipped to the world box).
 
 use std::time::Instant;
 
-use glam::Vec3;
+use glam::{DMat4, Vec3};
 use rayon::prelude::*;
 
 use super::field::{Field, Voxels};
@@ -238,6 +243,27 @@ pub struct Scene<'a> {
     pub skip: Option<&'a Occupancy>,
 }
 
+/// The ray's way into voxel space, computed once per image.
+#[derive(Clone, Copy, Debug)]
+struct RayMap {
+    /// `None` for a spacing diagonal (the wave-1 path), else `A⁻¹`.
+    voxel_from_world: Option<DMat4>,
+    /// The grid's voxel-space box `[0, dims − 1]`.
+    grid: ([f32; 3], [f32; 3]),
+}
+
+impl RayMap {
+    fn new(volume: &Volume) -> Self {
+        let m = volume.world_from_voxel();
+        let voxel_from_world = (!crate::core::world::is_spacing_diagonal(&m)).then(|| m.inverse());
+        let hi = volume.dims().map(|n| (n - 1) as f32);
+        RayMap {
+            voxel_from_world,
+            grid: ([0.0; 3], hi),
+        }
+    }
+}
+
 /// Per-ray scratch space reused within a thread.
 #[derive(Default)]
 struct Scratch {
@@ -272,9 +298,11 @@ impl<'a> Scene<'a> {
 
     /// Integrates the ray through pixel `(px, py)`; returns the pixel and adds to
     /// `stats`.
+    #[allow(clippy::too_many_arguments)]
     fn trace<V: Voxels + ?Sized>(
         &self,
         field: &Field<V>,
+        map: &RayMap,
         px: u32,
         py: u32,
         opts: &RenderOptions,
@@ -289,12 +317,23 @@ impl<'a> Scene<'a> {
         stats.rays += 1;
         let bg = opts.background;
         let background = [bg[0], bg[1], bg[2], 0.0];
-        let Some((t0, t1)) = clip(o, d, self.volume.world_bounds()) else {
+        let (os, ds, hit) = match map.voxel_from_world {
+            None => (
+                o / spacing,
+                d / spacing,
+                clip(o, d, self.volume.world_bounds()),
+            ),
+            Some(inv) => {
+                let os = inv.transform_point3(o.as_dvec3()).as_vec3();
+                let ds = inv.transform_vector3(d.as_dvec3()).as_vec3();
+                (os, ds, clip(os, ds, map.grid))
+            }
+        };
+        let Some((t0, t1)) = hit else {
             return background;
         };
         stats.rays_hit += 1;
         stats.clipped_voxels += (t1 - t0) / voxel;
-        let (os, ds) = (o / spacing, d / spacing);
         scratch.spans.clear();
         match self.skip {
             Some(occ) => {
@@ -394,6 +433,7 @@ impl<'a> Scene<'a> {
         progress: Option<&(dyn Fn(u64) + Sync)>,
     ) -> (Vec<[f32; 4]>, RenderStats) {
         let (tx, ty) = (self.width.div_ceil(TILE), self.height.div_ceil(TILE));
+        let map = RayMap::new(self.volume);
         let tiles: Vec<(u32, Vec<[f32; 4]>, RenderStats)> = (0..tx * ty)
             .into_par_iter()
             .map_init(Scratch::default, |scratch, t| {
@@ -403,7 +443,7 @@ impl<'a> Scene<'a> {
                 let mut px = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
                 for y in y0..y1 {
                     for x in x0..x1 {
-                        px.push(self.trace(field, x, y, opts, scratch, &mut stats));
+                        px.push(self.trace(field, &map, x, y, opts, scratch, &mut stats));
                     }
                 }
                 if let Some(p) = progress {
