@@ -1,7 +1,8 @@
 //! `--view` and `--view-up` end to end on a small RAS volume (an NRRD with
 //! `space: right-anterior-superior`): a blue slab fills the posterior half, a red slab
-//! the anterior-superior quarter. From the anterior the red slab hides the blue one in
-//! the image's upper half (superior is up) and the blue one shows below it; from the
+//! the anterior-superior quarter except its far left. From the anterior the red slab
+//! hides the blue one in the image's upper half (superior is up) and the blue one shows
+//! below it, and the subject's left (where red is missing) is on the image's right; from the
 //! posterior the blue slab hides everything; from the superior (anterior up) red lies
 //! in the upper half. The ray caster (`raycast`), the GPU (`render`) and the turntable
 //! all go through the same camera. `--view` is refused for data in no named space.
@@ -34,8 +35,8 @@ fn write_inputs(dir: &Path) -> (PathBuf, PathBuf) {
             for i in 2..N - 2 {
                 let v = if j < 10 {
                     100 // posterior slab, all heights
-                } else if j >= 14 && k >= 12 {
-                    200 // anterior slab, superior half only
+                } else if j >= 14 && k >= 12 && i >= 8 {
+                    200 // anterior slab, superior half, most of the right (+x) side
                 } else {
                     0
                 };
@@ -62,15 +63,20 @@ fn write_inputs(dir: &Path) -> (PathBuf, PathBuf) {
     (vol, tf)
 }
 
+/// Red minus blue at pixel `(x, y)`.
+fn red_minus_blue(png: &Path, x: u32, y: u32) -> i32 {
+    let img = image::open(png).unwrap().to_rgba8();
+    let p = img.get_pixel(x, y);
+    p[0] as i32 - p[2] as i32
+}
+
 /// Red minus blue at the centre column, a quarter from the top and from the bottom.
 fn top_bottom(png: &Path) -> (i32, i32) {
-    let img = image::open(png).unwrap().to_rgba8();
-    let (w, h) = img.dimensions();
-    let rb = |y: u32| {
-        let p = img.get_pixel(w / 2, y);
-        p[0] as i32 - p[2] as i32
-    };
-    (rb(h / 4 + 2), rb(3 * h / 4 - 2))
+    let (w, h) = image::image_dimensions(png).unwrap();
+    (
+        red_minus_blue(png, w / 2, h / 4 + 2),
+        red_minus_blue(png, w / 2, 3 * h / 4 - 2),
+    )
 }
 
 fn run_ok(args: &[&str]) {
@@ -96,9 +102,25 @@ fn anatomical_views_put_the_expected_face_towards_the_camera() {
                 args.extend(["--slices", "200"]);
             }
             run_ok(&args);
-            top_bottom(&png)
+            png
         };
-        let (top, bottom) = shot("anterior");
+        let png = shot("anterior");
+        // 9 pixels either side of the centre near the top: world x ≈ 5 (the subject's
+        // left, no red there) shows on the image's right, x ≈ 18 on its left.
+        let (right, left) = (
+            red_minus_blue(&png, 24 + 9, 14),
+            red_minus_blue(&png, 24 - 9, 14),
+        );
+        assert!(
+            right < -100,
+            "{cmd} anterior: subject's left on the right, got {right}"
+        );
+        assert!(
+            left > 100,
+            "{cmd} anterior: subject's right on the left, got {left}"
+        );
+        let shot = |view: &str| top_bottom(&shot(view));
+        let (top, bottom) = top_bottom(&png);
         assert!(top > 100, "{cmd} anterior: red on top expected, got {top}");
         assert!(
             bottom < -100,
