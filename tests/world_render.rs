@@ -88,13 +88,26 @@ fn gpu_image(
 ) -> image::RgbaImage {
     let (tree, layout) = full_bricks(volume, 13, 4096);
     assert!(tree.bricks.len() > 4, "several bricks: the order matters");
+    gpu_image_of(ctx, volume, tf, (&tree, &layout), cam, slices, bg)
+}
+
+/// The GPU image of `volume` drawn with `tree`'s bricks packed as `layout`.
+fn gpu_image_of(
+    ctx: &Context,
+    volume: &Volume,
+    tf: &TransferFunction,
+    (tree, layout): (&sparsevol::core::BrickTree, &sparsevol::core::AtlasLayout),
+    cam: &Camera,
+    slices: u32,
+    bg: [f32; 3],
+) -> image::RgbaImage {
     let geo = slice_frame(
-        &FrameScene::new(volume, &tree, &layout),
+        &FrameScene::new(volume, tree, layout),
         cam,
         Slicing::Count(slices),
     );
     let mut off = Offscreen::new(ctx, W, H).expect("offscreen");
-    off.load(ctx, arc(volume.clone()), tf, &tree.bricks, &layout)
+    off.load(ctx, arc(volume.clone()), tf, &tree.bricks, layout)
         .expect("upload");
     off.draw(ctx, &geo, cam.view_projection(), bg)
         .expect("draw");
@@ -214,6 +227,69 @@ fn an_oblique_anisotropic_affine_matches_the_ray_cast_reference() {
                 "control {control:.1} dB: the affine changes nothing?"
             );
         }
+    }
+    finish(ctx);
+}
+
+/// AMR bricks (cells below the threshold left out) of an oblique, mirrored volume: the
+/// GPU image against the ray caster skipping exactly the cells outside the bricks (its
+/// spans are found in voxel space along the mapped ray), ≥ 40 dB.
+#[test]
+fn amr_bricks_and_empty_space_skipping_under_an_oblique_affine() {
+    use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
+    use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+    use sparsevol::core::raycast::render::REFERENCE_STEP;
+    use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Scene};
+    let ctx = context();
+    let tf = band_tf(90.0, 200.0);
+    let bg = [0.0; 3];
+    let mut v = lopsided([31, 27, 23], [0.9, 1.4, 0.7]);
+    v.set_world_from_voxel(oblique(true)).unwrap();
+    let pyramid = Pyramid::build(
+        &v,
+        PyramidOptions {
+            min_extent: 4,
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let mut opts = BrickingOptions {
+        method: Method::Amr,
+        ..Default::default()
+    };
+    opts.amr.min_extent = 4;
+    let p = prepare(&v, &pyramid, &tf, &opts).unwrap();
+    let covered = p.tree.covered_cells() as f64 / v.cell_count() as f64;
+    assert!(
+        p.tree.bricks.len() > 3 && covered < 0.9,
+        "{} bricks, {covered}",
+        p.tree.bricks.len()
+    );
+    let occupancy = Occupancy::from_bricks(&p.tree.bricks, v.cell_dims(), 1);
+    for orbit in orbits() {
+        let cam = Camera::orbit(v.world_bounds(), orbit, W as f32 / H as f32);
+        let gpu = gpu_image_of(&ctx, &v, &tf, (&p.tree, &p.layout), &cam, 500, bg);
+        let ro = RenderOptions {
+            mode: Mode::Standard,
+            step: REFERENCE_STEP,
+            min_transparency: 0.0,
+            background: bg,
+            ..RenderOptions::default()
+        };
+        let reference = Scene::new(&v, &tf, cam, W, H)
+            .with_skip(&occupancy)
+            .render(&ro, None)
+            .unwrap();
+        assert!(reference.stats.skipped_voxels > 0.0, "nothing skipped");
+        let pdb = psnr(&gpu, &reference.image.to_rgba8()).unwrap();
+        eprintln!(
+            "{orbit:?}: {} AMR bricks ({:.0}% of the cells), oblique mirrored, GPU vs skipping \
+             ray caster {pdb:.1} dB",
+            p.tree.bricks.len(),
+            100.0 * covered
+        );
+        assert!(pdb >= 40.0, "PSNR {pdb:.1} dB < 40 dB");
     }
     finish(ctx);
 }
