@@ -334,6 +334,17 @@ fn anatomical_spaces_are_read_and_written() {
         io::read_volume(&p).unwrap().0.anatomical_space(),
         Some(AnatomicalSpace::RAS)
     );
+    // To MetaImage (ITK's LPS world): x and y negated, the orientation code written.
+    let p = dir.join("ras.mha");
+    io::metaimage::write(&p, &ras, false).unwrap();
+    let t = String::from_utf8_lossy(&std::fs::read(&p).unwrap()).into_owned();
+    assert!(t.contains("AnatomicalOrientation = LPI\n"), "{t}");
+    let (lps, _) = io::read_volume(&p).unwrap();
+    assert_eq!(lps.anatomical_space(), Some(AnatomicalSpace::LPS));
+    assert_eq!(
+        lps.world_from_voxel(),
+        DMat4::from_diagonal(glam::DVec4::new(-1.0, -1.0, 1.0, 1.0))
+    );
     // MetaImage: a valid AnatomicalOrientation marks ITK's LPS world; a bad one none.
     let mha = |name: &str, orient: &str| {
         let p = dir.join(name);

@@ -133,6 +133,42 @@ impl AnatomicalSpace {
         v
     }
 
+    /// The matrix taking world coordinates in this space to coordinates in `other`
+    /// (a signed permutation: RAS → LPS negates x and y).
+    pub fn to(&self, other: &AnatomicalSpace) -> glam::DMat4 {
+        let mut m = glam::DMat4::IDENTITY;
+        for (a, &want) in other.axes.iter().enumerate() {
+            let mut row = glam::DVec4::ZERO;
+            for (b, &have) in self.axes.iter().enumerate() {
+                if have.axis() == want.axis() {
+                    row[b] = if have == want { 1.0 } else { -1.0 };
+                }
+            }
+            m.x_axis[a] = row.x;
+            m.y_axis[a] = row.y;
+            m.z_axis[a] = row.z;
+        }
+        m
+    }
+
+    /// ITK's orientation code of a grid whose index axes have the world directions
+    /// `columns` in this space: per axis, the side it comes *from* (ITK's identity in
+    /// LPS is `RAI`), by the largest component.
+    pub fn itk_code(&self, columns: [glam::DVec3; 3]) -> String {
+        columns
+            .iter()
+            .map(|c| {
+                let a = c.abs().max_position();
+                let toward = if c[a] > 0.0 {
+                    self.axes[a]
+                } else {
+                    self.axes[a].opposite()
+                };
+                toward.opposite().letter()
+            })
+            .collect()
+    }
+
     /// The view from `side`: the eye on that side of the volume looking across it; up
     /// is superior, except for the superior and inferior views, whose up is anterior.
     pub fn view(&self, side: Side) -> ViewFrame {
@@ -190,6 +226,18 @@ mod tests {
             assert_eq!(side.opposite().opposite(), side);
         }
         assert!(Side::parse_view("front").is_err());
+        let m = ras.to(&AnatomicalSpace::LPS);
+        assert_eq!(
+            m.transform_point3(glam::DVec3::new(1.0, 2.0, 3.0)),
+            glam::DVec3::new(-1.0, -2.0, 3.0)
+        );
+        assert_eq!(
+            AnatomicalSpace::LPS.to(&AnatomicalSpace::LPS),
+            glam::DMat4::IDENTITY
+        );
+        let id = [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z];
+        assert_eq!(AnatomicalSpace::LPS.itk_code(id), "RAI");
+        assert_eq!(AnatomicalSpace::LPS.itk_code(id.map(|c| -c)), "LPS");
         assert!(is_orientation_code("RAI") && is_orientation_code("lps"));
         assert!(!is_orientation_code("RRS") && !is_orientation_code("??"));
     }

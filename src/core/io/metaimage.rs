@@ -369,7 +369,18 @@ pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
     let mut out = crate::core::output::AtomicFile::create(path)?;
     let w = out.writer();
     let [x, y, z] = volume.dims();
-    let m = volume.world_from_voxel();
+    // MetaImage is read as ITK's LPS+ world: a volume in another named space is written
+    // in LPS coordinates, with the `AnatomicalOrientation` of its index axes.
+    let space = volume.anatomical_space();
+    let lps = crate::core::anatomy::AnatomicalSpace::LPS;
+    let m = match space {
+        Some(s) => s.to(&lps) * volume.world_from_voxel(),
+        None => volume.world_from_voxel(),
+    };
+    let orientation = space.map_or(String::new(), |_| {
+        let cols = [m.x_axis, m.y_axis, m.z_axis].map(|c| c.truncate());
+        format!("AnatomicalOrientation = {}\n", lps.itk_code(cols))
+    });
     // Spacing-only volumes keep the wave-1 header; any other affine is written as
     // `TransformMatrix` (unit columns) + `Offset` + `ElementSpacing` (column lengths).
     let geometry = if crate::core::world::is_spacing_diagonal(&m) {
@@ -388,6 +399,7 @@ pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
             t[0], t[1], t[2], o.x, o.y, o.z, l[0], l[1], l[2]
         )
     };
+    let geometry = geometry + &orientation;
     write!(
         w,
         "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n\
