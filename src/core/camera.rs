@@ -284,6 +284,10 @@ mod tests {
             "azimuth keeps the height"
         );
         assert!(ViewFrame::from_up(Vec3::ZERO).is_err());
+        // Upside down: still an orthonormal frame.
+        let down = ViewFrame::from_up(-Vec3::Y).unwrap();
+        assert_eq!(down.up, -Vec3::Y);
+        assert!(down.front.dot(down.up).abs() < 1e-6 && (down.front.length() - 1.0).abs() < 1e-6);
         assert!(ViewFrame::new(Vec3::Y, Vec3::Y).is_err());
         // An anterior view of RAS data: front +y (anterior), up +z (superior).
         let a = ViewFrame::new(Vec3::Y, Vec3::Z).unwrap();
