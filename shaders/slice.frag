@@ -4,7 +4,8 @@
 // pc.colormap.z from the texel); the opacity is corrected here for the slice spacing,
 // alpha' = 1 - (1 - alpha)^(spacing / d0) = 1 - 2^(tau * spacing / d0) (exponent in
 // pc.colormap.y), so a new view direction changes a push constant, not the colormap.
-// Blending is ONE, ONE_MINUS_SRC_ALPHA.
+// Blending is ONE, ONE_MINUS_SRC_ALPHA. With shading on, the colour (not the opacity)
+// is lit by the headlight from the gradient (shade_headlight, slice_common.glsl).
 
 #include "slice_common.glsl"
 
@@ -12,6 +13,7 @@ layout(set = 0, binding = 0) uniform sampler3D atlas;
 layout(set = 0, binding = 1) uniform sampler1D colormap;
 
 layout(location = 0) in vec3 v_texcoord;
+layout(location = 1) in vec3 v_light;
 
 layout(location = 0) out vec4 out_color;
 
@@ -30,5 +32,9 @@ void main() {
         discard;
     }
     float a = 1.0 - exp2(tau * pc.colormap.y);
-    out_color = vec4(c.rgb * a, a);
+    vec3 rgb = c.rgb;
+    if (shade_on()) {
+        rgb = shade_headlight(rgb, atlas_gradient(atlas, v_texcoord), v_light);
+    }
+    out_color = vec4(rgb * a, a);
 }

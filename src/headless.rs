@@ -5,6 +5,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
+use crate::core::shade::{NormalMatrix, Shading};
 use crate::core::{AtlasLayout, Blend, Brick, SliceGeometry, TransferFunction, Volume};
 use crate::gpu::offscreen::{FrameReport, Offscreen, UploadReport};
 use crate::gpu::{Context, Result};
@@ -41,12 +42,16 @@ pub struct StillDesc<'a> {
     pub background: [f32; 3],
     /// Composite or a projection (MIP / minIP).
     pub blend: Blend,
+    /// Headlight shading (composite only) and `normal_from_voxel`
+    /// ([`crate::gpu::Renderer::set_shading`]); the layout needs a ghost margin of 1.
+    pub shading: Option<(Shading, NormalMatrix)>,
 }
 
 /// Uploads, draws once, reads back, cleans up (also on errors).
 pub fn render_to_image(ctx: &Context, d: &StillDesc<'_>) -> Result<(image::RgbaImage, Timings)> {
     let mut off = Offscreen::with_blend(ctx, d.width, d.height, d.blend)?;
     let result = (|| {
+        off.renderer_mut().set_shading(d.shading)?;
         let (_, upload) = off.load(ctx, d.volume.clone(), d.tf, d.bricks, d.layout)?;
         let frame = off.draw(ctx, d.geometry, d.view_proj, d.background)?;
         let t = Instant::now();

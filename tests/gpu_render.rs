@@ -43,6 +43,7 @@ fn transparent_colormap_gives_the_background_exactly() {
             height: H,
             background: bg,
             blend: Default::default(),
+            shading: None,
         },
     )
     .expect("render");
@@ -146,6 +147,7 @@ fn camera_up_is_the_top_row() {
             height: 64,
             background: [0.0; 3],
             blend: Default::default(),
+            shading: None,
         },
     )
     .expect("render");

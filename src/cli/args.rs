@@ -10,6 +10,7 @@ use anyhow::Result;
 
 use sparsevol::core::bricking::BrickingOptions;
 use sparsevol::core::camera::Orbit;
+use sparsevol::core::shade::Shading;
 
 /// A closed or half-open range of a float flag.
 pub struct FloatRange {
@@ -281,6 +282,60 @@ pub fn validate_bricking(o: &BrickingOptions, what: &str) -> Result<()> {
     Ok(())
 }
 
+float_flag!(
+    /// `--ambient`, `--diffuse`, `--specular`: Blinn–Phong coefficients.
+    LIGHT_COEFFICIENT, light_coefficient, f32, 0.0, 1.0, false, false, "0..=1"
+);
+float_flag!(
+    /// `--shininess`: the specular exponent.
+    SHININESS, shininess, f32, 1.0, 256.0, false, false, "1..=256"
+);
+
+/// `--shade` and its lighting coefficients, shared by `render` and `raycast`: a
+/// headlight (the light at the eye) with Blinn–Phong on the gradient, for composite
+/// blending ([`sparsevol::core::shade`]).
+#[derive(clap::Args, Debug, Clone)]
+pub struct ShadeArgs {
+    /// Light the composite with a headlight: Blinn–Phong on the gradient (central
+    /// differences); the atlas keeps one ghost voxel around each brick. Composite only.
+    #[arg(long)]
+    pub shade: bool,
+    /// With --shade: ambient coefficient.
+    #[arg(long, default_value_t = Shading::default().ambient, requires = "shade", value_parser = light_coefficient, value_name = LIGHT_COEFFICIENT.text)]
+    pub ambient: f32,
+    /// With --shade: diffuse coefficient.
+    #[arg(long, default_value_t = Shading::default().diffuse, requires = "shade", value_parser = light_coefficient, value_name = LIGHT_COEFFICIENT.text)]
+    pub diffuse: f32,
+    /// With --shade: specular coefficient (white highlights).
+    #[arg(long, default_value_t = Shading::default().specular, requires = "shade", value_parser = light_coefficient, value_name = LIGHT_COEFFICIENT.text)]
+    pub specular: f32,
+    /// With --shade: specular exponent.
+    #[arg(long, default_value_t = Shading::default().shininess, requires = "shade", value_parser = shininess, value_name = SHININESS.text)]
+    pub shininess: f32,
+}
+
+impl ShadeArgs {
+    /// The shading asked for, or `None`; refused with a projection blend.
+    pub fn shading(&self, blend: BlendArg) -> Result<Option<Shading>> {
+        if !self.shade {
+            return Ok(None);
+        }
+        anyhow::ensure!(
+            blend == BlendArg::Composite,
+            "--shade applies to --blend composite only: a MIP / minIP pixel shows one value, \
+             not a lit surface"
+        );
+        let s = Shading {
+            ambient: self.ambient,
+            diffuse: self.diffuse,
+            specular: self.specular,
+            shininess: self.shininess,
+        };
+        s.validate()?;
+        Ok(Some(s))
+    }
+}
+
 /// `--blend` of `render` and `raycast`: how the samples along a ray become a pixel
 /// (VTK's blend modes; SPEC §12).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -323,6 +378,26 @@ mod tests {
         assert!(parse_size("0x5").is_err() && parse_size("5").is_err());
         assert!(camera("30,-20,1.6").is_ok() && camera("30,20,1e-8").is_err());
         assert!(parse_rgb("0,0.5,1").is_ok() && parse_rgb("0,2,0").is_err());
+    }
+
+    #[test]
+    fn shading_flags_refuse_projections_and_ranges() {
+        assert!(light_coefficient("1").is_ok() && light_coefficient("1.01").is_err());
+        assert!(light_coefficient("-0.1").is_err() && light_coefficient("nan").is_err());
+        assert!(shininess("1").is_ok() && shininess("0.5").is_err() && shininess("257").is_err());
+        let d = Shading::default();
+        let a = ShadeArgs {
+            shade: true,
+            ambient: d.ambient,
+            diffuse: d.diffuse,
+            specular: d.specular,
+            shininess: d.shininess,
+        };
+        assert_eq!(a.shading(BlendArg::Composite).unwrap(), Some(d));
+        let e = a.shading(BlendArg::Mip).unwrap_err().to_string();
+        assert!(e.contains("--shade") && e.contains("composite"), "{e}");
+        let off = ShadeArgs { shade: false, ..a };
+        assert_eq!(off.shading(BlendArg::Minip).unwrap(), None);
     }
 
     #[test]

@@ -60,6 +60,9 @@ pub struct BrickingArgs {
     /// unset: one slice per cell of the diagonal).
     #[arg(skip)]
     pub slices_hint: Option<u32>,
+    /// Ghost texels around each brick in the atlas (set to 1 by `--shade`).
+    #[arg(skip)]
+    pub ghost_margin: u32,
 }
 
 /// Minimum cut extent of cost-model clustering: the cost decides box sizes, `m` only
@@ -140,6 +143,7 @@ impl BrickingArgs {
                 budget_bytes: self.budget_mib.map(|m| m.saturating_mul(1 << 20)),
                 pow2: self.pow2,
                 texel_bytes,
+                margin: self.ghost_margin,
             },
         };
         args::validate_bricking(&o, "bricking flags")?;

@@ -96,6 +96,8 @@ pub struct RaycastArgs {
     /// in either --mode; with --skip the bricks follow the mode's relevance).
     #[arg(long, value_enum, default_value_t = args::BlendArg::Composite)]
     pub blend: args::BlendArg,
+    #[command(flatten)]
+    pub shade: args::ShadeArgs,
     /// With --skip: edge of the occupancy blocks in cells.
     #[arg(long, default_value_t = 4, value_parser = args::skip_block, value_name = args::SKIP_BLOCK.text)]
     pub skip_block: u32,
@@ -264,6 +266,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         max_depth: args.max_depth,
         background,
         blend: args.blend.into(),
+        shade: args.shade.shading(args.blend)?,
         ..RenderOptions::default()
     };
     base.validate()?;

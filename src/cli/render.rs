@@ -10,11 +10,12 @@ use serde_json::json;
 
 use sparsevol::core::blend::relevance_colormap;
 use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
+use sparsevol::core::shade::{NormalMatrix, Shading, normal_matrix_for_spacing};
 use sparsevol::core::{Camera, Orbit};
 use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, memory};
 use sparsevol::headless::save_png;
 
-use super::args::BlendArg;
+use super::args::{BlendArg, ShadeArgs};
 use super::prepare::{BrickingArgs, median, prepare, spinner};
 use super::source::{SourceArgs, TfArgs};
 
@@ -47,6 +48,8 @@ pub struct RenderArgs {
     /// How samples along a ray become a pixel.
     #[arg(long, value_enum, default_value_t = BlendArg::Composite)]
     pub blend: BlendArg,
+    #[command(flatten)]
+    pub shade: ShadeArgs,
     /// Write N frames around the volume into the --out directory (frame_0000.png, …;
     /// the azimuth steps by 360/N degrees from --camera's) and their cameras in
     /// frames.json; uploaded once, drawn N times.
@@ -98,6 +101,25 @@ pub fn parse_background(s: &str) -> Result<[f32; 3]> {
         [r, g, b] if [r, g, b].iter().all(|c| (0.0..=1.0).contains(c)) => Ok([r, g, b]),
         _ => bail!("--background `{s}`: expected three numbers R,G,B in 0..1"),
     }
+}
+
+/// `--shade` of `render`: the shading (refused with a projection blend), and the
+/// ghost margin it needs in the atlas.
+pub(super) fn shading_for(
+    args: &RenderArgs,
+    bricking: &mut BrickingArgs,
+) -> Result<Option<Shading>> {
+    let shading = args.shade.shading(args.blend)?;
+    if shading.is_some() {
+        bricking.ghost_margin = 1;
+    }
+    Ok(shading)
+}
+
+/// The matrix turning index-space gradients into world-space normals: the render path
+/// is in the spacing-scaled voxel frame, so `diag(1/spacing)`.
+pub(super) fn normal_from_voxel(volume: &sparsevol::core::Volume) -> NormalMatrix {
+    normal_matrix_for_spacing(volume.spacing())
 }
 
 pub fn run(args: RenderArgs) -> Result<()> {
@@ -172,6 +194,7 @@ fn render_with(
         bricking.slices_hint = Some(args.slices);
     }
     let blend = args.blend.into();
+    let shading = shading_for(args, &mut bricking)?;
     let t = Instant::now();
     // Bricks from the mode's relevance (SPEC §12); the picture uses `tf` itself.
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
@@ -185,6 +208,8 @@ fn render_with(
         .with_context(|| format!("creating the {w}x{h} offscreen target (try a smaller --size)"))?;
     let frames = (|| -> Result<_> {
         let pb = spinner("uploading bricks");
+        off.renderer_mut()
+            .set_shading(shading.map(|s| (s, normal_from_voxel(&volume))))?;
         let (_, upload) = off.load(ctx, volume.clone(), &tf, &p.tree.bricks, &p.layout)?;
         pb.finish_and_clear();
         let s = volume.spacing();
@@ -276,10 +301,11 @@ fn render_with(
         "dims": volume.dims(),
         "method": scene.options.method,
         "blend": blend,
+        "shade": shading,
         "device": ctx.device_name(),
         "bricks": p.tree.bricks.len(),
         "levels": p.tree.levels,
-        "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks) },
+        "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks), "ghost_margin": p.layout.margin },
         "slices": slices,
         "polygons": polygons,
         "vertices": vertices,

@@ -161,6 +161,7 @@ pub fn render(
     bricking.max_extent = bricking
         .max_extent
         .min(ctx.properties().limits.max_image_dimension3_d);
+    let shading = super::render::shading_for(args, &mut bricking)?;
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
     let scene = super::prepare::prepare(&loaded, relevance_tf, &bricking, 1)?;
     let volume = std::sync::Arc::new(loaded.volume);
@@ -170,6 +171,8 @@ pub fn render(
         .with_context(|| format!("creating the {w}x{h} offscreen target (try a smaller --size)"))?;
     let result = (|| -> Result<_> {
         let pb = super::prepare::spinner("uploading bricks");
+        off.renderer_mut()
+            .set_shading(shading.map(|s| (s, super::render::normal_from_voxel(&volume))))?;
         let (_, upload) = off.load(ctx, volume.clone(), &tf, &p.tree.bricks, &p.layout)?;
         pb.finish_and_clear();
         let s = volume.spacing();
@@ -209,6 +212,7 @@ pub fn render(
         "dims": volume.dims(),
         "method": scene.options.method,
         "blend": blend,
+        "shade": shading,
         "device": ctx.device_name(),
         "bricks": p.tree.bricks.len(),
         "upload_bytes": upload.bytes,

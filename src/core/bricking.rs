@@ -120,8 +120,13 @@ pub fn prepare_cached(
 ) -> Result<Prepared> {
     let relevance = Relevance::new(tf, pyramid, volume.spacing(), opts.alpha_thres);
     let mut timings = PrepareTimings::default();
+    // A brick's atlas box is its samples plus the ghost margin on both sides.
     let limit = full::BrickLimit {
-        max_extent: opts.pack.max_extent,
+        max_extent: opts
+            .pack
+            .max_extent
+            .saturating_sub(2 * opts.pack.margin)
+            .max(2),
         budget_bytes: opts.pack.budget_bytes,
         texel_bytes: opts.pack.texel_bytes,
     };

@@ -16,6 +16,7 @@ pub mod metrics;
 pub mod output;
 pub mod pack;
 pub mod raycast;
+pub mod shade;
 pub mod slice;
 pub mod transfer;
 pub mod volume;

@@ -16,6 +16,10 @@ pub struct PackOptions {
     pub pow2: bool,
     /// Bytes per texel.
     pub texel_bytes: u32,
+    /// Ghost texels stored around each brick's samples on every side (0 or 1): one
+    /// lets the shader take central differences at a brick's border
+    /// ([`crate::core::shade`]). Texels outside the volume replicate its face samples.
+    pub margin: u32,
 }
 
 impl Default for PackOptions {
@@ -25,6 +29,7 @@ impl Default for PackOptions {
             budget_bytes: None,
             pow2: false,
             texel_bytes: 1,
+            margin: 0,
         }
     }
 }
@@ -34,7 +39,8 @@ impl Default for PackOptions {
 pub struct Placement {
     /// Index into [`AtlasLayout::atlases`].
     pub atlas: u32,
-    /// Texel offset of the brick's first sample.
+    /// Texel offset of the brick's box: its first ghost texel, which is its first
+    /// sample when [`AtlasLayout::margin`] is 0.
     pub offset: [u32; 3],
 }
 
@@ -47,9 +53,16 @@ pub struct AtlasLayout {
     pub placements: Vec<Placement>,
     /// Bytes per texel.
     pub texel_bytes: u32,
+    /// Ghost texels around each brick ([`PackOptions::margin`]).
+    pub margin: u32,
 }
 
 impl AtlasLayout {
+    /// Texels a brick occupies per axis: its samples plus the ghost margin on both sides.
+    pub fn box_size(&self, b: &Brick) -> [u32; 3] {
+        box_size(b, self.margin)
+    }
+
     /// Texels of all atlases.
     pub fn texels(&self) -> u64 {
         self.atlases
@@ -65,7 +78,7 @@ impl AtlasLayout {
 
     /// Brick texels / atlas texels.
     pub fn occupancy(&self, bricks: &[Brick]) -> f64 {
-        let used: u64 = bricks.iter().map(sample_texels).sum();
+        let used: u64 = bricks.iter().map(|b| box_texels(b, self.margin)).sum();
         if self.texels() == 0 {
             0.0
         } else {
@@ -74,8 +87,13 @@ impl AtlasLayout {
     }
 }
 
-fn sample_texels(b: &Brick) -> u64 {
-    b.cells.sample_size().iter().map(|&n| n as u64).product()
+/// A brick's samples plus `margin` ghost texels on each side, per axis.
+fn box_size(b: &Brick, margin: u32) -> [u32; 3] {
+    b.cells.sample_size().map(|n| n + 2 * margin)
+}
+
+fn box_texels(b: &Brick, margin: u32) -> u64 {
+    box_size(b, margin).iter().map(|&n| n as u64).product()
 }
 
 /// Packs the bricks' sample boxes: 3D NFDH (height = z, rows along x stacked along y,
@@ -84,10 +102,17 @@ fn sample_texels(b: &Brick) -> u64 {
 /// powers of two); with `pow2` the height is rounded up to one. When no single atlas
 /// fits the maximum extent or the budget, layers spill into further atlases.
 pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
-    let sizes: Vec<[u32; 3]> = bricks.iter().map(|b| b.cells.sample_size()).collect();
+    if opts.margin > 1 {
+        return Err(Error::invalid(
+            "atlas margin",
+            format!("{} ghost texels; must be 0 or 1", opts.margin),
+        ));
+    }
+    let sizes: Vec<[u32; 3]> = bricks.iter().map(|b| box_size(b, opts.margin)).collect();
     if sizes.is_empty() {
         return Ok(AtlasLayout {
             texel_bytes: opts.texel_bytes,
+            margin: opts.margin,
             ..Default::default()
         });
     }
@@ -285,6 +310,7 @@ fn skyline_layers(
         atlases,
         placements,
         texel_bytes: opts.texel_bytes,
+        margin: opts.margin,
     }
 }
 
@@ -391,6 +417,7 @@ fn nfdh(
         atlases,
         placements,
         texel_bytes: opts.texel_bytes,
+        margin: opts.margin,
     }
 }
 
@@ -423,7 +450,7 @@ mod tests {
             .iter()
             .zip(&l.placements)
             .map(|(b, p)| {
-                let s = b.cells.sample_size();
+                let s = l.box_size(b);
                 let hi = [0, 1, 2].map(|a| p.offset[a] + s[a]);
                 let dims = l.atlases[p.atlas as usize];
                 assert!(
@@ -531,6 +558,32 @@ mod tests {
     }
 
     #[test]
+    fn a_ghost_margin_grows_every_box_by_two_and_boxes_stay_disjoint() {
+        let bricks = random_bricks(60, 7, 20);
+        let plain = pack(&bricks, PackOptions::default()).unwrap();
+        let opts = PackOptions {
+            margin: 1,
+            ..Default::default()
+        };
+        let l = pack(&bricks, opts).unwrap();
+        assert_eq!(l.margin, 1);
+        for b in &bricks {
+            let (s, g) = (b.cells.sample_size(), l.box_size(b));
+            assert!((0..3).all(|a| g[a] == s[a] + 2), "{s:?} {g:?}");
+        }
+        // check_layout uses the layout's box sizes, ghosts included.
+        check_layout(&bricks, &l, 4096);
+        assert!(l.texels() > plain.texels());
+        assert!(pack(&bricks, PackOptions { margin: 2, ..opts }).is_err());
+        // A layout with another margin is never reused: everything is packed afresh.
+        let r = repack(&bricks, &plain, &bricks, opts, 0.0).unwrap();
+        assert!(!r.incremental);
+        assert_eq!(r.layout.margin, 1);
+        assert_eq!(r.upload.len(), bricks.len());
+        check_layout(&bricks, &r.layout, 4096);
+    }
+
+    #[test]
     fn oversized_brick_is_an_error() {
         let bricks = vec![Brick {
             cells: CellBox::new([0; 3], [100, 2, 2]),
@@ -579,7 +632,8 @@ pub fn repack(
             incremental: false,
         })
     };
-    if prev.atlases.is_empty() || prev.texel_bytes != opts.texel_bytes {
+    if prev.atlases.is_empty() || prev.texel_bytes != opts.texel_bytes || prev.margin != opts.margin
+    {
         return fresh();
     }
     let old: HashMap<_, usize> = prev_bricks
@@ -599,7 +653,7 @@ pub fn repack(
     let mut free: Vec<(u32, [u32; 3], [u32; 3])> = Vec::new(); // (atlas, offset, size)
     let mut top = vec![0u32; prev.atlases.len()];
     for (i, (b, p)) in prev_bricks.iter().zip(&prev.placements).enumerate() {
-        let s = b.cells.sample_size();
+        let s = prev.box_size(b);
         top[p.atlas as usize] = top[p.atlas as usize].max(p.offset[2] + s[2]);
         if !survivors.contains(&i) {
             free.push((p.atlas, p.offset, s));
@@ -617,9 +671,9 @@ pub fn repack(
     let mut todo: Vec<usize> = (0..bricks.len())
         .filter(|&i| placements[i].is_none())
         .collect();
-    todo.sort_by_key(|&i| std::cmp::Reverse(sample_texels(&bricks[i])));
+    todo.sort_by_key(|&i| std::cmp::Reverse(box_texels(&bricks[i], opts.margin)));
     for &i in &todo {
-        let s = bricks[i].cells.sample_size();
+        let s = box_size(&bricks[i], opts.margin);
         let fit = free
             .iter()
             .enumerate()
@@ -654,6 +708,7 @@ pub fn repack(
             })
             .collect(),
         texel_bytes: opts.texel_bytes,
+        margin: opts.margin,
     };
     if layout.occupancy(bricks) < min_occupancy {
         return fresh();

@@ -225,7 +225,8 @@ pub fn slice_bricks(
                 .ceil()
                 .max(((t_near - a) / delta).ceil()) as i64;
             let i_hi = ((dmax - a) / delta).ceil() as i64 - 1;
-            let origin = Vec3::from(place.offset.map(|x| x as f32)) + 0.5;
+            // The brick's first sample sits `margin` ghost texels inside its box.
+            let origin = Vec3::from(place.offset.map(|x| (x + layout.margin) as f32)) + 0.5;
             let mut verts = Vec::new();
             let mut polys = 0;
             let mut poly = Vec::with_capacity(6);

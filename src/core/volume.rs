@@ -324,6 +324,48 @@ impl Volume {
     /// (little-endian, x fastest) into `out`, which must hold
     /// `size.x·size.y·size.z·texel_size` bytes. Float data is normalised over the
     /// volume's range into u16.
+    /// [`Volume::write_texels`] for a box that may reach outside the grid (a brick
+    /// with its ghost margin): indices are clamped to the grid, so texels outside the
+    /// volume replicate its face samples — the trilinear field's own clamping, which
+    /// keeps central differences at the faces equal to the ray caster's.
+    pub fn write_texels_clamped(&self, lo: [i64; 3], size: [usize; 3], out: &mut [u8]) {
+        let dims = self.dims;
+        let inside = (0..3).all(|a| lo[a] >= 0 && lo[a] as usize + size[a] <= dims[a]);
+        if inside {
+            return self.write_texels(lo.map(|x| x as usize), size, out);
+        }
+        let ts = self.voxel_type().texel_size();
+        let row = size[0] * ts;
+        debug_assert_eq!(out.len(), row * size[1] * size[2]);
+        let clamp = |x: i64, n: usize| x.clamp(0, n as i64 - 1) as usize;
+        // The x run inside the grid, and how many texels pad it on each side.
+        let x0 = clamp(lo[0], dims[0]);
+        let x1 = clamp(lo[0] + size[0] as i64 - 1, dims[0]);
+        let left = (x0 as i64 - lo[0]).clamp(0, size[0] as i64) as usize;
+        let run = (x1 + 1 - x0).min(size[0] - left);
+        let mut o = 0;
+        for k in 0..size[2] {
+            let z = clamp(lo[2] + k as i64, dims[2]);
+            for j in 0..size[1] {
+                let y = clamp(lo[1] + j as i64, dims[1]);
+                let dst = &mut out[o..o + row];
+                self.write_texels(
+                    [x0, y, z],
+                    [run, 1, 1],
+                    &mut dst[left * ts..(left + run) * ts],
+                );
+                let (first, last) = (left * ts, (left + run - 1) * ts);
+                for i in 0..left {
+                    dst.copy_within(first..first + ts, i * ts);
+                }
+                for i in left + run..size[0] {
+                    dst.copy_within(last..last + ts, i * ts);
+                }
+                o += row;
+            }
+        }
+    }
+
     pub fn write_texels(&self, lo: [usize; 3], size: [usize; 3], out: &mut [u8]) {
         let ts = self.voxel_type().texel_size();
         debug_assert_eq!(out.len(), size[0] * size[1] * size[2] * ts);
@@ -430,6 +472,39 @@ pub fn check_span(lo: f32, hi: f32) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clamped_texels_replicate_the_faces() {
+        let dims = [5usize, 4, 3];
+        let n = dims.iter().product::<usize>();
+        let data: Vec<u16> = (0..n as u16).map(|i| i * 7 + 1).collect();
+        let v = Volume::new(dims, [1.0; 3], VoxelData::U16(data)).unwrap();
+        for (lo, size) in [
+            ([-1i64, -1, -1], [7usize, 6, 5]),
+            ([2, 1, 0], [3, 2, 2]),
+            ([3, -1, 1], [3, 3, 3]),
+            ([-1, 2, -1], [2, 3, 2]),
+        ] {
+            let mut out = vec![0u8; size.iter().product::<usize>() * 2];
+            v.write_texels_clamped(lo, size, &mut out);
+            let mut o = 0;
+            for k in 0..size[2] {
+                for j in 0..size[1] {
+                    for i in 0..size[0] {
+                        let c = |x: i64, a: usize| x.clamp(0, dims[a] as i64 - 1) as usize;
+                        let want = v.value(
+                            c(lo[0] + i as i64, 0),
+                            c(lo[1] + j as i64, 1),
+                            c(lo[2] + k as i64, 2),
+                        );
+                        let got = u16::from_le_bytes([out[o], out[o + 1]]);
+                        assert_eq!(got as f32, want, "{lo:?} {size:?} at {i},{j},{k}");
+                        o += 2;
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn rejects_wrong_sample_count_and_thin_dims() {

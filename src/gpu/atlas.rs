@@ -221,7 +221,7 @@ impl AtlasResidency {
             let e = layout.atlases.get(p.atlas as usize).ok_or_else(|| {
                 Error::invalid("atlas layout", format!("brick {i}: no atlas {}", p.atlas))
             })?;
-            let s = b.cells.sample_size();
+            let s = layout.box_size(b);
             if (0..3).any(|a| p.offset[a] + s[a] > e[a])
                 || (0..3).any(|a| b.cells.hi[a] as usize >= dims[a] || b.cells.is_empty())
             {
@@ -360,7 +360,8 @@ impl AtlasResidency {
                 copies.push(BrickCopy {
                     brick: i as u32,
                     sample_lo: b.cells.lo,
-                    size: b.cells.sample_size(),
+                    size: layout.box_size(b),
+                    margin: layout.margin,
                     atlas: p.atlas,
                     offset: p.offset,
                 });

@@ -12,9 +12,11 @@ use ash::vk;
 use super::context::Context;
 use super::error::{Error, Result, VkResultExt};
 use crate::core::SliceVertex;
+use crate::core::shade::{NormalMatrix, Shading};
 
 static SLICE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.vert.spv"));
 static SLICE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.frag.spv"));
+static VALUE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_value.vert.spv"));
 static VALUE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_value.frag.spv"));
 static RESOLVE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.vert.spv"));
 static RESOLVE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.frag.spv"));
@@ -57,6 +59,56 @@ pub struct SlicePushConstants {
     /// distance: `a' = 1 − (1 − a)^(Δ/d₀)` in the fragment shader), the scale from the
     /// colormap's alpha texel to log-transmittance `log2(1 − a)`, then unused.
     pub colormap: [f32; 4],
+    /// Headlight shading ([`ShadePush`]); all zero: off.
+    pub shade: ShadePush,
+}
+
+/// Shading in the last 32 of the 128 push-constant bytes (the Vulkan minimum, and
+/// lavapipe's limit): the normal matrix and the coefficients as pairs of half floats
+/// (`packHalf2x16`), the shininess as an f32, and an on flag. Layout in
+/// `shaders/slice_common.glsl`. Half precision of the matrix, scaled to a largest entry
+/// of 1 (the normal is normalised, so the scale is free), turns the normal by ~10⁻³ rad
+/// at most.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct ShadePush {
+    pub words: [u32; 8],
+}
+
+impl ShadePush {
+    /// Shading with `s` and `normal_from_voxel` (rows; see [`crate::core::shade`]).
+    pub fn new(s: &Shading, normal_from_voxel: &NormalMatrix) -> ShadePush {
+        let big = normal_from_voxel
+            .iter()
+            .flatten()
+            .fold(0.0f32, |m, x| m.max(x.abs()));
+        let scale = if big > 0.0 && big.is_finite() {
+            1.0 / big
+        } else {
+            1.0
+        };
+        let n: Vec<f32> = normal_from_voxel
+            .iter()
+            .flatten()
+            .map(|x| x * scale)
+            .collect();
+        let pack = |lo: f32, hi: f32| {
+            half::f16::from_f32(lo).to_bits() as u32
+                | (half::f16::from_f32(hi).to_bits() as u32) << 16
+        };
+        ShadePush {
+            words: [
+                pack(n[0], n[1]),
+                pack(n[2], n[3]),
+                pack(n[4], n[5]),
+                pack(n[6], n[7]),
+                pack(n[8], s.ambient),
+                pack(s.diffuse, s.specular),
+                s.shininess.to_bits(),
+                1,
+            ],
+        }
+    }
 }
 
 /// Where the pipeline draws.
@@ -180,7 +232,11 @@ impl SlicePipeline {
 
         let (vs, fs, names) = match kind {
             PipelineKind::Composite => (SLICE_VERT, SLICE_FRAG, ["slice.vert", "slice.frag"]),
-            PipelineKind::Values(_) => (SLICE_VERT, VALUE_FRAG, ["slice.vert", "slice_value.frag"]),
+            PipelineKind::Values(_) => (
+                VALUE_VERT,
+                VALUE_FRAG,
+                ["slice_value.vert", "slice_value.frag"],
+            ),
             PipelineKind::Resolve => (RESOLVE_VERT, RESOLVE_FRAG, ["resolve.vert", "resolve.frag"]),
         };
         let vert = shader_module(ctx, vs, names[0])?;

@@ -33,12 +33,15 @@ use super::barrier::ImageState;
 use super::context::Context;
 use super::error::{Error, Result, VkResultExt};
 use super::image::{Image, ImageDesc};
-use super::pipeline::{PipelineKind, RenderTarget, ResolvePushConstants, SlicePushConstants};
+use super::pipeline::{
+    PipelineKind, RenderTarget, ResolvePushConstants, ShadePush, SlicePushConstants,
+};
 use super::projection::{self, Projection};
 use super::release::{DeferredRelease, Garbage};
 use super::slices::SliceDraw;
 use super::stream::{ChunkStats, StreamDesc, StreamingUploader};
 use super::timeline::Timeline;
+use crate::core::shade::{NormalMatrix, Shading};
 use crate::core::{
     AtlasLayout, Blend, Brick, Interpolation, PackOptions, SliceGeometry, TransferFunction, Volume,
 };
@@ -149,6 +152,8 @@ pub struct Renderer {
     /// The submission (timeline value) whose values were recorded, and whether any
     /// were drawn.
     values_for: Option<(u64, bool)>,
+    /// Headlight shading ([`Renderer::set_shading`]); zero: off.
+    shade: ShadePush,
 }
 
 impl Renderer {
@@ -207,6 +212,7 @@ impl Renderer {
             upload_timed: false,
             projection: None,
             values_for: None,
+            shade: ShadePush::default(),
         };
         match r.create_rest(ctx, desc) {
             Ok(()) => Ok(r),
@@ -366,7 +372,7 @@ impl Renderer {
         opts.max_extent = opts
             .max_extent
             .min(ctx.properties().limits.max_image_dimension3_d);
-        self.uploader.check_fits(&volume, bricks)?;
+        self.uploader.check_fits(&volume, bricks, opts.margin)?;
         let after = self.timeline.pending();
         let (change, copies) =
             self.residency
@@ -384,7 +390,7 @@ impl Renderer {
         bricks: &[Brick],
         layout: &AtlasLayout,
     ) -> Result<LayoutChange> {
-        self.uploader.check_fits(&volume, bricks)?;
+        self.uploader.check_fits(&volume, bricks, layout.margin)?;
         let after = self.timeline.pending();
         let (change, copies) = self.residency.set_layout(
             ctx,
@@ -852,6 +858,32 @@ impl Renderer {
         }
     }
 
+    /// Headlight shading of composite slices ([`crate::core::shade`]), or `None` for
+    /// none. Takes effect at the next draw (a push constant: no upload). Shading reads
+    /// one ghost texel around each brick, so the bricks must be placed with
+    /// `PackOptions::margin` 1 (checked at each draw). `normal_from_voxel` turns the
+    /// index-space gradient into a world-space one
+    /// ([`crate::core::shade::normal_matrix_for_spacing`] for a spacing diagonal).
+    /// Refused for MIP / minIP renderers (a projection shows one value per pixel).
+    pub fn set_shading(&mut self, shading: Option<(Shading, NormalMatrix)>) -> Result<()> {
+        let Some((s, n)) = shading else {
+            self.shade = ShadePush::default();
+            return Ok(());
+        };
+        if self.projection.is_some() {
+            return Err(Error::Unsupported(
+                "shading applies to composite blending only (MIP / minIP show one value per pixel)"
+                    .into(),
+            ));
+        }
+        s.validate()?;
+        if n.iter().flatten().any(|x| !x.is_finite()) {
+            return Err(Error::invalid("normal matrix", "entries must be finite"));
+        }
+        self.shade = ShadePush::new(&s, &n);
+        Ok(())
+    }
+
     /// The slices' push constants for `view`, or None while nothing can be sampled
     /// (the colormap or the descriptor sets are not recorded for upload yet).
     fn slice_push(&self, view: &DrawView) -> Result<Option<SlicePushConstants>> {
@@ -863,6 +895,13 @@ impl Renderer {
             || !self.draw.bound(self.residency.atlases().len())
         {
             return Ok(None);
+        }
+        let shading = self.shade != ShadePush::default();
+        if shading && self.residency.layout().margin < 1 && !self.residency.bricks().is_empty() {
+            return Err(Error::invalid(
+                "shading",
+                "the bricks were packed without a ghost margin; shading needs PackOptions::margin = 1",
+            ));
         }
         let (lo, hi) = cm.domain;
         let (scale, offset) = self
@@ -879,6 +918,7 @@ impl Renderer {
                 self.tau_scale(),
                 0.0,
             ],
+            shade: self.shade,
         }))
     }
 

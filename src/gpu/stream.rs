@@ -74,8 +74,11 @@ pub struct BrickCopy {
     pub brick: u32,
     /// First sample of the brick in the volume.
     pub sample_lo: [u32; 3],
-    /// Samples per axis.
+    /// Texels per axis: the brick's samples plus `margin` ghost texels on each side.
     pub size: [u32; 3],
+    /// Ghost texels on each side ([`crate::core::AtlasLayout::margin`]): the copy
+    /// starts `margin` samples before `sample_lo`, clamped to the volume.
+    pub margin: u32,
     /// Target atlas.
     pub atlas: u32,
     /// Texel offset in the atlas.
@@ -128,7 +131,8 @@ fn align_up(x: u64, a: u64) -> u64 {
 
 /// One piece of gather work: `nz` z-slices of a region, into `dst_offset` of staging.
 struct GatherJob {
-    lo: [usize; 3],
+    /// First sample; may lie outside the volume by the ghost margin (clamped).
+    lo: [i64; 3],
     size: [usize; 3],
     dst_offset: usize,
     bytes: usize,
@@ -223,10 +227,16 @@ impl StreamingUploader {
 
     /// Checks that one z-slice of every brick of `volume` fits a chunk (before a brick
     /// set is accepted, so a refused set leaves everything as it was).
-    pub fn check_fits(&self, volume: &Volume, bricks: &[crate::core::Brick]) -> Result<()> {
+    /// `margin` is the atlas layout's ghost margin.
+    pub fn check_fits(
+        &self,
+        volume: &Volume,
+        bricks: &[crate::core::Brick],
+        margin: u32,
+    ) -> Result<()> {
         let tb = volume.voxel_type().texel_size() as u64;
         for b in bricks {
-            let s = b.cells.sample_size();
+            let s = b.cells.sample_size().map(|n| n + 2 * margin);
             let slice = s[0] as u64 * s[1] as u64 * tb;
             if slice > self.chunk_bytes() {
                 return Err(Error::invalid(
@@ -393,7 +403,9 @@ impl StreamingUploader {
                 if c.offset[0] + c.size[0] > e.width
                     || c.offset[1] + c.size[1] > e.height
                     || c.offset[2] + c.size[2] > e.depth
-                    || (0..3).any(|a| (c.sample_lo[a] + c.size[a]) as usize > dims[a])
+                    || (0..3).any(|a| {
+                        (c.sample_lo[a] + c.size[a]) as usize > dims[a] + 2 * c.margin as usize
+                    })
                 {
                     return Err(Error::invalid(
                         "atlas layout",
@@ -426,9 +438,9 @@ impl StreamingUploader {
                     let nz = per_piece.min(fit_z - z);
                     jobs.push(GatherJob {
                         lo: [
-                            c.sample_lo[0] as usize,
-                            c.sample_lo[1] as usize,
-                            (c.sample_lo[2] + done_z + z) as usize,
+                            c.sample_lo[0] as i64 - c.margin as i64,
+                            c.sample_lo[1] as i64 - c.margin as i64,
+                            (c.sample_lo[2] + done_z + z) as i64 - c.margin as i64,
                         ],
                         size: [c.size[0] as usize, c.size[1] as usize, nz as usize],
                         dst_offset: (cursor + z as u64 * slice_bytes) as usize,
@@ -574,7 +586,7 @@ fn gather_into(mapped: &mut [u8], volume: Option<&Volume>, jobs: &[GatherJob], p
         rest = tail;
         pos = j.dst_offset + j.bytes;
     }
-    let gather = |(j, dst): (&GatherJob, &mut [u8])| vol.write_texels(j.lo, j.size, dst);
+    let gather = |(j, dst): (&GatherJob, &mut [u8])| vol.write_texels_clamped(j.lo, j.size, dst);
     if parallel {
         parts.into_par_iter().for_each(gather);
     } else {

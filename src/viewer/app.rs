@@ -120,6 +120,7 @@ impl App {
             method: desc.options.method,
             slices: desc.slices,
             show_boxes: false,
+            shade: false,
             alpha_curve: panel::alpha_curve(&desc.tf, volume.range()),
         };
         App {
@@ -209,6 +210,9 @@ impl App {
             // The device's 3D image limit bounds the atlas extent.
             self.desc.options.pack.max_extent =
                 self.desc.options.pack.max_extent.min(scene.max_extent());
+            // The ghost margin is always on in the viewer: the shading checkbox then
+            // toggles a push constant, with no re-packing or re-upload.
+            self.desc.options.pack.margin = 1;
             let first = crate::core::bricking::prepare(
                 &self.volume,
                 &self.pyramid,
@@ -608,6 +612,7 @@ impl App {
             .scene
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
+        scene.set_shading(self.panel.shade)?;
         let complete = scene.set_camera(&cam, slices)?;
         let shot = self.screenshot.is_some();
         let swap_image = sc_images(gpu, image_index)?;

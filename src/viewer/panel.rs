@@ -49,6 +49,8 @@ pub struct PanelState {
     pub method: Method,
     pub slices: u32,
     pub show_boxes: bool,
+    /// Headlight shading (default coefficients; a push constant, no re-upload).
+    pub shade: bool,
     /// Opacity of the colormap in use at [`BINS`] points over the data range: drawn
     /// over the histogram until an opacity window is set (the data set's own map).
     pub alpha_curve: Vec<f32>,
@@ -173,6 +175,7 @@ pub fn show(
             });
             ui.add(egui::Slider::new(&mut state.slices, 16..=4000).text("slices"));
             ui.checkbox(&mut state.show_boxes, "brick boxes");
+            ui.checkbox(&mut state.shade, "shade (headlight)");
             ui.separator();
             ui.horizontal_wrapped(|ui| {
                 for (v, name) in AxisView::ALL {

@@ -155,6 +155,18 @@ impl Scene {
         })
     }
 
+    /// Headlight shading on or off (default coefficients). The viewer packs with a
+    /// ghost margin always, so this only changes a push constant.
+    pub fn set_shading(&mut self, on: bool) -> Result<()> {
+        let n = crate::core::shade::normal_matrix_for_spacing(self.volume.spacing());
+        let r = self
+            .renderer
+            .as_mut()
+            .ok_or_else(|| ViewerError::Unsupported("renderer not created".into()))?;
+        r.set_shading(on.then(|| (crate::core::shade::Shading::default(), n)))?;
+        Ok(())
+    }
+
     /// True when every brick of the current set is on the device (drawable).
     pub fn is_complete(&self) -> bool {
         self.renderer.as_ref().is_some_and(|r| r.is_complete())

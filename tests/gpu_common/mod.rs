@@ -107,6 +107,16 @@ pub fn transparent_tf() -> TransferFunction {
 
 /// The whole volume as bricks of at most `max_samples` samples per axis, packed.
 pub fn full_bricks(volume: &Volume, max_samples: u32, atlas_max: u32) -> (BrickTree, AtlasLayout) {
+    full_bricks_margin(volume, max_samples, atlas_max, 0)
+}
+
+/// [`full_bricks`] with `margin` ghost texels around each brick in the atlas.
+pub fn full_bricks_margin(
+    volume: &Volume,
+    max_samples: u32,
+    atlas_max: u32,
+    margin: u32,
+) -> (BrickTree, AtlasLayout) {
     let cells = volume.cell_dims().map(|n| n as u32);
     let tb = volume.voxel_type().texel_size() as u32;
     let tree = sparsevol::core::full::build(
@@ -124,6 +134,7 @@ pub fn full_bricks(volume: &Volume, max_samples: u32, atlas_max: u32) -> (BrickT
             budget_bytes: None,
             pow2: false,
             texel_bytes: tb,
+            margin,
         },
     )
     .expect("packing");
@@ -194,10 +205,11 @@ pub fn assert_atlas_holds_bricks(
         .map(|i| off.read_atlas(ctx, i).expect("atlas readback"))
         .collect();
     for (b, p) in bricks.iter().zip(&layout.placements) {
-        let s = b.cells.sample_size().map(|n| n as usize);
-        let lo = b.cells.lo.map(|n| n as usize);
+        // The brick's box: its samples and the ghost margin, clamped to the volume.
+        let s = layout.box_size(b).map(|n| n as usize);
+        let lo = b.cells.lo.map(|n| n as i64 - layout.margin as i64);
         let mut want = vec![0u8; s[0] * s[1] * s[2] * tb];
-        volume.write_texels(lo, s, &mut want);
+        volume.write_texels_clamped(lo, s, &mut want);
         let e = layout.atlases[p.atlas as usize].map(|n| n as usize);
         let atlas = &atlases[p.atlas as usize];
         let o = p.offset.map(|n| n as usize);

@@ -4,6 +4,7 @@
 //! [`TransferFunction::lookup`], up to rounding.
 
 use super::integrate::Sample;
+use crate::core::shade::{NormalMatrix, Shading};
 use crate::core::transfer::{Interpolation, TransferFunction};
 use crate::core::volume::Volume;
 
@@ -48,6 +49,9 @@ pub struct Field<'a, V: ?Sized> {
     last: f32,
     nearest: bool,
     inv_d0: f32,
+    /// Data units per atlas texel unit ([`Volume::texel_to_value`]): gradients are
+    /// shaded in texel units, as the GPU takes them from the atlas.
+    texel_scale: f32,
 }
 
 impl<'a, V: Voxels + ?Sized> Field<'a, V> {
@@ -65,6 +69,7 @@ impl<'a, V: Voxels + ?Sized> Field<'a, V> {
             last,
             nearest: tf.interpolation() == Interpolation::Nearest,
             inv_d0: 1.0 / tf.unit_distance(volume.spacing()),
+            texel_scale: volume.texel_to_value().0,
         }
     }
 
@@ -113,6 +118,44 @@ impl<'a, V: Voxels + ?Sized> Field<'a, V> {
         [0, 1, 2, 3].map(|c| a[c] + f * (b[c] - a[c]))
     }
 
+    /// Index-space gradient at `p` by central differences of the (clamped) trilinear
+    /// field one sample apart, in texel units ([`crate::core::shade`]).
+    #[inline]
+    pub fn gradient(&self, p: [f32; 3]) -> [f32; 3] {
+        let k = 0.5 / self.texel_scale;
+        [0, 1, 2].map(|a| {
+            let (mut hi, mut lo) = (p, p);
+            hi[a] += 1.0;
+            lo[a] -= 1.0;
+            (self.trilinear(hi) - self.trilinear(lo)) * k
+        })
+    }
+
+    /// [`Field::sample`] with the colour lit by `shading` (the headlight along `light`,
+    /// world units; `n` the normal matrix). Transparent samples skip the gradient.
+    #[inline]
+    pub fn sample_shaded(
+        &self,
+        p: [f32; 3],
+        shading: &Shading,
+        n: &NormalMatrix,
+        light: [f32; 3],
+    ) -> Sample {
+        let [r, g, b, a] = self.lookup(self.trilinear(p));
+        let kappa = -(-a.min(MAX_ALPHA)).ln_1p() * self.inv_d0;
+        if kappa <= 0.0 {
+            return Sample {
+                q: [0.0; 3],
+                kappa: 0.0,
+            };
+        }
+        let [r, g, b] = shading.shade([r, g, b], self.gradient(p), n, light);
+        Sample {
+            q: [(r * kappa) as f64, (g * kappa) as f64, (b * kappa) as f64],
+            kappa: kappa as f64,
+        }
+    }
+
     /// Emission `rgb·κ` and absorption `κ = −ln(1 − α)/d0` at `p` (sample coordinates).
     #[inline]
     pub fn sample(&self, p: [f32; 3]) -> Sample {
@@ -130,6 +173,56 @@ mod tests {
     use super::*;
     use crate::core::transfer::ControlPoint;
     use crate::core::volume::VoxelData;
+
+    #[test]
+    fn gradient_is_central_differences_in_texel_units_clamped_at_the_faces() {
+        let n = [6usize, 5, 4];
+        let mut d = Vec::new();
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    d.push((3 * i + 5 * j + 7 * k) as u16);
+                }
+            }
+        }
+        let v = Volume::new(n, [1.0; 3], VoxelData::U16(d.clone())).unwrap();
+        let tf = TransferFunction::from_points(
+            &[
+                ControlPoint {
+                    value: 0.0,
+                    rgba: [1.0; 4],
+                },
+                ControlPoint {
+                    value: 100.0,
+                    rgba: [1.0; 4],
+                },
+            ],
+            16,
+        )
+        .unwrap();
+        let f = Field::new(&v, d.as_slice(), &tf);
+        let t = 65535.0;
+        let g = f.gradient([2.5, 1.5, 1.25]);
+        for (a, want) in [3.0, 5.0, 7.0].into_iter().enumerate() {
+            assert!((g[a] - want / t).abs() < 1e-9, "{g:?}");
+        }
+        // On the x = 0 face the lower sample clamps: a one-sided half difference.
+        let g = f.gradient([0.0, 2.0, 2.0]);
+        assert!((g[0] - 1.5 / t).abs() < 1e-9, "{g:?}");
+        // Shading a constant region: zero gradient, ambient only, finite.
+        let c = Volume::new([3, 3, 3], [1.0; 3], VoxelData::U8(vec![50; 27])).unwrap();
+        let cd = vec![50u8; 27];
+        let fc = Field::new(&c, cd.as_slice(), &tf);
+        assert_eq!(fc.gradient([1.0, 1.0, 1.0]), [0.0; 3]);
+        let s = Shading::default();
+        let n = crate::core::shade::normal_matrix_for_spacing([1.0; 3]);
+        let q = fc.sample_shaded([1.0, 1.0, 1.0], &s, &n, [0.0, 0.0, 1.0]);
+        let plain = fc.sample([1.0, 1.0, 1.0]);
+        assert!(q.q.iter().all(|x| x.is_finite()));
+        assert!((q.kappa - plain.kappa).abs() < 1e-12);
+        let want = plain.q[0] * s.ambient as f64;
+        assert!((q.q[0] - want).abs() < 1e-5 * want.max(1.0), "{q:?} {want}");
+    }
 
     #[test]
     fn matches_volume_trilinear_and_colormap_lookup() {

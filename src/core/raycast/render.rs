@@ -12,6 +12,7 @@ use super::skip::Occupancy;
 use crate::core::blend::Blend;
 use crate::core::camera::Camera;
 use crate::core::error::{Error, Result};
+use crate::core::shade::{NormalMatrix, Shading, normal_matrix_for_spacing};
 use crate::core::transfer::TransferFunction;
 use crate::core::volume::{Volume, VoxelData};
 
@@ -85,6 +86,9 @@ pub struct RenderOptions {
     /// smallest value sampled every `step` voxels (standard mode's step; both modes)
     /// and show `rgb·α` of it over the background (SPEC §12).
     pub blend: Blend,
+    /// Composite only: headlight shading of each sample's colour from the gradient
+    /// ([`crate::core::shade`]; the GPU's `--shade`).
+    pub shade: Option<Shading>,
 }
 
 impl Default for RenderOptions {
@@ -99,6 +103,7 @@ impl Default for RenderOptions {
             max_intervals: 1 << 14,
             background: [0.0; 3],
             blend: Blend::Composite,
+            shade: None,
         }
     }
 }
@@ -143,6 +148,15 @@ impl RenderOptions {
         }
         if self.background.iter().any(|c| !c.is_finite()) {
             return Err(Error::invalid("background", "must be finite"));
+        }
+        if let Some(s) = &self.shade {
+            if self.blend.is_projection() {
+                return Err(Error::invalid(
+                    "shading",
+                    "applies to composite blending only (a MIP / minIP pixel shows one value)",
+                ));
+            }
+            s.validate()?;
         }
         Ok(())
     }
@@ -264,6 +278,13 @@ impl<'a> Scene<'a> {
         }
     }
 
+    /// The matrix turning index-space gradients into world-space normals: rays run in
+    /// the spacing-scaled voxel frame, so `diag(1/spacing)`
+    /// ([`crate::core::shade::NormalMatrix`]).
+    pub fn normal_from_voxel(&self) -> NormalMatrix {
+        normal_matrix_for_spacing(self.volume.spacing())
+    }
+
     /// The same scene, skipping the blocks `occupancy` marks empty.
     pub fn with_skip(mut self, occupancy: &'a Occupancy) -> Self {
         self.skip = Some(occupancy);
@@ -307,7 +328,16 @@ impl<'a> Scene<'a> {
         if opts.blend.is_projection() {
             return project(field, os, ds, &scratch.spans, opts, voxel, stats);
         }
-        let f = |s: f64| field.sample((os + (s as f32) * ds).to_array());
+        // The headlight: from the eye along the ray (two-sided, so the sign is free).
+        let n = self.normal_from_voxel();
+        let light = (-d).to_array();
+        let f = |s: f64| {
+            let p = (os + (s as f32) * ds).to_array();
+            match &opts.shade {
+                Some(sh) => field.sample_shaded(p, sh, &n, light),
+                None => field.sample(p),
+            }
+        };
         let r: Integral = match opts.mode {
             Mode::Standard => integrate::standard(
                 &scratch.spans,
