@@ -176,6 +176,47 @@ fn script_screenshots_equal_render_across_edits_and_resize() {
 }
 
 #[test]
+fn the_shade_checkbox_equals_render_shade() {
+    let d = dir("shade");
+    let p = |n: &str| d.join(n).to_str().unwrap().to_string();
+    let script = format!(
+        "size 320 240\ncamera 30 20 1.6\nslices 300\nwait 2\nscreenshot {a}\n\
+         shade on\nwait 1\nscreenshot {b}\nquit\n",
+        a = p("flat.png"),
+        b = p("lit.png")
+    );
+    std::fs::write(d.join("s.txt"), &script).unwrap();
+    let mut args: Vec<&str> = SOURCE.to_vec();
+    let s = p("s.txt");
+    args.extend(["--validation", "--script", &s]);
+    let o = view_under_xvfb(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "view failed:\n{stderr}");
+    assert!(
+        !stderr.contains("vulkan: ["),
+        "validation output:\n{stderr}"
+    );
+    let (flat, lit) = (
+        image::open(d.join("flat.png")).unwrap().to_rgba8(),
+        image::open(d.join("lit.png")).unwrap().to_rgba8(),
+    );
+    let want_lit = render(&d.join("ref-lit.png"), "320x240", "30,20,1.6", &["--shade"]);
+    let want_flat = render(&d.join("ref-flat.png"), "320x240", "30,20,1.6", &[]);
+    let (l, f) = (
+        psnr(&lit, &want_lit).unwrap(),
+        psnr(&flat, &want_flat).unwrap(),
+    );
+    eprintln!("viewer vs render: shaded {l:.1} dB, unshaded {f:.1} dB");
+    assert!(
+        l >= 40.0 && f >= 40.0,
+        "shaded {l:.1} dB, unshaded {f:.1} dB"
+    );
+    // The checkbox changed the picture (so the equality above is not trivial).
+    assert!(psnr(&lit, &flat).unwrap() < 35.0);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
 fn without_a_display_it_says_so_and_fails() {
     let o = Command::new(bin())
         .args(["view"])

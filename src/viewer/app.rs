@@ -435,6 +435,7 @@ impl App {
                 Command::AlphaThres(a) => self.panel.alpha_thres = *a,
                 Command::Method(m) => self.panel.method = *m,
                 Command::Slices(n) => self.panel.slices = *n,
+                Command::Shade(on) => self.panel.shade = *on,
                 Command::Wait(n) => {
                     self.script.wait_frames = *n;
                     self.script.next += 1;

@@ -11,6 +11,7 @@
 //! alpha-thres A
 //! method amr|octree|full
 //! slices N
+//! shade on|off          headlight shading (the panel's checkbox)
 //! wait N                present N frames
 //! screenshot PATH
 //! quit
@@ -33,6 +34,7 @@ pub enum Command {
     AlphaThres(f32),
     Method(Method),
     Slices(u32),
+    Shade(bool),
     Wait(u32),
     Screenshot(PathBuf),
     Quit,
@@ -175,6 +177,14 @@ fn parse_line(line: &str) -> Result<Command, String> {
             }
             Command::Slices(n)
         }
+        "shade" => {
+            want(1)?;
+            Command::Shade(match args[0] {
+                "on" => true,
+                "off" => false,
+                a => return Err(format!("shade `{a}`: expected on or off")),
+            })
+        }
         "wait" => {
             want(1)?;
             Command::Wait(count(0)?)
@@ -202,7 +212,7 @@ mod tests {
     fn parses_every_command_and_skips_comments() {
         let s = "# a session\nsize 320 240\ncamera 30 20 1.6 # as --camera\norbit 5 -2\nzoom 0.9\n\
                  tf magma\nopacity 20 200 0.8\nalpha-thres 0.05\nmethod octree\nslices 300\n\
-                 wait 3\nscreenshot out dir/a b.png\n\nquit\n";
+                 shade on\nwait 3\nscreenshot out dir/a b.png\n\nquit\n";
         let lines = parse(s).unwrap();
         let cmds: Vec<_> = lines.iter().map(|l| l.command.clone()).collect();
         assert_eq!(
@@ -221,6 +231,7 @@ mod tests {
                 Command::AlphaThres(0.05),
                 Command::Method(Method::Octree),
                 Command::Slices(300),
+                Command::Shade(true),
                 Command::Wait(3),
                 Command::Screenshot("out dir/a b.png".into()),
                 Command::Quit,
@@ -241,6 +252,7 @@ mod tests {
             ("alpha-thres 1.5", 1, "[0, 1)"),
             ("zoom nan", 1, "finite"),
             ("wait -1", 1, "whole number"),
+            ("shade yes", 1, "on or off"),
         ] {
             let (l, m) = parse(s).unwrap_err();
             assert_eq!(l, line, "{s}");
