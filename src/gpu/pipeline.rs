@@ -72,6 +72,8 @@ pub struct SlicePushConstants {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct ShadePush {
+    /// `packHalf2x16` pairs: N00 N01, N02 N10, N11 N12, N20 N21, N22 k_a, k_d k_s; then
+    /// the shininess' f32 bits and 1 (on).
     pub words: [u32; 8],
 }
 
