@@ -293,3 +293,88 @@ fn amr_bricks_and_empty_space_skipping_under_an_oblique_affine() {
     }
     finish(ctx);
 }
+
+/// Headlight shading through a mirrored affine: the normals must go through the inverse
+/// transpose of the affine (`shade::normal_from_affine`), so the mirror image lights
+/// alike on both paths; the spacing diagonal alone (the y flip forgotten) lights the
+/// mirror differently, which shows the comparison can fail.
+#[test]
+fn a_shaded_volume_and_its_mirror_image_light_alike() {
+    use sparsevol::core::raycast::{Mode, RenderOptions, Scene};
+    use sparsevol::core::shade::{NormalMatrix, Shading, normal_from_affine};
+    let ctx = context();
+    let v = lopsided([33, 29, 25], [1.0, 1.3, 0.8]);
+    let m = mirror_y(&v);
+    let tf = ramp_tf();
+    let shading = Shading {
+        ambient: 0.1,
+        diffuse: 0.8,
+        specular: 0.5,
+        shininess: 12.0,
+    };
+    let (w, h) = (W, H);
+    let orbit = Orbit {
+        azimuth_deg: 40.0,
+        elevation_deg: 30.0,
+        distance: 1.4,
+    };
+    let cam = Camera::orbit(v.world_bounds(), orbit, w as f32 / h as f32);
+    let mut off = Offscreen::new(&ctx, w, h).expect("offscreen");
+    let mut gpu = |vol: &Volume, n: NormalMatrix| {
+        let (tree, layout) = full_bricks_margin(vol, 13, 4096, 1);
+        let geo = slice_frame(
+            &FrameScene::new(vol, &tree, &layout),
+            &cam,
+            Slicing::Count(300),
+        );
+        off.renderer_mut()
+            .set_shading(Some((shading, n)))
+            .expect("shading");
+        off.load(&ctx, arc(vol.clone()), &tf, &tree.bricks, &layout)
+            .expect("upload");
+        off.draw(&ctx, &geo, cam.view_projection(), [0.0; 3])
+            .expect("draw");
+        off.read_image(&ctx).expect("readback")
+    };
+    let a = gpu(&v, normal_from_affine(&v.world_from_voxel()));
+    let b = gpu(&m, normal_from_affine(&m.world_from_voxel()));
+    let wrong = gpu(
+        &m,
+        sparsevol::core::shade::normal_matrix_for_spacing(m.spacing()),
+    );
+    off.destroy(&ctx);
+    let opts = RenderOptions {
+        mode: Mode::Standard,
+        step: 0.2,
+        min_transparency: 0.0,
+        background: [0.0; 3],
+        shade: Some(shading),
+        ..RenderOptions::default()
+    };
+    let ray = |vol: &Volume| {
+        Scene::new(vol, &tf, cam, w, h)
+            .render(&opts, None)
+            .expect("reference")
+            .image
+            .to_rgba8()
+    };
+    let (ra, rb) = (ray(&v), ray(&m));
+    let (p, pr, pw) = (
+        psnr(&a, &b).unwrap(),
+        psnr(&ra, &rb).unwrap(),
+        psnr(&a, &wrong).unwrap(),
+    );
+    let pg = psnr(&b, &rb).unwrap();
+    eprintln!(
+        "shaded mirror: GPU {p:.1} dB, ray caster {pr:.1} dB, GPU vs reference {pg:.1} dB; \
+         spacing-only normals {pw:.1} dB"
+    );
+    assert!(p >= MIRROR_DB, "GPU: shaded mirror at {p:.1} dB");
+    assert!(pr >= MIRROR_DB, "ray caster: shaded mirror at {pr:.1} dB");
+    assert!(pg >= 40.0, "shaded mirror, GPU vs reference {pg:.1} dB");
+    assert!(
+        pw < p - 10.0,
+        "the normal matrix made no difference ({pw:.1} dB)"
+    );
+    finish(ctx);
+}
