@@ -529,9 +529,11 @@ fn family7_messages_name_the_problem_once_and_escape_controls() {
     run(&["info", "--input", s(&fixture("dir-datafile.nhdr"))])
         .one_error()
         .says(&["is a directory"]);
-    run(&["info", "--input", s(&fixture("kinds-vector-first.nrrd"))])
-        .one_error()
-        .says(&["kinds", "axis 0 is `vector`"]);
+    // A vector axis first is a 3-channel stack now (issue 13 item 4): `info` reads
+    // channel 0 and says so.
+    let r = run(&["info", "--input", s(&fixture("kinds-vector-first.nrrd"))]);
+    r.expect(0);
+    assert!(r.stderr.contains("3 channels: loaded channel 0"), "{r:#?}");
     // Negative numbers in --camera need no `=`.
     run(&with(
         &with(&["raycast"], &PEAK),

@@ -158,7 +158,8 @@ fn itk_2d_and_multichannel_files_are_refused_clearly() {
     let e = io::read_volume(&itk("BayesianClassifierInitializerMemberships.mhd"))
         .unwrap_err()
         .to_string();
-    assert!(e.contains("ElementNumberOfChannels: 4; only scalar"), "{e}");
+    // Four channels are read now (issue 13 item 4); this file is 2-D.
+    assert!(e.contains("DimSize: 2-D image (sizes [181, 217])"), "{e}");
 }
 
 #[test]

@@ -306,9 +306,88 @@ impl From<BlendArg> for sparsevol::core::Blend {
     }
 }
 
+/// `--channel` as shown in `--help`.
+pub const CHANNEL_TEXT: &str = "I:COLORMAP:LO:HI:OPACITY";
+
+/// One `--channel I:COLORMAP:LO:HI:OPACITY`: channel `I` (0-based, 0..=3) drawn with
+/// `COLORMAP` (a channel colour — red, green, blue, cyan, magenta, yellow, gray — as a
+/// black-to-colour ramp, or a preset such as viridis) stretched over the window
+/// `LO..HI` in data units, opacity rising linearly from 0 at `LO` to `OPACITY`
+/// (0..=1, per voxel spacing) at `HI`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ChannelSpec {
+    pub index: usize,
+    pub style: sparsevol::core::channels::ChannelStyle,
+}
+
+/// Clap value parser of `--channel`: five `:`-separated fields, each checked.
+pub fn channel(s: &str) -> std::result::Result<ChannelSpec, String> {
+    use sparsevol::core::channels::{ChannelStyle, MAX_CHANNELS};
+    let bad = |m: String| format!("`{s}`: {m}; expected {CHANNEL_TEXT}, e.g. 1:magenta:40:255:0.5");
+    let parts: Vec<&str> = s.split(':').map(str::trim).collect();
+    let [i, cmap, lo, hi, op] = parts[..] else {
+        return Err(bad(format!("{} fields given, 5 needed", parts.len())));
+    };
+    let index: usize = i
+        .parse()
+        .ok()
+        .filter(|&i| i < MAX_CHANNELS)
+        .ok_or_else(|| {
+            bad(format!(
+                "channel index `{i}` is not one of 0..={}",
+                MAX_CHANNELS - 1
+            ))
+        })?;
+    let num = |name: &str, t: &str| {
+        t.parse::<f32>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| bad(format!("{name} `{t}` is not a finite number")))
+    };
+    let style = ChannelStyle {
+        colormap: cmap.to_string(),
+        lo: num("LO", lo)?,
+        hi: num("HI", hi)?,
+        opacity: num("OPACITY", op)?,
+    };
+    if style.hi <= style.lo {
+        return Err(bad(format!("HI {} is not above LO {}", style.hi, style.lo)));
+    }
+    if !(0.0..=1.0).contains(&style.opacity) {
+        return Err(bad(format!("OPACITY {} is outside 0..=1", style.opacity)));
+    }
+    style.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(ChannelSpec { index, style })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn channel_specs_parse_or_say_which_field() {
+        let c = channel("1:magenta:40:255:0.5").unwrap();
+        assert_eq!(c.index, 1);
+        assert_eq!(c.style.colormap, "magenta");
+        assert_eq!(
+            (c.style.lo, c.style.hi, c.style.opacity),
+            (40.0, 255.0, 0.5)
+        );
+        assert!(channel("0:viridis:0:1:1").is_ok());
+        for (spec, says) in [
+            ("1:magenta:40:255", "4 fields given, 5 needed"),
+            ("4:green:0:1:1", "channel index `4` is not one of 0..=3"),
+            ("-1:green:0:1:1", "channel index `-1`"),
+            ("0:mauve:0:1:1", "`mauve` is not a channel colour"),
+            ("0:green:x:1:1", "LO `x` is not a finite number"),
+            ("0:green:0:nan:1", "HI `nan` is not a finite number"),
+            ("0:green:5:5:1", "HI 5 is not above LO 5"),
+            ("0:green:0:1:1.5", "OPACITY 1.5 is outside 0..=1"),
+        ] {
+            let e = channel(spec).unwrap_err();
+            assert!(e.contains(says) && e.contains(CHANNEL_TEXT), "{spec}: {e}");
+        }
+    }
 
     #[test]
     fn ranges_refuse_their_edges_and_non_numbers() {

@@ -35,16 +35,33 @@ pub fn run(args: &ConvertArgs) -> Result<()> {
             args.out.display()
         );
     }
-    let loaded = args.source.load()?;
+    // Every channel of a multi-channel --input (written interleaved).
+    let (loaded, more) = super::channels::load(&args.source)?;
+    let count = 1 + more.len();
     let v = &loaded.volume;
-    match ext.as_str() {
-        "nrrd" => nrrd::write(&args.out, v, args.gzip)?,
-        _ => metaimage::write(&args.out, v, args.gzip)?,
+    if more.is_empty() {
+        match ext.as_str() {
+            "nrrd" => nrrd::write(&args.out, v, args.gzip)?,
+            _ => metaimage::write(&args.out, v, args.gzip)?,
+        }
+    } else {
+        let mut all = vec![v.clone()];
+        all.extend(more);
+        let stack = sparsevol::core::channels::Channels::new(all)?;
+        match ext.as_str() {
+            "nrrd" => nrrd::write_channels(&args.out, &stack, args.gzip)?,
+            _ => metaimage::write_channels(&args.out, &stack, args.gzip)?,
+        }
     }
     let [x, y, z] = v.dims();
     eprintln!(
-        "wrote {}: {x}x{y}x{z} {} spacing {:?} world_from_voxel {}{}",
+        "wrote {}: {x}x{y}x{z}{} {} spacing {:?} world_from_voxel {}{}",
         args.out.display(),
+        if count > 1 {
+            format!(" x {count} channels")
+        } else {
+            String::new()
+        },
         v.voxel_type(),
         v.spacing(),
         sparsevol::core::world::format_rows(&v.world_from_voxel()),

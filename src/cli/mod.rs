@@ -5,6 +5,7 @@ mod args;
 mod bench;
 mod bench_upload;
 mod calibrate;
+mod channels;
 mod convert;
 mod info;
 mod message;

@@ -197,6 +197,30 @@ pub fn prepare(
     })
 }
 
+/// Bricks of a stack: a pyramid per channel, then the union of the channels'
+/// relevance ([`sparsevol::core::channels::prepare`]); options from channel 0.
+pub fn prepare_channels(
+    loaded: &Loaded,
+    stack: &super::channels::Stack,
+    args: &BrickingArgs,
+) -> Result<Prepared> {
+    let volume = &loaded.volume;
+    let options = args.options(volume)?;
+    let pb = spinner("building min/max pyramids");
+    let mut volumes = vec![volume.clone()];
+    volumes.extend(stack.more.iter().cloned());
+    let mut pyramids = Vec::new();
+    for v in &volumes {
+        pyramids.push(timed_pyramid(v, args.pyramid_options(), 1)?.0);
+    }
+    pb.finish_and_clear();
+    let pb = spinner("relevance of every channel, clustering, packing");
+    let channels = sparsevol::core::channels::Channels::new(volumes)?;
+    let prepared = sparsevol::core::channels::prepare(&channels, &pyramids, &stack.tfs, &options)?;
+    pb.finish_and_clear();
+    Ok(prepared)
+}
+
 /// Builds the pyramid `repeat` times (at least once); the pyramid and the median ms.
 pub fn timed_pyramid(volume: &Volume, opts: PyramidOptions, repeat: u32) -> Result<(Pyramid, f64)> {
     // The memory gate for everything preparation allocates, before the pyramid.

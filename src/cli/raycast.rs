@@ -15,6 +15,7 @@ use sparsevol::core::metrics;
 use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Rendered, Scene};
 
 use super::args;
+use super::channels::{self, ChannelArgs};
 use super::prepare::{self, BrickingArgs};
 use super::source::{SourceArgs, TfArgs};
 
@@ -25,6 +26,8 @@ pub struct RaycastArgs {
     pub source: SourceArgs,
     #[command(flatten)]
     pub tf: TfArgs,
+    #[command(flatten)]
+    pub channels: ChannelArgs,
     /// Bricking for --skip (the GPU path's flags and defaults).
     #[command(flatten)]
     pub bricking: BrickingArgs,
@@ -218,13 +221,28 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     sparsevol::core::budget::image(width, height, if args.compare { 12 } else { 6 })
         .check(&format!("a {width}x{height} image"))?;
     let t = Instant::now();
-    let loaded = if args.skip {
-        args.source.load_for_bricking(&args.bricking)?
+    let (loaded, more) = if args.source.input.is_some() {
+        channels::load(&args.source)?
+    } else if args.skip {
+        (args.source.load_for_bricking(&args.bricking)?, Vec::new())
     } else {
-        args.source.load()?
+        (args.source.load()?, Vec::new())
     };
     let load_ms = t.elapsed().as_secs_f64() * 1e3;
-    let tf = args.tf.resolve(&loaded)?;
+    let stack = args.channels.resolve(&loaded, more, &args.tf)?;
+    if let Some(s) = stack.as_ref().filter(|s| s.len() > 1)
+        && args.blend != args::BlendArg::Composite
+    {
+        anyhow::bail!(
+            "--blend {:?}: a stack of {} channels renders with --blend composite only",
+            args.blend,
+            s.len()
+        );
+    }
+    let tf = match &stack {
+        Some(s) => s.tfs[0].clone(),
+        None => args.tf.resolve(&loaded)?,
+    };
     let volume = &loaded.volume;
     let camera = Camera::orbit(volume.world_bounds(), orbit, width as f32 / height as f32);
 
@@ -236,8 +254,11 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             args.blend.into(),
             args.bricking.alpha_thres,
         );
-        let prepared = prepare::prepare(&loaded, relevance_tf, &args.bricking, 1)?;
-        let bricks = &prepared.prepared.tree.bricks;
+        let prepared = match stack.as_ref().filter(|s| s.len() > 1) {
+            Some(s) => prepare::prepare_channels(&loaded, s, &args.bricking)?,
+            None => prepare::prepare(&loaded, relevance_tf, &args.bricking, 1)?.prepared,
+        };
+        let bricks = &prepared.tree.bricks;
         let occ = Occupancy::from_bricks(bricks, volume.cell_dims(), args.skip_block);
         skip_info = json!({
             "method": args.bricking.method,
@@ -251,7 +272,8 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     } else {
         None
     };
-    let mut scene = Scene::new(volume, &tf, camera, width, height);
+    let layers = stack.as_ref().map(|s| s.layers()).unwrap_or_default();
+    let mut scene = Scene::new(volume, &tf, camera, width, height).with_channels(&layers);
     if let Some(occ) = &occupancy {
         scene = scene.with_skip(occ);
     }
@@ -283,6 +305,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             v["against"] = vs;
             v["dataset"] = json!(loaded.name);
             v["dims"] = json!(volume.dims());
+            v["channels"] = json!(stack.as_ref().map_or(1, |s| s.len()));
             v["load_ms"] = json!(load_ms);
             v["skip"] = skip_info;
             println!("{v}");

@@ -119,6 +119,19 @@ pub fn prepare_cached(
     cache: &mut AmrCache,
 ) -> Result<Prepared> {
     let relevance = Relevance::new(tf, pyramid, volume.spacing(), opts.alpha_thres);
+    prepare_with(volume, pyramid, &relevance, opts, cache)
+}
+
+/// [`prepare_cached`] with the relevance test given (e.g. the union over the channels
+/// of a stack, on a pyramid of tags: [`super::channels::prepare`]). `cache` must only
+/// ever have seen this pyramid and relevance pairing.
+pub fn prepare_with(
+    volume: &Volume,
+    pyramid: &Pyramid,
+    relevance: &Relevance,
+    opts: &BrickingOptions,
+    cache: &mut AmrCache,
+) -> Result<Prepared> {
     let mut timings = PrepareTimings::default();
     let limit = full::BrickLimit {
         max_extent: opts.pack.max_extent,
@@ -129,7 +142,7 @@ pub fn prepare_cached(
     let mut amr_counters = None;
     let mut tree = match opts.method {
         Method::Amr => {
-            let r = amr::build_cached(pyramid, volume, &relevance, opts.amr, cache);
+            let r = amr::build_cached(pyramid, volume, relevance, opts.amr, cache);
             // Wall time split between the stages in proportion to their CPU time.
             let wall = t.elapsed().as_secs_f64() * 1e3;
             let cpu = r.counters.relevance_ms + r.counters.cluster_ms;
@@ -141,7 +154,7 @@ pub fn prepare_cached(
             amr_counters = Some(r.counters);
             r.tree
         }
-        Method::Octree => octree::build(pyramid, volume, &relevance, opts.octree)?,
+        Method::Octree => octree::build(pyramid, volume, relevance, opts.octree)?,
         Method::Full => full::build(pyramid.finest().dims, limit),
     };
     full::split_oversized(&mut tree, limit);

@@ -7,6 +7,7 @@ pub mod blend;
 pub mod brick;
 pub mod budget;
 pub mod camera;
+pub mod channels;
 pub mod chunked;
 pub mod datasets;
 pub mod error;

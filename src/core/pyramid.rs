@@ -189,6 +189,42 @@ impl Pyramid {
             .sum()
     }
 
+    /// A pyramid of per-cell tags (0 or 1, x fastest over the finest cells) with the
+    /// level shapes of `shape`, every level stored, so that [`Pyramid::cells`] and
+    /// [`Pyramid::range`] never read samples: a cell's range is `[0, 0]`, `[1, 1]` or
+    /// `[0, 1]` by whether none, all or some of its finest cells are tagged. With
+    /// [`crate::core::relevance::Relevance::marks`] it feeds the unchanged bricking
+    /// code with a precomputed relevance (the union over the channels of a stack).
+    pub fn of_tags(shape: &Pyramid, tags: &[bool]) -> Result<Self> {
+        let finest = shape.finest();
+        if tags.len() != finest.len() {
+            return Err(Error::invalid(
+                "tags",
+                format!("{} tags for {} cells", tags.len(), finest.len()),
+            ));
+        }
+        let mut levels = vec![Level {
+            dims: finest.dims,
+            scale: finest.scale,
+            minmax: tags.iter().map(|&t| [t as u16; 2]).collect(),
+        }];
+        for l in shape.levels.iter().rev().skip(1) {
+            let prev = &levels[levels.len() - 1];
+            let f = [0, 1, 2].map(|a| l.scale[a] / prev.scale[a]);
+            let next = coarsen(prev, f);
+            debug_assert_eq!(next.dims, l.dims);
+            levels.push(next);
+        }
+        levels.reverse();
+        Ok(Pyramid {
+            levels,
+            codec: Codec {
+                offset: 0.0,
+                scale: 1.0,
+            },
+        })
+    }
+
     /// The finest level.
     pub fn finest(&self) -> &Level {
         &self.levels[self.levels.len() - 1]

@@ -61,6 +61,15 @@ impl Relevance {
         }
     }
 
+    /// The test over a pyramid of tags ([`Pyramid::of_tags`]): a cell is relevant
+    /// when its range holds code 1 (some finest cell under it is tagged).
+    pub fn marks() -> Self {
+        Relevance {
+            relevant_units: vec![0, 1],
+            relevant_point: vec![false, true],
+        }
+    }
+
     /// True when a cell with `[min, max]` codes is relevant.
     #[inline]
     pub fn test(&self, minmax: [u16; 2]) -> bool {

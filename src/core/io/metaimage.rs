@@ -1,8 +1,9 @@
 //! MetaImage (ITK's MetaIO): `.mha` with `ElementDataFile = LOCAL` (data after the
 //! header) or `.mhd` naming a data file. `CompressedData = True` means a zlib stream.
 //! `ElementSpacing` (else `ElementSize`), `BinaryDataByteOrderMSB` /
-//! `ElementByteOrderMSB`, `HeaderSize` (−1: the data are the last bytes). One channel
-//! only. Also a writer (`.mha`, data attached).
+//! `ElementByteOrderMSB`, `HeaderSize` (−1: the data are the last bytes).
+//! `ElementNumberOfChannels` 1–4 (interleaved) gives a multi-channel stack
+//! ([`super::read_channels`]). Also a writer (`.mha`, data attached).
 //!
 //! The header parser ([`parse_header`]) is a pure function over text so that it can
 //! be fuzzed.
@@ -12,8 +13,8 @@ use std::path::Path;
 
 use super::decode::{Endian, SampleType};
 use super::{
-    Compression, DataDesc, Loaded, MAX_HEADER, Start, header_line, load_described, parse_list,
-    sibling,
+    ChannelAxis, Compression, DataDesc, Loaded, LoadedChannels, MAX_HEADER, Start, Want,
+    header_line, load_described, parse_list, sibling,
 };
 use crate::core::error::{Error, Result};
 use crate::core::volume::{Volume, VoxelData};
@@ -37,6 +38,8 @@ pub struct MetaHeader {
     pub offset: Option<Vec<f64>>,
     /// `AnatomicalOrientation` (e.g. `RAI`), when present.
     pub anatomical: Option<String>,
+    /// `ElementNumberOfChannels` (1 ..= 4; interleaved, channel fastest).
+    pub channels: usize,
 }
 
 impl MetaHeader {
@@ -225,12 +228,8 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
             _ => {}
         }
     }
-    if channels != 1 {
-        return Err(Error::format(
-            path,
-            "ElementNumberOfChannels",
-            format!("{channels}; only scalar images (1 channel) are supported"),
-        ));
+    if let Some(m) = crate::core::channels::count_problem(channels) {
+        return Err(Error::format(path, "ElementNumberOfChannels", m));
     }
     let sizes = sizes
         .ok_or_else(|| Error::format(path, "DimSize", "missing; expected `DimSize = X Y Z`"))?;
@@ -263,11 +262,19 @@ pub fn parse_header(path: &Path, text: &str) -> Result<MetaHeader> {
         transform,
         offset,
         anatomical,
+        channels,
     })
 }
 
-/// Reads a MetaImage file (`.mha` or `.mhd`).
+/// Reads a MetaImage file (`.mha` or `.mhd`); channel 0 of a multi-channel file,
+/// with a note.
 pub fn read(path: &Path) -> Result<Loaded> {
+    read_as(path, Want::First).map(super::first_channel)
+}
+
+/// Reads a MetaImage file with its 1–4 channels (`ElementNumberOfChannels`,
+/// interleaved). Both `want`s read every channel (they are interleaved).
+pub(crate) fn read_as(path: &Path, _want: Want) -> Result<LoadedChannels> {
     let file = super::open_file(path)?;
     let mut r = BufReader::new(file);
     let mut text = String::new();
@@ -334,10 +341,15 @@ pub fn read(path: &Path) -> Result<Loaded> {
         sizes: h.sizes,
         spacing,
         sizes_field: "DimSize",
+        channels: if h.channels > 1 {
+            ChannelAxis::First(h.channels)
+        } else {
+            ChannelAxis::None
+        },
     };
     let (mut vol, mut notes) = load_described(path, &desc, notes)?;
     if let Some(m) = affine {
-        vol.set_world_from_voxel(m)
+        vol.try_for_each(|v| v.set_world_from_voxel(m))
             .map_err(|e| Error::format(path, "TransformMatrix", e.to_string()))?;
     } else if had_geometry {
         notes.push("TransformMatrix/Offset not 3-D: spacing only".into());
@@ -360,6 +372,19 @@ pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
     // Atomic (see `crate::core::output`): a failed write leaves no partial file.
     let mut out = crate::core::output::AtomicFile::create(path)?;
     let w = out.writer();
+    write_header(w, volume, compress).map_err(io)?;
+    if compress {
+        let mut enc = flate2::write::ZlibEncoder::new(w, flate2::Compression::fast());
+        super::nrrd::write_samples(&mut enc, volume.data()).map_err(io)?;
+        enc.finish().map_err(io)?.flush().map_err(io)?;
+    } else {
+        super::nrrd::write_samples(w, volume.data()).map_err(io)?;
+    }
+    out.commit()
+}
+
+/// The header [`write`] writes, up to and including `ElementDataFile = LOCAL`.
+fn write_header(w: &mut impl Write, volume: &Volume, compress: bool) -> std::io::Result<()> {
     let [x, y, z] = volume.dims();
     let m = volume.world_from_voxel();
     // Spacing-only volumes keep the wave-1 header; any other affine is written as
@@ -388,13 +413,38 @@ pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
         if compress { "True" } else { "False" },
         met_type(volume.data())
     )
-    .map_err(io)?;
+}
+
+/// Writes a stack of 2–4 channels as a MetaImage with attached data and
+/// `ElementNumberOfChannels` (interleaved, channel fastest); the geometry header as
+/// [`write`] writes it. One channel is written by [`write`].
+pub fn write_channels(
+    path: &Path,
+    channels: &crate::core::channels::Channels,
+    compress: bool,
+) -> Result<()> {
+    if channels.len() == 1 {
+        return write(path, channels.first(), compress);
+    }
+    // The single-channel header, with the channel count before ElementType.
+    let io = |e| Error::io(path, e);
+    let volume = channels.first();
+    let mut head = Vec::new();
+    write_header(&mut head, volume, compress).map_err(io)?;
+    let head = String::from_utf8_lossy(&head).replace(
+        "ElementType",
+        &format!("ElementNumberOfChannels = {}\nElementType", channels.len()),
+    );
+    let mut out = crate::core::output::AtomicFile::create(path)?;
+    let w = out.writer();
+    w.write_all(head.as_bytes()).map_err(io)?;
+    let bytes = super::nrrd::interleaved_bytes(channels);
     if compress {
         let mut enc = flate2::write::ZlibEncoder::new(w, flate2::Compression::fast());
-        super::nrrd::write_samples(&mut enc, volume.data()).map_err(io)?;
+        enc.write_all(&bytes).map_err(io)?;
         enc.finish().map_err(io)?.flush().map_err(io)?;
     } else {
-        super::nrrd::write_samples(w, volume.data()).map_err(io)?;
+        w.write_all(&bytes).map_err(io)?;
     }
     out.commit()
 }
@@ -436,9 +486,9 @@ mod tests {
                 "missing",
             ),
             (
-                "NDims = 3\nDimSize = 3 4 5\nElementNumberOfChannels = 3\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n",
+                "NDims = 3\nDimSize = 3 4 5\nElementNumberOfChannels = 5\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n",
                 "ElementNumberOfChannels",
-                "only scalar",
+                "5 channels; at most 4",
             ),
         ];
         for (text, field, msg) in cases {

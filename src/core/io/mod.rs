@@ -20,6 +20,7 @@ use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
+use crate::core::channels::Channels;
 use crate::core::error::{Error, Result};
 use crate::core::volume::{Volume, validate_spacing};
 use decode::{Endian, SampleType};
@@ -27,6 +28,50 @@ use decode::{Endian, SampleType};
 /// A loaded volume with the notes its reader produced (type conversions, dropped
 /// axes, replaced non-finite values). Notes are information, not errors.
 pub type Loaded = (Volume, Vec<String>);
+
+/// A loaded stack of 1–4 channels ([`read_channels`]) with its reader's notes.
+pub type LoadedChannels = (Channels, Vec<String>);
+
+/// Which channels a reader returns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Want {
+    /// Channel 0 only (with a note when the file has more): [`read_volume`].
+    First,
+    /// Every channel, at most [`crate::core::channels::MAX_CHANNELS`]: [`read_channels`].
+    All,
+}
+
+/// Where a file's channel axis lies relative to the three spatial axes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum ChannelAxis {
+    /// One channel.
+    None,
+    /// `n` channels, the fastest axis (interleaved: MetaImage, NRRD `vector` first).
+    First(usize),
+    /// `n` channels right after the three spatial axes (planar).
+    Last(usize),
+}
+
+impl ChannelAxis {
+    fn count(self) -> usize {
+        match self {
+            ChannelAxis::None => 1,
+            ChannelAxis::First(n) | ChannelAxis::Last(n) => n,
+        }
+    }
+}
+
+/// Channel 0 of a stack, with a note naming the channels left out.
+pub(crate) fn first_channel((channels, mut notes): LoadedChannels) -> Loaded {
+    let n = channels.len();
+    if n > 1 {
+        notes.push(format!(
+            "{n} channels: loaded channel 0 (multi-channel rendering: raycast --channel)"
+        ));
+    }
+    let v = channels.into_volumes().swap_remove(0);
+    (v, notes)
+}
 
 /// The file formats [`read_volume`] knows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -132,12 +177,34 @@ pub fn detect_format(path: &Path) -> Result<Format> {
 }
 
 /// Reads a volume with a header, choosing the reader by magic bytes or extension.
+/// A multi-channel file gives its channel 0, with a note ([`read_channels`] gives all).
 pub fn read_volume(path: &Path) -> Result<Loaded> {
     match detect_format(path)? {
         Format::Nrrd => nrrd::read(path),
         Format::Nifti => nifti::read(path),
         Format::MetaImage => metaimage::read(path),
         Format::Tiff => tiff::read(path),
+        Format::Raw => Err(Error::format(
+            path,
+            "format",
+            "a raw file has no header: give --raw FILE --dims X,Y,Z --type u8|u16|f32",
+        )),
+    }
+}
+
+/// Reads every channel of a file (1 to 4): TIFF (ImageJ `channels=`), NRRD (a `list`
+/// or `vector` axis first or right after the spatial axes), MetaImage
+/// (`ElementNumberOfChannels`); NIfTI gives one channel. More than four channels is
+/// an error naming the field.
+pub fn read_channels(path: &Path) -> Result<LoadedChannels> {
+    match detect_format(path)? {
+        Format::Nrrd => nrrd::read_as(path, Want::All),
+        Format::Nifti => {
+            let (v, notes) = nifti::read(path)?;
+            Ok((Channels::new(vec![v])?, notes))
+        }
+        Format::MetaImage => metaimage::read_as(path, Want::All),
+        Format::Tiff => tiff::read_as(path, Want::All),
         Format::Raw => Err(Error::format(
             path,
             "format",
@@ -185,6 +252,8 @@ pub(crate) struct DataDesc {
     pub spacing: [f32; 3],
     /// The header field that holds the sizes (for errors).
     pub sizes_field: &'static str,
+    /// The channel axis, which `sizes` does not list.
+    pub channels: ChannelAxis,
 }
 
 /// The three spatial axes of `sizes`: exactly 3 axes, or more with the extra axes
@@ -229,15 +298,18 @@ pub(crate) fn volume_axes(
     Ok(([sizes[0], sizes[1], sizes[2]], total))
 }
 
-/// Loads the samples a text header describes.
+/// Loads the samples a text header describes: every channel of its channel axis.
 pub(crate) fn load_described(
     header: &Path,
     d: &DataDesc,
     mut notes: Vec<String>,
-) -> Result<Loaded> {
+) -> Result<LoadedChannels> {
     let (dims, total) = volume_axes(header, d.sizes_field, &d.sizes, &mut notes)?;
     validate_spacing(d.spacing).map_err(|e| Error::format(header, "spacing", e.to_string()))?;
-    let count = decode::check_size(header, dims, d.ty)?;
+    let channels = d.channels.count();
+    let total = total.saturating_mul(channels as u64);
+    // The memory gate sees the channels as a taller volume (same bytes).
+    let count = decode::check_size(header, [dims[0], dims[1], dims[2] * channels], d.ty)?;
     let path = &d.file;
     let file = open_file(path).map_err(|e| {
         if path == header {
@@ -354,23 +426,13 @@ pub(crate) fn load_described(
         check_end,
         &mut notes,
     )?;
-    let v = Volume::new(dims, d.spacing, data)
+    let block = match d.channels {
+        ChannelAxis::First(_) => 1,
+        ChannelAxis::None | ChannelAxis::Last(_) => count / channels,
+    };
+    let ch = Channels::from_blocks(dims, d.spacing, data, channels, block)
         .map_err(|e| Error::format(header, "data", e.to_string()))?;
-    Ok((v, notes))
-}
-
-/// Maps samples to storage and builds the volume.
-pub(crate) fn finish(
-    path: &Path,
-    dims: [usize; 3],
-    spacing: [f32; 3],
-    samples: decode::Samples,
-    mut notes: Vec<String>,
-) -> Result<Loaded> {
-    let data = decode::to_storage(samples, &mut notes);
-    let v =
-        Volume::new(dims, spacing, data).map_err(|e| Error::format(path, "data", e.to_string()))?;
-    Ok((v, notes))
+    Ok((ch, notes))
 }
 
 /// Splits `s` into whitespace-separated numbers of type `T`.

@@ -12,9 +12,10 @@ use std::path::Path;
 
 use super::decode::{Endian, SampleType};
 use super::{
-    Compression, DataDesc, Loaded, MAX_HEADER, Start, header_line, load_described, parse_list,
-    sibling,
+    ChannelAxis, Compression, DataDesc, Loaded, LoadedChannels, MAX_HEADER, Start, Want,
+    header_line, load_described, parse_list, sibling,
 };
+use crate::core::channels::Channels;
 use crate::core::error::{Error, Result};
 use crate::core::volume::{Volume, VoxelData};
 
@@ -46,10 +47,32 @@ impl NrrdHeader {
     /// The world affine from `space directions` and `space origin` (SPEC §13), when
     /// the first three axes have 3-vectors; None otherwise (spacing diagonal then).
     pub fn affine(&self) -> Option<glam::DMat4> {
+        self.affine_of(0)
+    }
+
+    /// True when axis 0 is a channel axis (`list`, `vector`, `N-vector` kind) in front
+    /// of three spatial axes: interleaved channels.
+    pub fn channels_first(&self) -> bool {
+        self.sizes.len() >= 4
+            && self
+                .kinds
+                .as_ref()
+                .is_some_and(|k| CHANNEL_KINDS.contains(&k[0].as_str()))
+    }
+
+    /// The number of channels on axis 3 when it is a channel axis (planar channels).
+    pub fn channels_last(&self) -> Option<usize> {
+        let k = self.kinds.as_ref()?;
+        (!self.channels_first() && self.sizes.len() >= 4 && CHANNEL_KINDS.contains(&k[3].as_str()))
+            .then(|| self.sizes[3])
+    }
+
+    /// [`NrrdHeader::affine`] over the three spatial axes starting at `first`.
+    fn affine_of(&self, first: usize) -> Option<glam::DMat4> {
         let d = self.directions.as_ref()?;
         let mut cols = [[0.0; 3]; 3];
         for (a, col) in cols.iter_mut().enumerate() {
-            let v = d.get(a)?.as_ref()?;
+            let v = d.get(first + a)?.as_ref()?;
             *col = <[f64; 3]>::try_from(v.as_slice()).ok()?;
         }
         let origin = match &self.origin {
@@ -63,6 +86,9 @@ impl NrrdHeader {
 /// NRRD kinds of axes that hold positions (or nothing): the only kinds our three
 /// spatial axes may have. `???` and `none` are "unknown", taken as spatial.
 const SPATIAL_KINDS: [&str; 5] = ["domain", "space", "time", "???", "none"];
+
+/// NRRD kinds of an axis read as channels (first, or right after the spatial axes).
+const CHANNEL_KINDS: [&str; 5] = ["list", "vector", "2-vector", "3-vector", "4-vector"];
 
 fn parse_type(path: &Path, s: &str) -> Result<SampleType> {
     let t = s.trim().to_ascii_lowercase();
@@ -318,10 +344,24 @@ pub fn parse_header(path: &Path, text: &str) -> Result<NrrdHeader> {
                 format!("{} kinds for dimension {dimension}", k.len()),
             ));
         }
-        // Our x, y, z are the file's first three axes: a vector or colour axis there
-        // (e.g. `kinds: vector domain domain domain`) would load the wrong axes.
-        if let Some(a) =
-            (0..dimension.min(3)).find(|&a| sizes[a] > 1 && !SPATIAL_KINDS.contains(&k[a].as_str()))
+        // Our x, y, z are the file's first three axes, or the three after a channel
+        // axis (`kinds: vector domain domain domain`); any other vector or colour axis
+        // there would load the wrong axes.
+        let first = usize::from(dimension >= 4 && CHANNEL_KINDS.contains(&k[0].as_str()));
+        if first == 1 && !(1..=crate::core::channels::MAX_CHANNELS).contains(&sizes[0]) {
+            return Err(Error::format(
+                path,
+                "sizes",
+                format!(
+                    "axis 0 (`{}`) has {} channels; at most {} are supported",
+                    truncate(&k[0]),
+                    sizes[0],
+                    crate::core::channels::MAX_CHANNELS
+                ),
+            ));
+        }
+        if let Some(a) = (first..(first + 3).min(dimension))
+            .find(|&a| sizes[a] > 1 && !SPATIAL_KINDS.contains(&k[a].as_str()))
         {
             return Err(Error::format(
                 path,
@@ -378,8 +418,16 @@ fn truncate(s: &str) -> String {
     s.chars().take(80).collect()
 }
 
-/// Reads an NRRD file (`.nrrd` attached or `.nhdr` detached).
+/// Reads an NRRD file (`.nrrd` attached or `.nhdr` detached); channel 0 of a
+/// multi-channel file, with a note.
 pub fn read(path: &Path) -> Result<Loaded> {
+    read_as(path, Want::First).map(super::first_channel)
+}
+
+/// Reads an NRRD file with the channels `want` asks for: a channel axis (kind `list`,
+/// `vector` or `N-vector`) first (interleaved) or right after the three spatial axes
+/// (planar) gives its 1–4 channels.
+pub(crate) fn read_as(path: &Path, want: Want) -> Result<LoadedChannels> {
     let file = super::open_file(path)?;
     let mut r = BufReader::new(file);
     let mut text = String::new();
@@ -427,17 +475,36 @@ pub fn read(path: &Path) -> Result<Loaded> {
             Endian::Little
         }
     };
+    // The channel axis: first (interleaved), or axis 3 (planar; read only when all
+    // channels are wanted, else the first 3-D volume as before).
+    let first = usize::from(h.channels_first());
+    let mut sizes = h.sizes.clone();
+    let channels = if first == 1 {
+        ChannelAxis::First(sizes.remove(0))
+    } else if let (Some(n), Want::All) = (h.channels_last(), want) {
+        if let Some(m) = crate::core::channels::count_problem(n) {
+            return Err(Error::format(
+                path,
+                "sizes",
+                format!("axis 3 (channels): {m}"),
+            ));
+        }
+        sizes.remove(3);
+        ChannelAxis::Last(n)
+    } else {
+        ChannelAxis::None
+    };
     let spacing = [0, 1, 2].map(|a| {
         h.spacing
-            .get(a)
+            .get(first + a)
             .copied()
             .flatten()
             .map_or(1.0, |s| s as f32)
     });
-    if h.spacing.iter().take(3).any(|s| s.is_none()) {
+    if h.spacing.iter().skip(first).take(3).any(|s| s.is_none()) {
         notes.push("an axis has no spacing: 1.0 assumed".into());
     }
-    let affine = h.affine();
+    let affine = h.affine_of(first);
     let had_directions = h.directions.is_some();
     let (file, offset) = match &h.data_file {
         Some(name) => (sibling(path, name), 0),
@@ -458,13 +525,14 @@ pub fn read(path: &Path) -> Result<Loaded> {
         compression: h.encoding,
         ty: h.ty,
         endian,
-        sizes: h.sizes,
+        sizes,
         spacing,
         sizes_field: "sizes",
+        channels,
     };
     let (mut vol, mut notes) = load_described(path, &desc, notes)?;
     if let Some(m) = affine {
-        vol.set_world_from_voxel(m)
+        vol.try_for_each(|v| v.set_world_from_voxel(m))
             .map_err(|e| Error::format(path, "space directions", e.to_string()))?;
     } else if had_directions {
         notes.push("space directions are not 3-vectors: their lengths used as spacing".into());
@@ -543,6 +611,71 @@ pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
         write_samples(w, volume.data()).map_err(io)?;
     }
     out.commit()
+}
+
+/// Writes a stack of 2–4 channels as an attached NRRD with the channels interleaved
+/// on a first `vector` axis (`sizes: C X Y Z`, `kinds: vector domain domain domain`),
+/// raw or gzip; the geometry as [`write`] writes it, with `nan` / `none` for the
+/// channel axis. One channel is written by [`write`].
+pub fn write_channels(path: &Path, channels: &Channels, gzip: bool) -> Result<()> {
+    if channels.len() == 1 {
+        return write(path, channels.first(), gzip);
+    }
+    let io = |e| Error::io(path, e);
+    let volume = channels.first();
+    let mut out = crate::core::output::AtomicFile::create(path)?;
+    let w = out.writer();
+    let [x, y, z] = volume.dims();
+    let m = volume.world_from_voxel();
+    let geometry = if crate::core::world::is_spacing_diagonal(&m) {
+        let [sx, sy, sz] = volume.spacing();
+        format!("spacings: nan {sx} {sy} {sz}\n")
+    } else {
+        let v = |c: glam::DVec3| format!("({},{},{})", c.x, c.y, c.z);
+        format!(
+            "space dimension: 3\nspace directions: none {} {} {}\nspace origin: {}\n",
+            v(m.x_axis.truncate()),
+            v(m.y_axis.truncate()),
+            v(m.z_axis.truncate()),
+            v(m.w_axis.truncate())
+        )
+    };
+    write!(
+        w,
+        "NRRD0004\n# written by sparsevol\ntype: {}\ndimension: 4\nsizes: {} {x} {y} {z}\n\
+         {geometry}kinds: vector domain domain domain\nendian: little\nencoding: {}\n\n",
+        type_name(volume.data()),
+        channels.len(),
+        if gzip { "gzip" } else { "raw" }
+    )
+    .map_err(io)?;
+    let bytes = interleaved_bytes(channels);
+    if gzip {
+        let mut enc = flate2::write::GzEncoder::new(w, flate2::Compression::fast());
+        enc.write_all(&bytes).map_err(io)?;
+        enc.finish().map_err(io)?.flush().map_err(io)?;
+    } else {
+        w.write_all(&bytes).map_err(io)?;
+    }
+    out.commit()
+}
+
+/// The samples of every channel, channel fastest, little endian.
+pub(crate) fn interleaved_bytes(channels: &Channels) -> Vec<u8> {
+    let vols = channels.volumes();
+    let n = vols[0].data().len();
+    let size = vols[0].voxel_type().size();
+    let mut out = Vec::with_capacity(n * vols.len() * size);
+    for i in 0..n {
+        for v in vols {
+            match v.data() {
+                VoxelData::U8(d) => out.push(d[i]),
+                VoxelData::U16(d) => out.extend_from_slice(&d[i].to_le_bytes()),
+                VoxelData::F32(d) => out.extend_from_slice(&d[i].to_le_bytes()),
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]

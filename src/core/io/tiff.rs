@@ -1,7 +1,8 @@
 //! Multi-page TIFF stacks (`.tif`, `.tiff`), one grey page per z slice, read page by
 //! page with the `tiff` crate. ImageJ's `ImageDescription` is honoured: `spacing=`
-//! gives z spacing, `slices=`/`images=` the page count, `channels=`/`frames=` > 1 keep
-//! the first channel of the first frame (with a note); x/y spacing come from
+//! gives z spacing, `slices=`/`images=` the page count, `channels=` 1–4 give the
+//! channels of the first frame ([`super::read_channels`]; [`read`] keeps channel 1,
+//! with a note, as for `frames=` > 1); x/y spacing come from
 //! `XResolution`/`YResolution` (pixels per unit).
 
 use std::fs::File;
@@ -12,7 +13,8 @@ use ::tiff::decoder::{Decoder, DecodingResult, Limits};
 use ::tiff::tags::Tag;
 
 use super::decode::{self, SampleType, Samples};
-use super::{Loaded, finish};
+use super::{Loaded, LoadedChannels, Want};
+use crate::core::channels::Channels;
 use crate::core::error::{Error, Result};
 
 /// What ImageJ writes into `ImageDescription` (the fields we use).
@@ -95,8 +97,16 @@ fn type_of(r: &DecodingResult) -> Option<SampleType> {
     })
 }
 
-/// Reads a multi-page grey TIFF as a volume (page = z slice).
+/// Reads a multi-page grey TIFF as a volume (page = z slice); channel 1 of an ImageJ
+/// hyperstack, with a note.
 pub fn read(path: &Path) -> Result<Loaded> {
+    read_as(path, Want::First).map(super::first_channel)
+}
+
+/// Reads a TIFF stack with the channels `want` asks for: every channel of frame 1 of
+/// an ImageJ hyperstack (`channels=` 1–4, pages in ImageJ's c, z, t order) for
+/// [`Want::All`], channel 1 for [`Want::First`].
+pub(crate) fn read_as(path: &Path, want: Want) -> Result<LoadedChannels> {
     let f = super::open_file(path)?;
     let mut dec = Decoder::new(BufReader::new(f))
         .map_err(|e| tiff_err(path, 0, e))?
@@ -122,11 +132,29 @@ pub fn read(path: &Path) -> Result<Loaded> {
     let channels = ij.as_ref().and_then(|i| i.channels).unwrap_or(1).max(1);
     let frames = ij.as_ref().and_then(|i| i.frames).unwrap_or(1).max(1);
     let slices = ij.as_ref().and_then(|i| i.slices.or(i.images));
-    if channels > 1 || frames > 1 {
+    let all = want == Want::All;
+    if all {
+        if let Some(m) = crate::core::channels::count_problem(channels) {
+            return Err(Error::format(
+                path,
+                "ImageDescription",
+                format!("ImageJ channels={channels}: {m}"),
+            ));
+        }
+        if frames > 1 {
+            notes.push(format!(
+                "ImageJ hyperstack with {frames} frames: loaded the {channels} channel(s) of frame 1"
+            ));
+        }
+    } else if channels > 1 || frames > 1 {
         notes.push(format!(
             "ImageJ hyperstack with {channels} channels and {frames} frames: loaded channel 1 of frame 1"
         ));
     }
+    // Pages read: every page of the first frame for all channels, else every
+    // `channels`-th (channel 1).
+    let stride = if all { 1 } else { channels };
+    let per_slice = if all { channels } else { 1 };
     let spacing_z = ij.as_ref().and_then(|i| i.spacing);
     let spacing = [sx, sy, spacing_z].map(|s| s.map_or(1.0, |s| s as f32));
     if ij.is_none() {
@@ -178,9 +206,9 @@ pub fn read(path: &Path) -> Result<Loaded> {
                 format!("{pw}x{ph} pixels; page 0 was {w}x{h} (all pages of a stack must match)"),
             ));
         }
-        // With channels interleaved (ImageJ order c, z, t), z slice k of channel 1 is
-        // page k·channels.
-        if page.is_multiple_of(channels) {
+        // With channels interleaved (ImageJ order c, z, t), z slice k of channel c is
+        // page k·channels + c.
+        if page.is_multiple_of(stride) {
             let img = dec.read_image().map_err(|e| tiff_err(path, page, e))?;
             let ty = type_of(&img).ok_or_else(|| {
                 Error::format(
@@ -200,18 +228,18 @@ pub fn read(path: &Path) -> Result<Loaded> {
                 ));
             }
             if out.is_none() {
-                decode::check_size(path, [w, h, want_z.max(2)], ty)?;
+                decode::check_size(path, [w, h, (want_z * per_slice).max(2)], ty)?;
             }
             append(
                 &mut out,
                 img,
-                want_z.saturating_mul(page_len),
+                (want_z * per_slice).saturating_mul(page_len),
                 path,
                 page,
                 ty,
             )?;
             z += 1;
-            if z >= want_z {
+            if z >= want_z * per_slice {
                 break;
             }
         }
@@ -221,11 +249,33 @@ pub fn read(path: &Path) -> Result<Loaded> {
         dec.next_image().map_err(|e| tiff_err(path, page + 1, e))?;
         page += 1;
     }
+    // Whole slices only (a file ending inside a slice's channels drops that slice).
+    let z_pages = z;
+    let z = z / per_slice;
     if z < want_z {
         notes.push(format!("{want_z} slices expected but {z} read: {z} used"));
     }
-    let samples = out.ok_or_else(|| Error::format(path, "pages", "no pages"))?;
-    finish(path, [w, h, z], spacing, samples, notes)
+    let mut samples = out.ok_or_else(|| Error::format(path, "pages", "no pages"))?;
+    if z_pages != z * per_slice {
+        truncate(&mut samples, z * per_slice * page_len);
+    }
+    let data = decode::to_storage(samples, &mut notes);
+    let ch = Channels::from_blocks([w, h, z], spacing, data, per_slice, page_len)
+        .map_err(|e| Error::format(path, "data", e.to_string()))?;
+    Ok((ch, notes))
+}
+
+fn truncate(s: &mut Samples, n: usize) {
+    match s {
+        Samples::U8(v) => v.truncate(n),
+        Samples::I8(v) => v.truncate(n),
+        Samples::U16(v) => v.truncate(n),
+        Samples::I16(v) => v.truncate(n),
+        Samples::U32(v) => v.truncate(n),
+        Samples::I32(v) => v.truncate(n),
+        Samples::F32(v) => v.truncate(n),
+        Samples::F64(v) => v.truncate(n),
+    }
 }
 
 fn img_len(r: &DecodingResult) -> usize {

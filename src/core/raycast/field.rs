@@ -125,6 +125,66 @@ impl<'a, V: Voxels + ?Sized> Field<'a, V> {
     }
 }
 
+/// What the image loop integrates: emission and absorption at a point, and (for MIP /
+/// minIP) the interpolated value and its colour.
+pub trait Integrand: Sync {
+    /// Emission and absorption at `p` (sample coordinates).
+    fn sample(&self, p: [f32; 3]) -> Sample;
+    /// The value a projection compares at `p`.
+    fn value(&self, p: [f32; 3]) -> f32;
+    /// Straight RGBA of a projection's value.
+    fn colour(&self, v: f32) -> [f32; 4];
+}
+
+impl<V: Voxels + ?Sized> Integrand for Field<'_, V> {
+    #[inline]
+    fn sample(&self, p: [f32; 3]) -> Sample {
+        Field::sample(self, p)
+    }
+    #[inline]
+    fn value(&self, p: [f32; 3]) -> f32 {
+        self.trilinear(p)
+    }
+    #[inline]
+    fn colour(&self, v: f32) -> [f32; 4] {
+        self.lookup(v)
+    }
+}
+
+/// The channels of a stack, each under its own colormap, added as densities
+/// (see [`crate::core::channels`]): `κ = Σ κ_c`, `q = Σ q_c`.
+pub struct MultiField<'a, V: ?Sized> {
+    pub fields: Vec<Field<'a, V>>,
+}
+
+impl<V: Voxels + ?Sized> Integrand for MultiField<'_, V> {
+    #[inline]
+    fn sample(&self, p: [f32; 3]) -> Sample {
+        let mut s = Sample {
+            q: [0.0; 3],
+            kappa: 0.0,
+        };
+        for f in &self.fields {
+            let c = f.sample(p);
+            for k in 0..3 {
+                s.q[k] += c.q[k];
+            }
+            s.kappa += c.kappa;
+        }
+        s
+    }
+    /// Projections of several channels are refused before rendering
+    /// ([`super::Scene::render`]); channel 0's value.
+    #[inline]
+    fn value(&self, p: [f32; 3]) -> f32 {
+        self.fields[0].trilinear(p)
+    }
+    #[inline]
+    fn colour(&self, v: f32) -> [f32; 4] {
+        self.fields[0].lookup(v)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

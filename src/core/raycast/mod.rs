@@ -42,7 +42,7 @@ pub mod skip;
 pub use integrate::{AdaptiveParams, Integral, Sample, StandardParams, Workspace};
 pub use render::{
     Image, Mode, RenderOptions, RenderStats, Rendered, Scene, reference_image,
-    reference_image_blend,
+    reference_image_blend, reference_image_channels,
 };
 pub use skip::Occupancy;
 

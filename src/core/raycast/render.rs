@@ -6,7 +6,7 @@ use std::time::Instant;
 use glam::Vec3;
 use rayon::prelude::*;
 
-use super::field::{Field, Voxels};
+use super::field::{Field, Integrand, MultiField};
 use super::integrate::{self, AdaptiveParams, Integral, StandardParams, Workspace};
 use super::skip::Occupancy;
 use crate::core::blend::Blend;
@@ -236,6 +236,10 @@ pub struct Scene<'a> {
     pub width: u32,
     pub height: u32,
     pub skip: Option<&'a Occupancy>,
+    /// The further channels of a stack (channel 1, 2, …) with their colormaps, same
+    /// dims and voxel type as `volume` (channel 0); empty for one channel. Channels
+    /// add as densities ([`crate::core::channels`]); composite only.
+    pub more_channels: &'a [(&'a Volume, &'a TransferFunction)],
 }
 
 /// Per-ray scratch space reused within a thread.
@@ -261,7 +265,14 @@ impl<'a> Scene<'a> {
             width,
             height,
             skip: None,
+            more_channels: &[],
         }
+    }
+
+    /// The same scene with further channels (see [`Scene::more_channels`]).
+    pub fn with_channels(mut self, more: &'a [(&'a Volume, &'a TransferFunction)]) -> Self {
+        self.more_channels = more;
+        self
     }
 
     /// The same scene, skipping the blocks `occupancy` marks empty.
@@ -272,9 +283,9 @@ impl<'a> Scene<'a> {
 
     /// Integrates the ray through pixel `(px, py)`; returns the pixel and adds to
     /// `stats`.
-    fn trace<V: Voxels + ?Sized>(
+    fn trace<F: Integrand>(
         &self,
-        field: &Field<V>,
+        field: &F,
         px: u32,
         py: u32,
         opts: &RenderOptions,
@@ -358,6 +369,9 @@ impl<'a> Scene<'a> {
             ));
         }
         let start = Instant::now();
+        if !self.more_channels.is_empty() {
+            return self.render_channels(opts, progress, start);
+        }
         let (pixels, mut stats) = match self.volume.data() {
             VoxelData::U8(d) => self.render_tiles(
                 &Field::new(self.volume, d.as_slice(), self.tf),
@@ -386,10 +400,67 @@ impl<'a> Scene<'a> {
         })
     }
 
-    /// The tile loop for one voxel type.
-    fn render_tiles<V: Voxels + ?Sized>(
+    /// [`Scene::render`] of a stack: every channel's field, summed.
+    fn render_channels(
         &self,
-        field: &Field<V>,
+        opts: &RenderOptions,
+        progress: Option<&(dyn Fn(u64) + Sync)>,
+        start: Instant,
+    ) -> Result<Rendered> {
+        if opts.blend.is_projection() {
+            return Err(Error::invalid(
+                "blend",
+                format!(
+                    "{} of {} channels is not supported; use composite",
+                    opts.blend,
+                    1 + self.more_channels.len()
+                ),
+            ));
+        }
+        let layers: Vec<(&Volume, &TransferFunction)> = std::iter::once((self.volume, self.tf))
+            .chain(self.more_channels.iter().copied())
+            .collect();
+        for (c, (v, _)) in layers.iter().enumerate() {
+            if v.dims() != self.volume.dims() || v.voxel_type() != self.volume.voxel_type() {
+                return Err(Error::invalid(
+                    format!("channel {c}"),
+                    "dims and voxel type must equal channel 0's",
+                ));
+            }
+        }
+        macro_rules! fields {
+            ($ty:ident) => {
+                MultiField {
+                    fields: layers
+                        .iter()
+                        .filter_map(|(v, tf)| match v.data() {
+                            VoxelData::$ty(d) => Some(Field::new(v, d.as_slice(), *tf)),
+                            _ => None,
+                        })
+                        .collect(),
+                }
+            };
+        }
+        let (pixels, mut stats) = match self.volume.data() {
+            VoxelData::U8(_) => self.render_tiles(&fields!(U8), opts, progress),
+            VoxelData::U16(_) => self.render_tiles(&fields!(U16), opts, progress),
+            VoxelData::F32(_) => self.render_tiles(&fields!(F32), opts, progress),
+        };
+        stats.ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(Rendered {
+            image: Image {
+                width: self.width,
+                height: self.height,
+                pixels,
+            },
+            stats,
+        })
+    }
+
+    /// The tile loop for one voxel type.
+    fn render_tiles<F: Integrand>(
+        &self,
+        field: &F,
         opts: &RenderOptions,
         progress: Option<&(dyn Fn(u64) + Sync)>,
     ) -> (Vec<[f32; 4]>, RenderStats) {
@@ -430,8 +501,8 @@ impl<'a> Scene<'a> {
 /// A MIP / minIP ray: the extreme value sampled at `t0, t0 + h, …` and `t1` of each
 /// span (`h` = `opts.step` voxels), mapped through the colormap without opacity
 /// correction and put over the background. A ray with no sample shows the background.
-fn project<V: Voxels + ?Sized>(
-    field: &Field<V>,
+fn project<F: Integrand>(
+    field: &F,
     os: Vec3,
     ds: Vec3,
     spans: &[(f64, f64)],
@@ -447,7 +518,7 @@ fn project<V: Voxels + ?Sized>(
         let steps = ((b - a) / h).floor() as u64;
         for k in 0..=steps + 1 {
             let s = if k > steps { b } else { a + k as f64 * h };
-            let v = field.trilinear((os + (s as f32) * ds).to_array());
+            let v = field.value((os + (s as f32) * ds).to_array());
             n += 1;
             best = Some(match best {
                 Some(x) if max => x.max(v),
@@ -462,7 +533,7 @@ fn project<V: Voxels + ?Sized>(
     let Some(v) = best else {
         return [bg[0], bg[1], bg[2], 0.0];
     };
-    let [r, g, b, a] = field.lookup(v);
+    let [r, g, b, a] = field.colour(v);
     let a = a.clamp(0.0, 1.0);
     [
         r * a + (1.0 - a) * bg[0],
@@ -540,6 +611,30 @@ pub fn reference_image_blend(
         ..RenderOptions::default()
     };
     Ok(Scene::new(volume, tf, *camera, width, height)
+        .render(&opts, None)?
+        .image)
+}
+
+/// [`reference_image`] of a stack: `layers[0]` and the further channels
+/// ([`Scene::with_channels`]), composite.
+pub fn reference_image_channels(
+    layers: &[(&Volume, &TransferFunction)],
+    camera: &Camera,
+    (width, height): (u32, u32),
+    background: [f32; 3],
+) -> Result<Image> {
+    let Some(((volume, tf), more)) = layers.split_first() else {
+        return Err(Error::invalid("channels", "no channel given"));
+    };
+    let opts = RenderOptions {
+        mode: Mode::Standard,
+        step: REFERENCE_STEP,
+        min_transparency: 0.0,
+        background,
+        ..RenderOptions::default()
+    };
+    Ok(Scene::new(volume, tf, *camera, width, height)
+        .with_channels(more)
         .render(&opts, None)?
         .image)
 }
