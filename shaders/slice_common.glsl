@@ -10,3 +10,13 @@ layout(push_constant) uniform SlicePush {
     // log2(1 - alpha) scale; w: unused.
     vec4 colormap;
 } pc;
+
+// Channel c's colormap entry (straight rgb, texel alpha) for atlas component t of a
+// stack (slice_channels.frag): row c of a `channels`-row colormap, entry i at the
+// centre of texel i (as slice.frag's 1-D lookup).
+vec4 channel_entry(sampler2D cm, float t, int c, int channels) {
+    float value = pc.value_map.x * t + pc.value_map.y;
+    float x = clamp((value - pc.value_map.z) * pc.value_map.w, 0.0, 1.0);
+    float n = pc.colormap.x;
+    return texture(cm, vec2((x * (n - 1.0) + 0.5) / n, (float(c) + 0.5) / float(channels)));
+}

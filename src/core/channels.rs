@@ -24,8 +24,9 @@
 //!
 //! and the ray integral of [`crate::core::raycast`] is taken over `κ, q`. A slice of
 //! thickness Δ then has opacity `α' = 1 − Π_c (1 − α'_c)` and premultiplied colour
-//! `α' · Σ_c rgb_c κ_c / κ`, which is what the slicing shader composites. With one
-//! channel this is exactly the single-channel model. napari instead renders each
+//! `α' · Σ_c rgb_c κ_c / κ`, which is what `shaders/slice_channels.frag` composites per
+//! slice (one atlas with a component per channel, one colormap row per channel). With
+//! one channel this is exactly the single-channel model. napari instead renders each
 //! channel as its own layer and adds the layer images; the per-sample rule differs only
 //! where channels overlap along a ray (a channel in front dims one behind it, as one
 //! absorbing medium would), and it needs one pass over one atlas and one slice
@@ -176,6 +177,44 @@ impl Channels {
     /// Applies `f` to every channel (e.g. to set the world affine read from a header).
     pub fn try_for_each(&mut self, mut f: impl FnMut(&mut Volume) -> Result<()>) -> Result<()> {
         self.volumes.iter_mut().try_for_each(&mut f)
+    }
+}
+
+/// Components per atlas texel for a stack of `n` channels: 1, 2 or 4 (three channels
+/// are padded to four; 3-component formats are rarely sampleable).
+pub fn atlas_components(n: usize) -> usize {
+    match n {
+        0 | 1 => 1,
+        2 => 2,
+        _ => 4,
+    }
+}
+
+/// Writes the box `lo .. lo + size` of every channel as interleaved GPU texels
+/// ([`atlas_components`] components, each as [`Volume::write_texels`] writes it, a
+/// padding component 0) into `out`, which holds `size.x·size.y·size.z` texels.
+pub fn write_texels(volumes: &[&Volume], lo: [usize; 3], size: [usize; 3], out: &mut [u8]) {
+    if volumes.len() == 1 {
+        return volumes[0].write_texels(lo, size, out);
+    }
+    let ts = volumes[0].voxel_type().texel_size();
+    let comps = atlas_components(volumes.len());
+    let texel = ts * comps;
+    let row = [size[0], 1, 1];
+    let mut one = vec![0u8; size[0] * ts];
+    let mut o = 0;
+    for k in 0..size[2] {
+        for j in 0..size[1] {
+            let dst = &mut out[o..o + size[0] * texel];
+            dst.fill(0);
+            for (c, v) in volumes.iter().enumerate() {
+                v.write_texels([lo[0], lo[1] + j, lo[2] + k], row, &mut one);
+                for (d, s) in dst.chunks_exact_mut(texel).zip(one.chunks_exact(ts)) {
+                    d[c * ts..(c + 1) * ts].copy_from_slice(s);
+                }
+            }
+            o += size[0] * texel;
+        }
     }
 }
 

@@ -65,6 +65,9 @@ pub struct AtlasResidency {
     layout: AtlasLayout,
     state: Vec<BrickState>,
     drawable: Vec<bool>,
+    /// Components per texel: 1, or 2 / 4 for a stack of channels
+    /// ([`crate::core::channels::atlas_components`]).
+    components: u32,
 }
 
 /// What atlases are used for: sampled, uploaded into, read back by tools.
@@ -89,10 +92,7 @@ fn check_resource_size(ctx: &Context, format: vk::Format, i: usize, e: [u32; 3])
         )
     }
     .map_err(|r| Error::from_vk("vkGetPhysicalDeviceImageFormatProperties", r))?;
-    let texel = match format {
-        vk::Format::R8_UNORM => 1,
-        _ => 2,
-    };
+    let texel = format_bytes(format);
     let bytes = e.iter().map(|&n| n as u64).product::<u64>() * texel;
     if bytes > props.max_resource_size {
         return Err(Error::Unsupported(format!(
@@ -105,9 +105,28 @@ fn check_resource_size(ctx: &Context, format: vk::Format, i: usize, e: [u32; 3])
 
 /// The atlas texel format of a voxel type.
 pub fn atlas_format(t: VoxelType) -> vk::Format {
-    match t {
-        VoxelType::U8 => vk::Format::R8_UNORM,
-        VoxelType::U16 | VoxelType::F32 => vk::Format::R16_UNORM,
+    atlas_format_of(t, 1)
+}
+
+/// The atlas texel format of a voxel type with `components` (1, 2 or 4) channels.
+pub fn atlas_format_of(t: VoxelType, components: u32) -> vk::Format {
+    match (t, components) {
+        (VoxelType::U8, 1) => vk::Format::R8_UNORM,
+        (VoxelType::U8, 2) => vk::Format::R8G8_UNORM,
+        (VoxelType::U8, _) => vk::Format::R8G8B8A8_UNORM,
+        (_, 1) => vk::Format::R16_UNORM,
+        (_, 2) => vk::Format::R16G16_UNORM,
+        (_, _) => vk::Format::R16G16B16A16_UNORM,
+    }
+}
+
+/// Bytes per texel of an atlas format.
+fn format_bytes(format: vk::Format) -> u64 {
+    match format {
+        vk::Format::R8_UNORM => 1,
+        vk::Format::R8G8_UNORM | vk::Format::R16_UNORM => 2,
+        vk::Format::R8G8B8A8_UNORM | vk::Format::R16G16_UNORM => 4,
+        _ => 8,
     }
 }
 
@@ -121,11 +140,24 @@ impl Default for AtlasResidency {
             layout: AtlasLayout::default(),
             state: Vec::new(),
             drawable: Vec::new(),
+            components: 1,
         }
     }
 }
 
 impl AtlasResidency {
+    /// Sets the components per texel for the next brick set (1 for one channel,
+    /// [`crate::core::channels::atlas_components`] for a stack); a change recreates
+    /// the atlases.
+    pub fn set_components(&mut self, components: u32) {
+        self.components = components;
+    }
+
+    /// Bytes per texel of the current component count for `volume`'s type.
+    pub fn texel_bytes(&self, volume: &Volume) -> u32 {
+        volume.voxel_type().texel_size() as u32 * self.components
+    }
+
     /// The atlases in layout order.
     pub fn atlases(&self) -> &[Atlas] {
         &self.atlases
@@ -193,8 +225,14 @@ impl AtlasResidency {
     }
 
     /// Validates `layout` for `bricks` of `volume` against the device limits.
-    fn check(ctx: &Context, volume: &Volume, bricks: &[Brick], layout: &AtlasLayout) -> Result<()> {
-        let texel = volume.voxel_type().texel_size() as u32;
+    fn check(
+        &self,
+        ctx: &Context,
+        volume: &Volume,
+        bricks: &[Brick],
+        layout: &AtlasLayout,
+    ) -> Result<()> {
+        let texel = self.texel_bytes(volume);
         if layout.texel_bytes != texel {
             return Err(Error::invalid(
                 "atlas layout",
@@ -257,7 +295,7 @@ impl AtlasResidency {
             .as_ref()
             .is_some_and(|v| Arc::ptr_eq(v, &volume));
         let mut opts = opts;
-        opts.texel_bytes = volume.voxel_type().texel_size() as u32;
+        opts.texel_bytes = self.texel_bytes(&volume);
         let layout = if same_volume {
             pack::repack(
                 &self.bricks,
@@ -285,8 +323,8 @@ impl AtlasResidency {
         bricks: &[Brick],
         layout: &AtlasLayout,
     ) -> Result<(LayoutChange, Vec<BrickCopy>)> {
-        Self::check(ctx, &volume, bricks, layout)?;
-        let format = atlas_format(volume.voxel_type());
+        self.check(ctx, &volume, bricks, layout)?;
+        let format = atlas_format_of(volume.voxel_type(), self.components);
         let same_volume = self
             .volume
             .as_ref()

@@ -395,6 +395,26 @@ impl Offscreen {
         Ok(value)
     }
 
+    /// [`Offscreen::load`] for a stack of channels ([`Renderer::set_channels`]), one
+    /// colormap per channel over a common domain ([`Renderer::set_channel_colormaps`]).
+    pub fn load_channels(
+        &mut self,
+        ctx: &Context,
+        volumes: &[Arc<Volume>],
+        tfs: &[&TransferFunction],
+        bricks: &[Brick],
+        layout: &AtlasLayout,
+    ) -> Result<(LayoutChange, UploadReport)> {
+        let (Some(v), Some(tf)) = (volumes.first(), tfs.first()) else {
+            return Err(Error::invalid("channels", "no volume or colormap given"));
+        };
+        let d0 = tf.unit_distance(v.spacing());
+        let change = self.renderer.set_channels(ctx, volumes, bricks, layout)?;
+        self.renderer.set_channel_colormaps(ctx, tfs, d0)?;
+        let report = self.upload(ctx)?;
+        Ok((change, report))
+    }
+
     /// Sets volume, bricks, layout and colormap, and uploads them (streamed).
     pub fn load(
         &mut self,

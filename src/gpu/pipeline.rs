@@ -16,6 +16,7 @@ use crate::core::SliceVertex;
 static SLICE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.vert.spv"));
 static SLICE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.frag.spv"));
 static VALUE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_value.frag.spv"));
+static CHANNELS_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_channels.frag.spv"));
 static RESOLVE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.vert.spv"));
 static RESOLVE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.frag.spv"));
 
@@ -25,6 +26,9 @@ static RESOLVE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.f
 pub enum PipelineKind {
     /// Slices, colour + opacity, blended `ONE, ONE_MINUS_SRC_ALPHA` (composite).
     Composite,
+    /// Composite slices of a stack of 2–4 channels (`slice_channels.frag`: one atlas
+    /// component and one colormap row per channel, densities added).
+    Channels,
     /// Slices writing the sampled value into a one-channel float target with blend op
     /// `MAX` or `MIN` (MIP / minIP).
     Values(vk::BlendOp),
@@ -180,6 +184,11 @@ impl SlicePipeline {
 
         let (vs, fs, names) = match kind {
             PipelineKind::Composite => (SLICE_VERT, SLICE_FRAG, ["slice.vert", "slice.frag"]),
+            PipelineKind::Channels => (
+                SLICE_VERT,
+                CHANNELS_FRAG,
+                ["slice.vert", "slice_channels.frag"],
+            ),
             PipelineKind::Values(_) => (SLICE_VERT, VALUE_FRAG, ["slice.vert", "slice_value.frag"]),
             PipelineKind::Resolve => (RESOLVE_VERT, RESOLVE_FRAG, ["resolve.vert", "resolve.frag"]),
         };
@@ -203,6 +212,7 @@ impl SlicePipeline {
             self.raw,
             match kind {
                 PipelineKind::Composite => "slice pipeline",
+                PipelineKind::Channels => "slice channels pipeline",
                 PipelineKind::Values(_) => "slice value pipeline",
                 PipelineKind::Resolve => "projection resolve pipeline",
             },
@@ -271,7 +281,10 @@ impl SlicePipeline {
         // Slices are drawn back to front and composited by blending, so they never write
         // depth; with a host depth buffer they are tested against it (read-only).
         let depth = vk::PipelineDepthStencilStateCreateInfo::default()
-            .depth_test_enable(target.has_depth() && kind == PipelineKind::Composite)
+            .depth_test_enable(
+                target.has_depth()
+                    && matches!(kind, PipelineKind::Composite | PipelineKind::Channels),
+            )
             .depth_write_enable(false)
             .depth_compare_op(vk::CompareOp::LESS_OR_EQUAL);
         let over = vk::PipelineColorBlendAttachmentState::default()
@@ -293,7 +306,7 @@ impl SlicePipeline {
                 .dst_alpha_blend_factor(vk::BlendFactor::ONE)
                 .alpha_blend_op(op)
                 .color_write_mask(vk::ColorComponentFlags::R),
-            PipelineKind::Composite | PipelineKind::Resolve => over,
+            PipelineKind::Composite | PipelineKind::Channels | PipelineKind::Resolve => over,
         }];
         let blend =
             vk::PipelineColorBlendStateCreateInfo::default().attachments(&blend_attachments);

@@ -114,6 +114,8 @@ struct Colormap {
     image: Image,
     state: ImageState,
     entries: u32,
+    /// Rows: 1 (a 1-D image), or one per channel of a stack (a 2-D image).
+    rows: u32,
     domain: (f32, f32),
     interpolation: Interpolation,
     unit_distance: f32,
@@ -149,6 +151,8 @@ pub struct Renderer {
     /// The submission (timeline value) whose values were recorded, and whether any
     /// were drawn.
     values_for: Option<(u64, bool)>,
+    /// Channels of the current volume: 1, or 2–4 for a stack ([`Renderer::set_channels`]).
+    channels: u32,
 }
 
 impl Renderer {
@@ -207,6 +211,7 @@ impl Renderer {
             upload_timed: false,
             projection: None,
             values_for: None,
+            channels: 1,
         };
         match r.create_rest(ctx, desc) {
             Ok(()) => Ok(r),
@@ -366,6 +371,7 @@ impl Renderer {
         opts.max_extent = opts
             .max_extent
             .min(ctx.properties().limits.max_image_dimension3_d);
+        self.use_channels(ctx, &[])?;
         self.uploader.check_fits(&volume, bricks)?;
         let after = self.timeline.pending();
         let (change, copies) =
@@ -378,6 +384,80 @@ impl Renderer {
     /// cells and place in atlases of unchanged extents keep their upload state; the rest
     /// is queued.
     pub fn set_volume(
+        &mut self,
+        ctx: &Context,
+        volume: Arc<Volume>,
+        bricks: &[Brick],
+        layout: &AtlasLayout,
+    ) -> Result<LayoutChange> {
+        self.use_channels(ctx, &[])?;
+        self.set_volume_layout(ctx, volume, bricks, layout)
+    }
+
+    /// [`Renderer::set_volume`] for a stack of 1–4 channels ([`crate::core::channels`]):
+    /// one atlas with a component per channel (R, RG or RGBA, 8 or 16 bits; three
+    /// channels padded to four), drawn with one colormap per channel
+    /// ([`Renderer::set_channel_colormaps`]), the channels added as densities.
+    /// Composite only; `layout.texel_bytes` counts every component. All volumes must
+    /// have channel 0's dims and voxel type, and be u8 or u16 (f32 stacks would need
+    /// a value mapping per channel).
+    pub fn set_channels(
+        &mut self,
+        ctx: &Context,
+        volumes: &[Arc<Volume>],
+        bricks: &[Brick],
+        layout: &AtlasLayout,
+    ) -> Result<LayoutChange> {
+        let Some((first, more)) = volumes.split_first() else {
+            return Err(Error::invalid("channels", "no volume given"));
+        };
+        if let Some(m) = crate::core::channels::count_problem(volumes.len()) {
+            return Err(Error::invalid("channels", m));
+        }
+        if more
+            .iter()
+            .any(|v| v.dims() != first.dims() || v.voxel_type() != first.voxel_type())
+        {
+            return Err(Error::invalid(
+                "channels",
+                "every channel needs channel 0's dims and voxel type",
+            ));
+        }
+        if !more.is_empty() {
+            if first.voxel_type() == crate::core::VoxelType::F32 {
+                return Err(Error::Unsupported(
+                    "f32 stacks on the GPU (u8 and u16 channels are supported)".into(),
+                ));
+            }
+            if self.projection.is_some() {
+                return Err(Error::Unsupported(
+                    "MIP/minIP of a stack (composite only)".into(),
+                ));
+            }
+        }
+        self.use_channels(ctx, more)?;
+        self.set_volume_layout(ctx, first.clone(), bricks, layout)
+    }
+
+    /// Configures atlas components, the uploader's further channels and the slice
+    /// pipeline for channel 0 plus `more`.
+    fn use_channels(&mut self, ctx: &Context, more: &[Arc<Volume>]) -> Result<()> {
+        let n = 1 + more.len();
+        if n > 1 {
+            self.draw.enable_channels(ctx)?;
+        }
+        self.draw.use_channels(n > 1);
+        self.residency
+            .set_components(crate::core::channels::atlas_components(n) as u32);
+        self.uploader.set_more_channels(more.to_vec());
+        if self.channels != n as u32 {
+            self.bindings_dirty = true;
+        }
+        self.channels = n as u32;
+        Ok(())
+    }
+
+    fn set_volume_layout(
         &mut self,
         ctx: &Context,
         volume: Arc<Volume>,
@@ -422,6 +502,46 @@ impl Renderer {
         tf: &TransferFunction,
         unit_distance: f32,
     ) -> Result<()> {
+        self.set_colormap_rows(ctx, &[tf], unit_distance)
+    }
+
+    /// The colormaps of a stack's channels (after [`Renderer::set_channels`]), one row
+    /// each of one 2-D image; they must share domain, entry count and interpolation
+    /// (build them over the stack's common range).
+    pub fn set_channel_colormaps(
+        &mut self,
+        ctx: &Context,
+        tfs: &[&TransferFunction],
+        unit_distance: f32,
+    ) -> Result<()> {
+        if tfs.len() != self.channels as usize {
+            return Err(Error::invalid(
+                "colormap",
+                format!("{} colormaps for {} channels", tfs.len(), self.channels),
+            ));
+        }
+        let first = tfs[0];
+        if tfs.iter().any(|t| {
+            t.domain() != first.domain()
+                || t.table().len() != first.table().len()
+                || t.interpolation() != first.interpolation()
+        }) {
+            return Err(Error::invalid(
+                "colormap",
+                "the channels' colormaps must share domain, entries and interpolation",
+            ));
+        }
+        self.set_colormap_rows(ctx, tfs, unit_distance)
+    }
+
+    fn set_colormap_rows(
+        &mut self,
+        ctx: &Context,
+        tfs: &[&TransferFunction],
+        unit_distance: f32,
+    ) -> Result<()> {
+        let tf = tfs[0];
+        let rows = tfs.len() as u32;
         let table = tf.table();
         let max1d = ctx.properties().limits.max_image_dimension1_d as usize;
         if table.len() < 2 || table.len() > max1d {
@@ -441,8 +561,8 @@ impl Renderer {
         // shader's correction `1 − (1 − a)^(Δ/d₀)` is one exp2 per fragment: 1 − 2^(τΔ/d₀).
         // The unorm fallback stores −τ / LOG_T_MAX.
         let f32_format = self.colormap_format == vk::Format::R32G32B32A32_SFLOAT;
-        let mut texels = Vec::with_capacity(table.len() * 16);
-        for c in table {
+        let mut texels = Vec::with_capacity(table.len() * 16 * tfs.len());
+        for c in tfs.iter().flat_map(|t| t.table()) {
             let tau = (1.0 - c[3].clamp(0.0, 1.0)).log2().max(-LOG_T_MAX);
             if f32_format {
                 let v = [c[0], c[1], c[2], tau];
@@ -459,17 +579,21 @@ impl Renderer {
         let needs_image = self
             .colormap
             .as_ref()
-            .is_none_or(|c| c.entries as usize != table.len());
+            .is_none_or(|c| c.entries as usize != table.len() || c.rows != rows);
         if needs_image {
             let image = Image::create(
                 ctx,
                 &ImageDesc {
                     name: "colormap",
-                    image_type: vk::ImageType::TYPE_1D,
+                    image_type: if rows == 1 {
+                        vk::ImageType::TYPE_1D
+                    } else {
+                        vk::ImageType::TYPE_2D
+                    },
                     format: self.colormap_format,
                     extent: vk::Extent3D {
                         width: table.len() as u32,
-                        height: 1,
+                        height: rows,
                         depth: 1,
                     },
                     usage: vk::ImageUsageFlags::SAMPLED | vk::ImageUsageFlags::TRANSFER_DST,
@@ -483,6 +607,7 @@ impl Renderer {
                 image,
                 state: ImageState::Undefined,
                 entries: table.len() as u32,
+                rows,
                 domain: (lo, hi),
                 interpolation: tf.interpolation(),
                 unit_distance,
@@ -873,11 +998,16 @@ impl Renderer {
         Ok(Some(SlicePushConstants {
             view_proj: view.view_proj.to_cols_array(),
             value_map: [scale, offset, lo, 1.0 / (hi - lo)],
+            // w: channels of a stack (slice_channels.frag); slice.frag ignores it.
             colormap: [
                 cm.entries as f32,
                 spacing / cm.unit_distance,
                 self.tau_scale(),
-                0.0,
+                if self.channels > 1 {
+                    self.channels as f32
+                } else {
+                    0.0
+                },
             ],
         }))
     }

@@ -33,6 +33,13 @@ struct FrameSlot {
 /// Pipeline, samplers, descriptor sets and the vertex ring.
 pub struct SliceDraw {
     pipeline: SlicePipeline,
+    /// What `pipeline` draws into (for the stack pipeline made on demand).
+    target: RenderTarget,
+    /// The composite pipeline for stacks ([`PipelineKind::Channels`]), made by
+    /// [`SliceDraw::enable_channels`]; same set and push-constant layout.
+    channels_pipeline: Option<SlicePipeline>,
+    /// Draw with `channels_pipeline`.
+    channels: bool,
     atlas_sampler: vk::Sampler,
     linear_sampler: vk::Sampler,
     nearest_sampler: vk::Sampler,
@@ -54,6 +61,9 @@ impl SliceDraw {
         let pipeline = SlicePipeline::create_kind(ctx, target, kind)?;
         let mut d = SliceDraw {
             pipeline,
+            target: *target,
+            channels_pipeline: None,
+            channels: false,
             atlas_sampler: vk::Sampler::null(),
             linear_sampler: vk::Sampler::null(),
             nearest_sampler: vk::Sampler::null(),
@@ -93,6 +103,23 @@ impl SliceDraw {
         self.linear_sampler = sampler(vk::Filter::LINEAR, "colormap sampler (linear)")?;
         self.nearest_sampler = sampler(vk::Filter::NEAREST, "colormap sampler (nearest)")?;
         Ok(())
+    }
+
+    /// Makes the stack pipeline (once).
+    pub fn enable_channels(&mut self, ctx: &Context) -> Result<()> {
+        if self.channels_pipeline.is_none() {
+            self.channels_pipeline = Some(SlicePipeline::create_kind(
+                ctx,
+                &self.target,
+                PipelineKind::Channels,
+            )?);
+        }
+        Ok(())
+    }
+
+    /// Draws stacks (true; [`SliceDraw::enable_channels`] first) or one channel.
+    pub fn use_channels(&mut self, on: bool) {
+        self.channels = on && self.channels_pipeline.is_some();
     }
 
     /// The colormap sampler for `interpolation`.
@@ -310,10 +337,14 @@ impl SliceDraw {
             let (Some(vb), false) = (&slot.vertices, slot.draws.is_empty()) else {
                 return;
             };
-            d.cmd_bind_pipeline(cb, vk::PipelineBindPoint::GRAPHICS, self.pipeline.raw);
+            let pipeline = match (&self.channels_pipeline, self.channels) {
+                (Some(p), true) => p,
+                _ => &self.pipeline,
+            };
+            d.cmd_bind_pipeline(cb, vk::PipelineBindPoint::GRAPHICS, pipeline.raw);
             d.cmd_push_constants(
                 cb,
-                self.pipeline.layout,
+                pipeline.layout,
                 vk::ShaderStageFlags::VERTEX | vk::ShaderStageFlags::FRAGMENT,
                 0,
                 bytemuck::bytes_of(push),
@@ -331,7 +362,7 @@ impl SliceDraw {
                     d.cmd_bind_descriptor_sets(
                         cb,
                         vk::PipelineBindPoint::GRAPHICS,
-                        self.pipeline.layout,
+                        pipeline.layout,
                         0,
                         &[set],
                         &[],
@@ -362,6 +393,9 @@ impl SliceDraw {
             ctx.device().destroy_sampler(self.nearest_sampler, None);
             ctx.device().destroy_sampler(self.linear_sampler, None);
             ctx.device().destroy_sampler(self.atlas_sampler, None);
+        }
+        if let Some(p) = self.channels_pipeline {
+            p.destroy(ctx);
         }
         self.pipeline.destroy(ctx);
     }

@@ -118,6 +118,9 @@ pub struct StreamingUploader {
     /// Slices of the front copy already recorded (a brick split into z slabs).
     front_done_z: u32,
     volume: Option<Arc<Volume>>,
+    /// The further channels of a stack (interleaved with `volume`'s samples into
+    /// multi-component texels); empty for one channel.
+    more_channels: Vec<Arc<Volume>>,
     texel_bytes: u64,
     colormap: Option<Vec<u8>>,
 }
@@ -181,6 +184,7 @@ impl StreamingUploader {
             pending: VecDeque::new(),
             front_done_z: 0,
             volume: None,
+            more_channels: Vec::new(),
             texel_bytes: 1,
             colormap: None,
         })
@@ -224,7 +228,7 @@ impl StreamingUploader {
     /// Checks that one z-slice of every brick of `volume` fits a chunk (before a brick
     /// set is accepted, so a refused set leaves everything as it was).
     pub fn check_fits(&self, volume: &Volume, bricks: &[crate::core::Brick]) -> Result<()> {
-        let tb = volume.voxel_type().texel_size() as u64;
+        let tb = self.texel_size(volume);
         for b in bricks {
             let s = b.cells.sample_size();
             let slice = s[0] as u64 * s[1] as u64 * tb;
@@ -246,7 +250,7 @@ impl StreamingUploader {
     /// Replaces the brick queue with `copies` of `volume`'s samples. Checked before
     /// anything changes: every copy's z-slice must fit one chunk.
     pub fn queue_bricks(&mut self, volume: Arc<Volume>, copies: Vec<BrickCopy>) -> Result<()> {
-        let tb = volume.voxel_type().texel_size() as u64;
+        let tb = self.texel_size(&volume);
         for c in &copies {
             let slice = c.size[0] as u64 * c.size[1] as u64 * tb;
             if slice > self.chunk_bytes() {
@@ -266,6 +270,18 @@ impl StreamingUploader {
         self.pending = copies.into();
         self.front_done_z = 0;
         Ok(())
+    }
+
+    /// Sets the further channels of a stack for the next [`Self::queue_bricks`] (empty:
+    /// one channel); their texels interleave with the volume's.
+    pub fn set_more_channels(&mut self, more: Vec<Arc<Volume>>) {
+        self.more_channels = more;
+    }
+
+    /// Bytes per texel of `volume` with the current further channels.
+    fn texel_size(&self, volume: &Volume) -> u64 {
+        (volume.voxel_type().texel_size()
+            * crate::core::channels::atlas_components(1 + self.more_channels.len())) as u64
     }
 
     /// Queues colormap texels (replacing any pending ones).
@@ -475,6 +491,7 @@ impl StreamingUploader {
         let t0 = Instant::now();
         let parallel = self.desc.parallel_gather;
         let volume = self.volume.clone();
+        let more = self.more_channels.clone();
         let chunk = &mut self.chunks[ci];
         let mut staging = vk::Buffer::null();
         if let Some(buffer) = chunk.buffer.as_mut().filter(|_| need > 0) {
@@ -483,7 +500,7 @@ impl StreamingUploader {
             if let (Some(texels), true) = (&self.colormap, colormap_region.is_some()) {
                 mapped[..texels.len()].copy_from_slice(texels);
             }
-            gather_into(mapped, volume.as_deref(), &jobs, parallel);
+            gather_into(mapped, volume.as_deref(), &more, &jobs, parallel);
         }
         stats.gather_ms = t0.elapsed().as_secs_f64() * 1e3;
         chunk.tag = tag;
@@ -560,7 +577,13 @@ impl StreamingUploader {
 }
 
 /// Gathers each job's samples of `volume` into its part of `mapped`.
-fn gather_into(mapped: &mut [u8], volume: Option<&Volume>, jobs: &[GatherJob], parallel: bool) {
+fn gather_into(
+    mapped: &mut [u8],
+    volume: Option<&Volume>,
+    more: &[Arc<Volume>],
+    jobs: &[GatherJob],
+    parallel: bool,
+) {
     let Some(vol) = volume else {
         return;
     };
@@ -574,7 +597,11 @@ fn gather_into(mapped: &mut [u8], volume: Option<&Volume>, jobs: &[GatherJob], p
         rest = tail;
         pos = j.dst_offset + j.bytes;
     }
-    let gather = |(j, dst): (&GatherJob, &mut [u8])| vol.write_texels(j.lo, j.size, dst);
+    let mut all: Vec<&Volume> = vec![vol];
+    all.extend(more.iter().map(|v| v.as_ref()));
+    let gather = |(j, dst): (&GatherJob, &mut [u8])| {
+        crate::core::channels::write_texels(&all, j.lo, j.size, dst)
+    };
     if parallel {
         parts.into_par_iter().for_each(gather);
     } else {

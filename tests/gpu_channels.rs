@@ -1,0 +1,139 @@
+//! A two-channel stack on the slicing path against the ray caster (issue 13 item 4),
+//! on lavapipe with validation on: channel 0 a ball, channel 1 a box in another region,
+//! AMR bricks from the union of both channels' relevance, one RG8 atlas, one colormap
+//! row per channel, densities added (`core::channels`); ≥ 40 dB against the ray-cast
+//! reference over the bricks' cells (the threshold of `gpu_blend.rs`), and each
+//! channel's colour appears where its region is.
+
+mod gpu_common;
+
+use gpu_common::*;
+use sparsevol::core::bricking::{BrickingOptions, Method};
+use sparsevol::core::channels::{self, ChannelStyle, Channels};
+use sparsevol::core::metrics::psnr;
+use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+use sparsevol::core::raycast::render::REFERENCE_STEP;
+use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Scene};
+use sparsevol::core::{Orbit, TransferFunction, Volume, VoxelData};
+use sparsevol::gpu::Offscreen;
+
+const W: u32 = 120;
+const H: u32 = 80;
+
+fn two_regions() -> Channels {
+    let d = [40usize, 24, 24];
+    let n = d[0] * d[1] * d[2];
+    let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let idx = i + d[0] * (j + d[1] * k);
+                let (x, y, z) = (i as f32 - 10.0, j as f32 - 12.0, k as f32 - 12.0);
+                let r = (x * x + y * y + z * z).sqrt();
+                a[idx] = (255.0 * (1.0 - r / 8.0).clamp(0.0, 1.0)) as u8;
+                if (24..36).contains(&i) && (6..18).contains(&j) && (6..18).contains(&k) {
+                    b[idx] = 180 + (i as u8 % 4) * 20;
+                }
+            }
+        }
+    }
+    Channels::new(vec![
+        Volume::new(d, [1.0; 3], VoxelData::U8(a)).expect("channel 0"),
+        Volume::new(d, [1.0; 3], VoxelData::U8(b)).expect("channel 1"),
+    ])
+    .expect("stack")
+}
+
+#[test]
+fn two_channels_match_the_ray_caster_on_union_bricks() {
+    let ctx = context();
+    let stack = two_regions();
+    let v = stack.volumes();
+    // Both colormaps over the common domain 0..255 (one value mapping on the GPU).
+    let styles = [
+        ChannelStyle {
+            colormap: "magenta".into(),
+            lo: 30.0,
+            hi: 255.0,
+            opacity: 0.3,
+        },
+        ChannelStyle {
+            colormap: "green".into(),
+            lo: 30.0,
+            hi: 255.0,
+            opacity: 0.2,
+        },
+    ];
+    let tfs: Vec<TransferFunction> = styles
+        .iter()
+        .map(|s| channels::channel_colormap(s, (0.0, 255.0), 256).expect("colormap"))
+        .collect();
+    let popts = PyramidOptions {
+        min_extent: 4,
+        ..Default::default()
+    };
+    let pyramids: Vec<Pyramid> = v
+        .iter()
+        .map(|x| Pyramid::build(x, popts, &|_, _| {}).expect("pyramid"))
+        .collect();
+    let mut opts = BrickingOptions {
+        method: Method::Amr,
+        ..Default::default()
+    };
+    opts.amr.min_extent = 4;
+    opts.pack.texel_bytes = channels::atlas_components(2) as u32;
+    let p = channels::prepare(&stack, &pyramids, &tfs, &opts).expect("bricks");
+    assert!(!p.tree.bricks.is_empty());
+    let orbit = Orbit {
+        azimuth_deg: 20.0,
+        elevation_deg: 15.0,
+        distance: 1.4,
+    };
+    let (cam, geo) = view(&v[0], &p.tree, &p.layout, orbit, W as f32 / H as f32, 600);
+    let bg = [0.0, 0.0, 0.0];
+    let mut off = Offscreen::new(&ctx, W, H).expect("offscreen");
+    let arcs = [arc(v[0].clone()), arc(v[1].clone())];
+    off.load_channels(&ctx, &arcs, &[&tfs[0], &tfs[1]], &p.tree.bricks, &p.layout)
+        .expect("upload");
+    off.draw(&ctx, &geo, cam.view_projection(), bg)
+        .expect("draw");
+    let gpu = off.read_image(&ctx).expect("readback");
+    off.destroy(&ctx);
+    assert_clean(&ctx);
+    let occ = Occupancy::from_bricks(&p.tree.bricks, v[0].cell_dims(), 1);
+    let ropts = RenderOptions {
+        mode: Mode::Standard,
+        step: REFERENCE_STEP,
+        min_transparency: 0.0,
+        background: bg,
+        ..RenderOptions::default()
+    };
+    let more = [(&v[1], &tfs[1])];
+    let reference = Scene::new(&v[0], &tfs[0], cam, W, H)
+        .with_channels(&more)
+        .with_skip(&occ)
+        .render(&ropts, None)
+        .expect("reference")
+        .image
+        .to_rgba8();
+    let db = psnr(&gpu, &reference).expect("same size");
+    eprintln!(
+        "2 channels: {} AMR bricks, GPU vs ray caster {db:.1} dB",
+        p.tree.bricks.len()
+    );
+    assert!(db >= 40.0, "PSNR {db:.1} dB < 40 dB");
+    // Both channels show: magenta pixels (red and blue, no green) and green ones.
+    let magenta = gpu
+        .pixels()
+        .filter(|q| q.0[0] > 40 && q.0[2] > 40 && q.0[1] < 10)
+        .count();
+    let green = gpu
+        .pixels()
+        .filter(|q| q.0[1] > 40 && q.0[0] < 10 && q.0[2] < 10)
+        .count();
+    assert!(
+        magenta > 100 && green > 100,
+        "magenta {magenta}, green {green}"
+    );
+    finish(ctx);
+}
