@@ -215,3 +215,65 @@ fn convert_keeps_every_channel() {
     }
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// `render --channel` on lavapipe (validation on) against `raycast --skip` of the same
+/// stack and view: ≥ 40 dB (the GPU tests' threshold).
+#[test]
+fn render_draws_a_stack_like_the_ray_caster() {
+    let d = dir("render");
+    let input = d.join("two-gpu.nrrd");
+    two_channel(&input);
+    let gpu = d.join("gpu.png");
+    let i = input.to_str().unwrap();
+    let ch = [
+        "--channel",
+        "0:red:50:200:0.8",
+        "--channel",
+        "1:blue:50:230:0.8",
+    ];
+    let mut a = vec![
+        "render",
+        "--input",
+        i,
+        "--size",
+        "48x32",
+        "--camera",
+        "20,15,1.6",
+        "--validation",
+        "--json",
+        "--out",
+        gpu.to_str().unwrap(),
+    ];
+    a.extend(ch);
+    let o = sparsevol(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["channels"], 2, "{v}");
+    let mut a = vec![
+        "raycast",
+        "--input",
+        i,
+        "--size",
+        "48x32",
+        "--camera",
+        "20,15,1.6",
+        "--mode",
+        "standard",
+        "--step",
+        "0.1",
+        "--early-termination",
+        "0",
+        "--skip",
+        "--json",
+        "--against",
+        gpu.to_str().unwrap(),
+    ];
+    a.extend(ch);
+    let o = sparsevol(&a);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let psnr = v["against"]["psnr_db"].as_f64().unwrap();
+    eprintln!("render vs raycast, 2 channels: {psnr:.1} dB");
+    assert!(psnr >= 40.0, "{psnr} dB");
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -5,7 +5,8 @@
 //! A single-channel source without `--channel` takes the single-channel path
 //! unchanged (`--tf`, `--opacity`). A stack of 2–4 channels is drawn with one colormap
 //! per channel: the `--channel` given for it, else napari's default colour over the
-//! upper three quarters of its range ([`ChannelStyle::default_for`]).
+//! upper three quarters of its range ([`ChannelStyle::default_for`]); every table
+//! spans the stack's common range.
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -50,7 +51,12 @@ impl Stack {
 
 /// Loads `source` with all its channels: channel 0 as the [`Loaded`] volume, the
 /// others apart (only `--input` files have more than one).
-pub fn load(source: &SourceArgs) -> Result<(Loaded, Vec<Volume>)> {
+/// With `bricking`, the memory gate counts the preparation too, as
+/// [`SourceArgs::load_for_bricking`] does.
+pub fn load(
+    source: &SourceArgs,
+    bricking: Option<&super::prepare::BrickingArgs>,
+) -> Result<(Loaded, Vec<Volume>)> {
     let Some(path) = &source.input else {
         return Ok((source.load()?, Vec::new()));
     };
@@ -58,7 +64,16 @@ pub fn load(source: &SourceArgs) -> Result<(Loaded, Vec<Volume>)> {
     if source.dims.is_some() || source.voxel_type.is_some() || source.spacing.is_some() {
         return Ok((source.load()?, Vec::new()));
     }
-    let (stack, notes) = sparsevol::core::io::read_channels(path)?;
+    let (stack, notes) = match bricking {
+        Some(b) => {
+            let pyr = b.pyramid_options();
+            sparsevol::core::budget::with_plan(
+                move |dims| sparsevol::core::budget::preparation(dims, &pyr),
+                || sparsevol::core::io::read_channels(path),
+            )?
+        }
+        None => sparsevol::core::io::read_channels(path)?,
+    };
     for n in notes {
         eprintln!(
             "note: {}: {}",
@@ -118,6 +133,12 @@ impl ChannelArgs {
             }
             styles[spec.index] = Some(spec.style.clone());
         }
+        // Every table over the stack's common range (the GPU maps texels to table
+        // positions once for all channels); defaults follow each channel's own range.
+        let all = std::iter::once(&loaded.volume).chain(&more);
+        let range = all.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| {
+            (a.min(v.range().0), b.max(v.range().1))
+        });
         let mut tfs = Vec::with_capacity(n);
         for (c, style) in styles.into_iter().enumerate() {
             let v = if c == 0 { &loaded.volume } else { &more[c - 1] };
@@ -126,7 +147,7 @@ impl ChannelArgs {
                 VoxelType::U8 => 256,
                 _ => sparsevol::core::transfer::DEFAULT_ENTRIES,
             };
-            tfs.push(channels::channel_colormap(&style, v.range(), entries)?);
+            tfs.push(channels::channel_colormap(&style, range, entries)?);
         }
         Ok(Some(Stack { more, tfs }))
     }

@@ -36,7 +36,7 @@ pub fn run(args: &ConvertArgs) -> Result<()> {
         );
     }
     // Every channel of a multi-channel --input (written interleaved).
-    let (loaded, more) = super::channels::load(&args.source)?;
+    let (loaded, more) = super::channels::load(&args.source, None)?;
     let count = 1 + more.len();
     let v = &loaded.volume;
     if more.is_empty() {

@@ -205,7 +205,10 @@ pub fn prepare_channels(
     args: &BrickingArgs,
 ) -> Result<Prepared> {
     let volume = &loaded.volume;
-    let options = args.options(volume)?;
+    let mut options = args.options(volume)?;
+    // The GPU atlas holds every channel's component in one texel.
+    options.pack.texel_bytes = volume.voxel_type().texel_size() as u32
+        * sparsevol::core::channels::atlas_components(stack.len()) as u32;
     let pb = spinner("building min/max pyramids");
     let mut volumes = vec![volume.clone()];
     volumes.extend(stack.more.iter().cloned());

@@ -222,7 +222,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         .check(&format!("a {width}x{height} image"))?;
     let t = Instant::now();
     let (loaded, more) = if args.source.input.is_some() {
-        channels::load(&args.source)?
+        channels::load(&args.source, args.skip.then_some(&args.bricking))?
     } else if args.skip {
         (args.source.load_for_bricking(&args.bricking)?, Vec::new())
     } else {

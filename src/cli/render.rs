@@ -25,6 +25,8 @@ pub struct RenderArgs {
     #[command(flatten)]
     pub tf: TfArgs,
     #[command(flatten)]
+    pub channels: super::channels::ChannelArgs,
+    #[command(flatten)]
     pub bricking: BrickingArgs,
     /// Image size WxH.
     #[arg(long, default_value = "764x793", value_parser = super::args::size, value_name = super::args::SIZE_TEXT)]
@@ -160,8 +162,115 @@ fn render_with(
     background: [f32; 3],
 ) -> Result<serde_json::Value> {
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
-    let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let loaded = if args.source.input.is_some() {
+        let (loaded, more) = super::channels::load(&args.source, Some(&args.bricking))?;
+        if let Some(stack) = args.channels.resolve(&loaded, more, &args.tf)? {
+            if stack.len() > 1 {
+                return render_stack(ctx, args, (w, h), orbit, background, loaded, stack);
+            }
+            let tf = stack.tfs[0].clone();
+            return render_loaded(ctx, args, (w, h), orbit, background, loaded, tf);
+        }
+        loaded
+    } else {
+        if !args.channels.channel.is_empty() {
+            bail!("--channel needs a multi-channel --input file");
+        }
+        args.source.load_for_bricking(&args.bricking)?
+    };
     let tf = args.tf.resolve(&loaded)?;
+    render_loaded(ctx, args, (w, h), orbit, background, loaded, tf)
+}
+
+/// A stack of 2–4 channels: union bricks, one multi-component atlas, one still
+/// (composite only; no --frames, --orbit or --turntable).
+fn render_stack(
+    ctx: &Context,
+    args: &RenderArgs,
+    (w, h): (u32, u32),
+    orbit: Orbit,
+    background: [f32; 3],
+    loaded: super::source::Loaded,
+    stack: super::channels::Stack,
+) -> Result<serde_json::Value> {
+    if args.blend != BlendArg::Composite {
+        bail!(
+            "--blend {:?}: a stack of {} channels renders with --blend composite only",
+            args.blend,
+            stack.len()
+        );
+    }
+    if args.frames > 1 || args.orbit != 0.0 {
+        bail!("--frames and --orbit are not supported for a stack of channels yet");
+    }
+    let mut bricking = args.bricking.clone();
+    bricking.max_extent = bricking
+        .max_extent
+        .min(ctx.properties().limits.max_image_dimension3_d);
+    if args.slice_spacing.is_none() {
+        bricking.slices_hint = Some(args.slices);
+    }
+    let t = Instant::now();
+    let p = super::prepare::prepare_channels(&loaded, &stack, &bricking)?;
+    let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
+    let volume = Arc::new(loaded.volume);
+    super::prepare::check_slices(&volume, &p, args.slices, args.slice_spacing)?;
+    let mut volumes = vec![volume.clone()];
+    volumes.extend(stack.more.iter().cloned().map(Arc::new));
+    let tfs: Vec<&sparsevol::core::TransferFunction> = stack.tfs.iter().collect();
+    let mut off = Offscreen::new(ctx, w, h)
+        .with_context(|| format!("creating the {w}x{h} offscreen target (try a smaller --size)"))?;
+    let result = (|| -> Result<_> {
+        let (_, upload) = off.load_channels(ctx, &volumes, &tfs, &p.tree.bricks, &p.layout)?;
+        let s = volume.spacing();
+        let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
+        let frame_scene = FrameScene {
+            tree: &p.tree,
+            layout: &p.layout,
+            voxel_spacing: s,
+            bounds: volume.world_bounds(),
+            drawable: None,
+        };
+        let slicing = match args.slice_spacing {
+            Some(sp) => Slicing::Spacing(sp * min_spacing),
+            None => Slicing::Count(args.slices),
+        };
+        let cam = Camera::orbit(frame_scene.bounds, orbit, w as f32 / h as f32);
+        let geo = slice_frame(&frame_scene, &cam, slicing);
+        let fr = off.draw(ctx, &geo, cam.view_projection(), background)?;
+        let image = off.read_image(ctx)?;
+        save_png(&image, &args.out)?;
+        Ok((upload, fr, geo.slices))
+    })();
+    off.destroy(ctx);
+    let (upload, fr, slices) = result?;
+    Ok(json!({
+        "image": args.out,
+        "width": w,
+        "height": h,
+        "dataset": loaded.name,
+        "dims": volume.dims(),
+        "channels": stack.len(),
+        "blend": "composite",
+        "device": ctx.device_name(),
+        "bricks": p.tree.bricks.len(),
+        "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes() },
+        "slices": slices,
+        "upload_bytes": upload.bytes,
+        "timings_ms": { "prepare": prepare_ms, "upload": upload.wall_ms, "draw_gpu": fr.draw_gpu_ms },
+    }))
+}
+
+/// The single-channel still (or timed frames) of `loaded` under `tf`.
+fn render_loaded(
+    ctx: &Context,
+    args: &RenderArgs,
+    (w, h): (u32, u32),
+    orbit: Orbit,
+    background: [f32; 3],
+    loaded: super::source::Loaded,
+    tf: sparsevol::core::TransferFunction,
+) -> Result<serde_json::Value> {
     let mut bricking = args.bricking.clone();
     bricking.max_extent = bricking
         .max_extent

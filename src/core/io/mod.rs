@@ -66,7 +66,7 @@ pub(crate) fn first_channel((channels, mut notes): LoadedChannels) -> Loaded {
     let n = channels.len();
     if n > 1 {
         notes.push(format!(
-            "{n} channels: loaded channel 0 (multi-channel rendering: raycast --channel)"
+            "{n} channels: loaded channel 0 (all channels: raycast or render)"
         ));
     }
     let v = channels.into_volumes().swap_remove(0);
