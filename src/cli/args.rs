@@ -120,7 +120,7 @@ macro_rules! int_flag {
 
 float_flag!(
     /// `--scale`: shrink factor of a built-in data set.
-    SCALE, scale, f32, 0.0, 1.0, true, false, "(0, 1]"
+    SCALE, scale, f32, 0.0, 8.0, true, false, "(0, 8]"
 );
 float_flag!(
     /// `--alpha-thres`: opacity threshold of relevance.

@@ -7,6 +7,7 @@ mod bench_upload;
 mod calibrate;
 mod convert;
 mod info;
+mod lazy;
 mod message;
 mod plot;
 mod prepare;

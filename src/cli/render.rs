@@ -160,7 +160,11 @@ fn render_with(
     background: [f32; 3],
 ) -> Result<serde_json::Value> {
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
-    let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let chunked = args.source.chunked()?;
+    let loaded = match &chunked {
+        Some(c) => c.empty_loaded()?,
+        None => args.source.load_for_bricking(&args.bricking)?,
+    };
     let tf = args.tf.resolve(&loaded)?;
     let mut bricking = args.bricking.clone();
     bricking.max_extent = bricking
@@ -175,7 +179,14 @@ fn render_with(
     let t = Instant::now();
     // Bricks from the mode's relevance (SPEC §12); the picture uses `tf` itself.
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
-    let scene = prepare(&loaded, relevance_tf, &bricking, 1)?;
+    let (scene, loaded, chunks) = match &chunked {
+        // Chunked inputs read only the chunks the colormap needs (super::lazy).
+        Some(c) => {
+            let (scene, loaded, report) = c.prepare(relevance_tf, &bricking)?;
+            (scene, loaded, Some(report))
+        }
+        None => (prepare(&loaded, relevance_tf, &bricking, 1)?, loaded, None),
+    };
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let volume = Arc::new(loaded.volume);
     let p = &scene.prepared;
@@ -268,7 +279,7 @@ fn render_with(
     std::hint::black_box(&dst);
     let memcpy_mb_s = upload.bytes as f64 / 1e3 / memcpy_ms.max(1e-6);
 
-    let out = json!({
+    let mut out = json!({
         "image": args.out,
         "width": w,
         "height": h,
@@ -304,6 +315,13 @@ fn render_with(
             "frame_median": frame_ms,
         },
     });
+    if let Some(c) = &chunks {
+        out["chunks"] = c.0.clone();
+        out["peak_rss_mib"] = json!(super::prepare::peak_rss_mib());
+        if !args.json {
+            println!("{}", c.line());
+        }
+    }
     if !args.json {
         println!(
             "{} ({}x{}x{}) {} on {}: {} bricks in {} atlas(es), {:.1} MiB, occupancy {:.1} %",

@@ -16,7 +16,9 @@ use sparsevol::core::{ControlPoint, TransferFunction, Volume, datasets};
 /// The data-source flags every command shares.
 #[derive(Args, Debug, Clone)]
 pub struct SourceArgs {
-    /// Built-in data set: neurons, vessels, molecule, brain, peak, blackholes.
+    /// Built-in data set: neurons, vessels, molecule, brain, peak, blackholes; or
+    /// sparse-tubes, generated chunk by chunk at 512·scale samples per axis (scale up
+    /// to 8) and read lazily by `stats` and `render`.
     #[arg(long, conflicts_with = "raw")]
     pub dataset: Option<String>,
     /// Volume file with a header: NRRD (.nrrd, .nhdr), NIfTI (.nii, .nii.gz), MetaImage
@@ -42,6 +44,10 @@ pub struct SourceArgs {
     /// Physical spacing of --raw: SX,SY,SZ.
     #[arg(long, requires = "raw")]
     pub spacing: Option<String>,
+    /// Chunked inputs (`--dataset sparse-tubes`): most MiB of decoded chunks held
+    /// (default: half of the memory available).
+    #[arg(long, value_name = "MIB")]
+    pub chunk_budget_mib: Option<u64>,
 }
 
 /// A loaded volume and the name it goes by in reports.
@@ -62,6 +68,23 @@ impl SourceArgs {
             move |dims| sparsevol::core::budget::preparation(dims, &pyr),
             || self.load(),
         )
+    }
+
+    /// The chunked source these flags name, with its index open, for the lazy path
+    /// (only the chunks a colormap needs are read); `None` for in-memory sources.
+    pub fn chunked(&self) -> Result<Option<super::lazy::Chunked>> {
+        use sparsevol::core::sparsegen::{self, SparseTubes};
+        if self.dataset.as_deref() == Some(sparsegen::NAME) {
+            let src = SparseTubes::new(self.scale, self.seed)?;
+            let name = format!("{} (scale {})", sparsegen::NAME, self.scale);
+            return Ok(Some(super::lazy::Chunked::open(
+                Box::new(src),
+                name,
+                Some(sparsegen::NAME.to_string()),
+                self.chunk_budget_mib,
+            )?));
+        }
+        Ok(None)
     }
 
     /// Loads or generates the volume.
@@ -125,6 +148,15 @@ impl SourceArgs {
                 "no data source: give --dataset NAME, --input FILE or --raw FILE --dims X,Y,Z --type T"
             );
         };
+        if name == sparsevol::core::sparsegen::NAME {
+            // Chunk-wise generator, assembled whole for the in-memory commands.
+            let src = sparsevol::core::sparsegen::SparseTubes::new(self.scale, self.seed)?;
+            return Ok(Loaded {
+                name: name.clone(),
+                volume: sparsevol::core::lazy::read_whole(&src)?,
+                dataset: Some(name.clone()),
+            });
+        }
         let volume = generate_with_progress(name, self.scale, self.seed)?;
         Ok(Loaded {
             name: name.clone(),

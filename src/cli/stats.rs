@@ -39,12 +39,23 @@ pub struct StatsArgs {
 pub fn run(args: StatsArgs) -> Result<()> {
     anyhow::ensure!(args.slices > 0, "--slices must be at least 1");
     let orbit = Orbit::parse(&args.camera)?;
-    let loaded = args.source.load_for_bricking(&args.bricking)?;
-    let tf = args.tf.resolve(&loaded)?;
     // The cost model assumes the frames these statistics describe.
     let mut bricking = args.bricking.clone();
     bricking.slices_hint = Some(args.slices);
-    let scene = prepare(&loaded, tf, &bricking, args.repeat)?;
+    // Chunked inputs read only the chunks the colormap needs (super::lazy).
+    let (loaded, scene, chunks) = match args.source.chunked()? {
+        Some(c) => {
+            let tf = args.tf.resolve(&c.empty_loaded()?)?;
+            let (scene, loaded, report) = c.prepare(tf, &bricking)?;
+            (loaded, scene, Some(report))
+        }
+        None => {
+            let loaded = args.source.load_for_bricking(&args.bricking)?;
+            let tf = args.tf.resolve(&loaded)?;
+            let scene = prepare(&loaded, tf, &bricking, args.repeat)?;
+            (loaded, scene, None)
+        }
+    };
     let v = &loaded.volume;
     let p = &scene.prepared;
     super::prepare::check_slices(v, p, args.slices, None)?;
@@ -76,7 +87,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
     );
     let prep_ms = p.timings.relevance + p.timings.cluster + p.timings.pack;
     let gbps = v.bytes() as f64 / (scene.pyramid_ms * 1e-3) / 1e9;
-    let out = json!({
+    let mut out = json!({
         "dataset": loaded.name,
         "dims": v.dims(),
         "voxel_type": v.voxel_type(),
@@ -112,9 +123,16 @@ pub fn run(args: StatsArgs) -> Result<()> {
         },
         "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len(), "spacing": delta },
     });
+    if let Some(c) = &chunks {
+        out["chunks"] = c.0.clone();
+        out["peak_rss_mib"] = json!(super::prepare::peak_rss_mib());
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
+    }
+    if let Some(c) = &chunks {
+        println!("chunks              {}", c.line());
     }
     let d = v.dims();
     println!(

@@ -126,6 +126,23 @@ impl ChunkSource for VolumeChunks<'_> {
             }
             out
         }
+        if v.resident().is_some() {
+            // A chunk-backed volume has no flat sample array: read sample by sample.
+            let n = size.iter().product::<usize>();
+            let mut out = Vec::with_capacity(n);
+            for z in 0..size[2] {
+                for y in 0..size[1] {
+                    for x in 0..size[0] {
+                        out.push(v.value(lo[0] + x, lo[1] + y, lo[2] + z));
+                    }
+                }
+            }
+            return Ok(match v.voxel_type() {
+                VoxelType::U8 => VoxelData::U8(out.into_iter().map(|x| x as u8).collect()),
+                VoxelType::U16 => VoxelData::U16(out.into_iter().map(|x| x as u16).collect()),
+                VoxelType::F32 => VoxelData::F32(out),
+            });
+        }
         Ok(match v.data() {
             VoxelData::U8(s) => VoxelData::U8(gather(s, size, index)),
             VoxelData::U16(s) => VoxelData::U16(gather(s, size, index)),

@@ -97,6 +97,9 @@ pub fn generate(
 /// lands near SPEC §10's target); for `peak` and `blackholes` it is a smooth
 /// logarithmic ramp over `volume`'s range.
 pub fn default_colormap(name: &str, volume: &Volume) -> Result<TransferFunction> {
+    if name == super::sparsegen::NAME {
+        return Ok(super::sparsegen::SparseTubes::colormap());
+    }
     let p = |value: f32, r: f32, g: f32, b: f32, a: f32| ControlPoint {
         value,
         rgba: [r, g, b, a],

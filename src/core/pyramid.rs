@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use super::brick::CellBox;
 use super::error::{Error, Result};
-use super::volume::{Volume, VoxelData};
+use super::volume::{Volume, VoxelData, VoxelType};
 
 /// Maps 16-bit codes back to data units: `value = offset + code·scale`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -221,6 +221,13 @@ impl Pyramid {
     pub fn range(&self, volume: &Volume, l: usize, region: &CellBox) -> [u16; 2] {
         let level = &self.levels[l];
         let fold = |r: [u16; 2], m: &[u16; 2]| [r[0].min(m[0]), r[1].max(m[1])];
+        if !level.is_stored() && volume.resident().is_some() {
+            // Chunk-backed: the union of the cells' ranges as the resident rule gives them.
+            return self
+                .cells(volume, l, region)
+                .iter()
+                .fold([u16::MAX, 0], fold);
+        }
         if !level.is_stored() {
             // The union of the cells' ranges is the range of the samples they span.
             let d = volume.dims();
@@ -265,9 +272,13 @@ impl Pyramid {
 
 /// The codec of a volume: identity for integers, the value range over 16 bits for f32.
 fn codec_of(volume: &Volume) -> Codec {
-    let (lo, hi) = volume.range();
-    match volume.data() {
-        VoxelData::F32(_) => Codec {
+    codec_for(volume.voxel_type(), volume.range())
+}
+
+/// The codec of a volume of `voxel_type` whose samples span `(lo, hi)`.
+pub fn codec_for(voxel_type: VoxelType, (lo, hi): (f32, f32)) -> Codec {
+    match voxel_type {
+        VoxelType::F32 => Codec {
             offset: lo,
             scale: if hi > lo { (hi - lo) / 65535.0 } else { 1.0 },
         },
@@ -289,6 +300,9 @@ fn from_samples(
     region: &CellBox,
     parallel: bool,
 ) -> Vec<[u16; 2]> {
+    if let Some(r) = volume.resident() {
+        return r.cell_codes(codec, scale, region, parallel);
+    }
     let [sx, sy, _] = region.size().map(|n| n as usize);
     let layer = sx * sy;
     let mut out = huge_vec(region.volume() as usize);

@@ -35,16 +35,28 @@ impl Relevance {
         spacing: [f32; 3],
         alpha_thres: f32,
     ) -> Self {
-        let d = spacing.iter().map(|s| s * s).sum::<f32>().sqrt();
-        let d0 = tf.unit_distance(spacing);
-        let thres = tf.table_alpha_threshold(alpha_thres, d, d0);
-        let codec: Codec = pyramid.codec;
         let top = pyramid.levels[0]
             .minmax
             .iter()
             .map(|m| m[1])
             .max()
-            .unwrap_or(0) as usize;
+            .unwrap_or(0);
+        Self::for_codes(tf, pyramid.codec, top, spacing, alpha_thres)
+    }
+
+    /// The test for `tf` on codes `0 ..= top` of `codec` (what [`Relevance::new`] takes
+    /// from a pyramid; the chunk index gives them before any pyramid exists).
+    pub fn for_codes(
+        tf: &TransferFunction,
+        codec: Codec,
+        top: u16,
+        spacing: [f32; 3],
+        alpha_thres: f32,
+    ) -> Self {
+        let d = spacing.iter().map(|s| s * s).sum::<f32>().sqrt();
+        let d0 = tf.unit_distance(spacing);
+        let thres = tf.table_alpha_threshold(alpha_thres, d, d0);
+        let top = top as usize;
         let relevant_point: Vec<bool> = (0..=top)
             .map(|c| tf.max_alpha(codec.value(c as u16), codec.value(c as u16)) > thres)
             .collect();

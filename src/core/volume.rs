@@ -102,6 +102,8 @@ pub struct Volume {
     range: (f32, f32),
     /// Sample index → world (SPEC §13); the spacing diagonal unless a header gives more.
     world_from_voxel: glam::DMat4,
+    /// For a chunk-backed volume: the chunks in memory (`data` is then empty).
+    resident: Option<std::sync::Arc<super::resident::Resident>>,
 }
 
 /// Checks that `dims` describe a volume with at least one cell and a sane sample count.
@@ -198,7 +200,41 @@ impl Volume {
             data,
             range,
             world_from_voxel: super::world::spacing_diagonal(spacing),
+            resident: None,
         })
+    }
+
+    /// A chunk-backed volume: the samples are the chunks of `resident` (some absent;
+    /// see [`super::resident`]), the value range the chunk index's, and the affine
+    /// `world_from_voxel`. [`Volume::data`] is empty for it.
+    pub fn from_resident(
+        resident: std::sync::Arc<super::resident::Resident>,
+        world_from_voxel: glam::DMat4,
+    ) -> Result<Self> {
+        let ix = resident.index();
+        let dims = ix.dims;
+        validate_dims(dims)?;
+        let data = match ix.voxel_type {
+            VoxelType::U8 => VoxelData::U8(Vec::new()),
+            VoxelType::U16 => VoxelData::U16(Vec::new()),
+            VoxelType::F32 => VoxelData::F32(Vec::new()),
+        };
+        let mut v = Volume {
+            dims,
+            spacing: [1.0; 3],
+            data,
+            range: ix.range,
+            world_from_voxel: super::world::spacing_diagonal([1.0; 3]),
+            resident: None,
+        };
+        v.set_world_from_voxel(world_from_voxel)?;
+        v.resident = Some(resident);
+        Ok(v)
+    }
+
+    /// The chunks in memory of a chunk-backed volume ([`Volume::from_resident`]).
+    pub fn resident(&self) -> Option<&super::resident::Resident> {
+        self.resident.as_deref()
     }
 
     /// The affine from sample index (i, j, k) to world coordinates (SPEC §13), f64
@@ -240,7 +276,7 @@ impl Volume {
         self.spacing
     }
 
-    /// The samples.
+    /// The samples; empty for a chunk-backed volume (see [`Volume::resident`]).
     pub fn data(&self) -> &VoxelData {
         &self.data
     }
@@ -264,6 +300,9 @@ impl Volume {
     /// Sample (i, j, k) in data units.
     #[inline]
     pub fn value(&self, i: usize, j: usize, k: usize) -> f32 {
+        if let Some(r) = &self.resident {
+            return r.value(i, j, k);
+        }
         let n = self.index(i, j, k);
         match &self.data {
             VoxelData::U8(v) => v[n] as f32,
@@ -303,8 +342,11 @@ impl Volume {
         ([0.0; 3], hi)
     }
 
-    /// Bytes of the stored samples.
+    /// Bytes of the stored samples (of the chunks in memory, for a chunk-backed volume).
     pub fn bytes(&self) -> u64 {
+        if let Some(r) = &self.resident {
+            return r.resident_bytes();
+        }
         self.data.len() as u64 * self.voxel_type().size() as u64
     }
 
@@ -327,6 +369,9 @@ impl Volume {
     pub fn write_texels(&self, lo: [usize; 3], size: [usize; 3], out: &mut [u8]) {
         let ts = self.voxel_type().texel_size();
         debug_assert_eq!(out.len(), size[0] * size[1] * size[2] * ts);
+        if let Some(r) = &self.resident {
+            return r.write_texels(lo, size, self.range, out);
+        }
         let row = size[0];
         let (lo_v, hi_v) = self.range;
         let inv = if hi_v > lo_v {

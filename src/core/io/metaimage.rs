@@ -357,6 +357,7 @@ fn met_type(data: &VoxelData) -> &'static str {
 /// LOCAL`), optionally zlib-compressed (`CompressedData = True`).
 pub fn write(path: &Path, volume: &Volume, compress: bool) -> Result<()> {
     let io = |e| Error::io(path, e);
+    crate::core::io::refuse_chunk_backed(path, volume)?;
     // Atomic (see `crate::core::output`): a failed write leaves no partial file.
     let mut out = crate::core::output::AtomicFile::create(path)?;
     let w = out.writer();

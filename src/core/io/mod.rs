@@ -427,3 +427,19 @@ pub(crate) fn header_line(
         .map_err(|e| crate::core::error::Error::io(path, e))?;
     Ok((n, String::from_utf8_lossy(&line).into_owned()))
 }
+
+/// Refuses to write a chunk-backed volume ([`Volume::resident`]) with a writer that
+/// needs the whole sample array (it holds only the chunks a colormap needed).
+pub(crate) fn refuse_chunk_backed(path: &Path, volume: &Volume) -> Result<()> {
+    if volume.resident().is_some() {
+        return Err(crate::core::Error::invalid(
+            "volume",
+            format!(
+                "{}: the volume is chunk-backed (only some chunks in memory); write it from \
+                 its chunk source instead",
+                path.display()
+            ),
+        ));
+    }
+    Ok(())
+}

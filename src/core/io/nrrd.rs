@@ -507,6 +507,7 @@ pub(crate) fn write_samples(w: &mut impl Write, data: &VoxelData) -> std::io::Re
 /// atomically (see [`crate::core::output`]): a failed write leaves no partial file.
 pub fn write(path: &Path, volume: &Volume, gzip: bool) -> Result<()> {
     let io = |e| Error::io(path, e);
+    crate::core::io::refuse_chunk_backed(path, volume)?;
     let mut out = crate::core::output::AtomicFile::create(path)?;
     let w = out.writer();
     let [x, y, z] = volume.dims();

@@ -358,7 +358,14 @@ impl<'a> Scene<'a> {
             ));
         }
         let start = Instant::now();
+        let resident = self.volume.resident();
         let (pixels, mut stats) = match self.volume.data() {
+            // A chunk-backed volume reads its samples through the chunks in memory.
+            _ if resident.is_some() => self.render_tiles(
+                &Field::new(self.volume, resident.expect("checked"), self.tf),
+                opts,
+                progress,
+            ),
             VoxelData::U8(d) => self.render_tiles(
                 &Field::new(self.volume, d.as_slice(), self.tf),
                 opts,

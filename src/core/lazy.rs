@@ -1,0 +1,625 @@
+//! Lazy loading of a chunked volume: only the chunks whose values the colormap can make
+//! visible are read and kept, so memory follows the relevant chunks, not the volume.
+//!
+//! Per colormap ([`LazyVolume::prepare`]):
+//! 1. relevance runs on the [`ChunkIndex`]: a chunk is needed when its cell range is
+//!    relevant; it is made *complete* (see [`super::resident`]) by loading it and the
+//!    upper neighbours its cells reach into;
+//! 2. the pyramid is built on that snapshot ([`Volume::from_resident`]): its relevance
+//!    tags equal the in-memory volume's, so AMR/octree give the same bricks;
+//! 3. the chunks the bricks' samples touch (and a one-sample halo, what trilinear
+//!    filtering at brick borders reads) are loaded too, and the returned volume
+//!    serves the GPU upload and the ray caster from them.
+//!
+//! Chunks stay cached between colormaps (a change reads only the chunks newly needed);
+//! when the cache passes its byte budget the least recently needed chunks that the
+//! current colormap does not need are dropped.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::bricking::{self, BrickingOptions, Prepared};
+use super::chunked::ChunkSource;
+use super::chunkindex::ChunkIndex;
+use super::error::{Error, Result};
+use super::pyramid::{self, Pyramid, PyramidOptions};
+use super::relevance::Relevance;
+use super::resident::Resident;
+use super::transfer::TransferFunction;
+use super::volume::{Volume, VoxelData, VoxelType};
+
+/// What the loader has read and dropped so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct LoadCounters {
+    /// Chunk reads from the source (a chunk read again after being dropped counts twice).
+    pub chunks_read: u64,
+    /// Bytes of those chunks (decoded samples).
+    pub bytes_read: u64,
+    /// Chunks dropped to stay within the budget.
+    pub evicted: u64,
+}
+
+/// A chunked volume with a cache of chunks under a byte budget.
+pub struct LazyVolume<'a> {
+    source: &'a dyn ChunkSource,
+    index: Arc<ChunkIndex>,
+    cache: Vec<Option<(Arc<VoxelData>, u64)>>,
+    cached_bytes: u64,
+    tick: u64,
+    budget: u64,
+    counters: LoadCounters,
+}
+
+/// The result of [`LazyVolume::prepare`].
+pub struct LazyPrepared {
+    /// The chunk-backed volume holding every chunk the bricks read.
+    pub volume: Volume,
+    pub pyramid: Pyramid,
+    pub prepared: Prepared,
+    /// Chunks whose cell range is relevant under the colormap.
+    pub relevant_chunks: usize,
+    /// Chunks this colormap needed in memory (relevant, their neighbours, the bricks').
+    pub needed_chunks: usize,
+    /// Milliseconds spent reading chunks (both rounds).
+    pub load_ms: f64,
+    /// Milliseconds of the pyramid build on the resident chunks.
+    pub pyramid_ms: f64,
+}
+
+impl<'a> LazyVolume<'a> {
+    /// The loader of `source` with its `index`, keeping at most `budget_bytes` of
+    /// decoded chunks (a colormap that needs more is refused).
+    pub fn new(
+        source: &'a dyn ChunkSource,
+        index: Arc<ChunkIndex>,
+        budget_bytes: u64,
+    ) -> Result<Self> {
+        if !index.matches(source) {
+            return Err(Error::invalid(
+                "chunk index",
+                format!("the index does not describe {}", source.describe()),
+            ));
+        }
+        let n = index.len();
+        Ok(LazyVolume {
+            source,
+            index,
+            cache: vec![None; n],
+            cached_bytes: 0,
+            tick: 0,
+            budget: budget_bytes,
+            counters: LoadCounters::default(),
+        })
+    }
+
+    /// The chunk index.
+    pub fn index(&self) -> &Arc<ChunkIndex> {
+        &self.index
+    }
+
+    /// Reads and drops so far.
+    pub fn counters(&self) -> LoadCounters {
+        self.counters
+    }
+
+    /// Bytes of the chunks cached now.
+    pub fn cached_bytes(&self) -> u64 {
+        self.cached_bytes
+    }
+
+    /// Spacing of the volume (lengths of the affine's direction columns).
+    fn spacing(&self) -> [f32; 3] {
+        super::world::column_lengths(&self.source.world_from_voxel()).map(|l| l as f32)
+    }
+
+    /// Chunks (linear indices, ascending) whose cell range is relevant under `tf`:
+    /// the same test, on the same codes, as the pyramid's.
+    pub fn relevant_chunks(&self, tf: &TransferFunction, alpha_thres: f32) -> Vec<usize> {
+        let ix = &*self.index;
+        let codec = pyramid::codec_for(ix.voxel_type, ix.range);
+        let inv = 1.0 / codec.scale;
+        let code = |r: [f32; 2]| -> [u16; 2] {
+            match ix.voxel_type {
+                VoxelType::F32 => [
+                    ((r[0] - codec.offset) * inv).clamp(0.0, 65535.0).floor() as u16,
+                    ((r[1] - codec.offset) * inv).clamp(0.0, 65535.0).ceil() as u16,
+                ],
+                _ => [r[0] as u16, r[1] as u16],
+            }
+        };
+        let top = code([ix.range.1; 2])[1];
+        let rel = Relevance::for_codes(tf, codec, top, self.spacing(), alpha_thres);
+        (0..ix.len())
+            .filter(|&c| {
+                let r = ix.cells[c];
+                r[0] <= r[1] && rel.test(code(r))
+            })
+            .collect()
+    }
+
+    /// `chunks` and the upper neighbours their cells reach into, ascending.
+    pub fn with_neighbours(&self, chunks: &[usize]) -> Vec<usize> {
+        let ix = &*self.index;
+        let mut mark = vec![false; ix.len()];
+        for &c in chunks {
+            let d = ix.coords(c);
+            for o in 0..8usize {
+                let u: [usize; 3] = std::array::from_fn(|a| d[a] + (o >> a & 1));
+                if (0..3).all(|a| u[a] < ix.grid[a]) {
+                    mark[ix.linear(u)] = true;
+                }
+            }
+        }
+        (0..ix.len()).filter(|&c| mark[c]).collect()
+    }
+
+    /// Chunks holding samples `lo ..= hi` (inclusive sample box) added to `mark`.
+    fn mark_box(&self, lo: [usize; 3], hi: [usize; 3], mark: &mut [bool]) {
+        let ix = &*self.index;
+        for z in lo[2] / ix.chunk[2]..=hi[2] / ix.chunk[2] {
+            for y in lo[1] / ix.chunk[1]..=hi[1] / ix.chunk[1] {
+                for x in lo[0] / ix.chunk[0]..=hi[0] / ix.chunk[0] {
+                    mark[ix.linear([x, y, z])] = true;
+                }
+            }
+        }
+    }
+
+    /// Bytes of chunk `c` once decoded.
+    fn chunk_bytes(&self, c: usize) -> u64 {
+        let (_, size) = self.source.chunk_box(self.index.coords(c));
+        size.iter().product::<usize>() as u64 * self.index.voxel_type.size() as u64
+    }
+
+    /// A chunk-backed volume holding (at least) `needed`: missing chunks are read in
+    /// parallel, then chunks not needed are dropped, least recently needed first, while
+    /// the cache exceeds the budget. Refused before reading when `needed` alone does
+    /// not fit the budget.
+    pub fn load(&mut self, needed: &[usize]) -> Result<Volume> {
+        let need_bytes: u64 = needed.iter().map(|&c| self.chunk_bytes(c)).sum();
+        if need_bytes > self.budget {
+            return Err(Error::Memory(format!(
+                "{} chunks of {} ({} MiB) are needed for this colormap, more than the \
+                 chunk budget of {} MiB",
+                needed.len(),
+                self.source.describe(),
+                need_bytes.div_ceil(1 << 20),
+                self.budget >> 20
+            )));
+        }
+        self.tick += 1;
+        let tick = self.tick;
+        let missing: Vec<usize> = needed
+            .iter()
+            .copied()
+            .filter(|&c| self.cache[c].is_none())
+            .collect();
+        // Room first: drop what this colormap does not need until the new chunks fit.
+        let new_bytes: u64 = missing.iter().map(|&c| self.chunk_bytes(c)).sum();
+        for &c in needed {
+            if let Some((_, t)) = &mut self.cache[c] {
+                *t = tick;
+            }
+        }
+        self.evict_to(self.budget.saturating_sub(new_bytes), tick);
+        let src = self.source;
+        let ix = &*self.index;
+        let read: Vec<(usize, VoxelData)> = missing
+            .par_iter()
+            .map(|&c| {
+                let cc = ix.coords(c);
+                let d = src.read_chunk(cc)?;
+                let (_, size) = src.chunk_box(cc);
+                if d.voxel_type() != ix.voxel_type || d.len() != size.iter().product::<usize>() {
+                    return Err(Error::invalid(
+                        "chunk",
+                        format!(
+                            "chunk {cc:?} of {}: {} {} samples, the array says {} {}",
+                            src.describe(),
+                            d.len(),
+                            d.voxel_type(),
+                            size.iter().product::<usize>(),
+                            ix.voxel_type
+                        ),
+                    ));
+                }
+                Ok((c, d))
+            })
+            .collect::<Result<_>>()?;
+        for (c, d) in read {
+            let b = d.len() as u64 * ix.voxel_type.size() as u64;
+            self.counters.chunks_read += 1;
+            self.counters.bytes_read += b;
+            self.cached_bytes += b;
+            self.cache[c] = Some((Arc::new(d), tick));
+        }
+        let chunks = self
+            .cache
+            .iter()
+            .map(|e| e.as_ref().map(|(d, _)| d.clone()))
+            .collect();
+        let resident = Arc::new(Resident::new(self.index.clone(), chunks)?);
+        Volume::from_resident(resident, self.source.world_from_voxel())
+    }
+
+    /// Drops cached chunks not used at `tick`, oldest first, until at most `target`
+    /// bytes are cached (or only this tick's chunks are left).
+    fn evict_to(&mut self, target: u64, tick: u64) {
+        if self.cached_bytes <= target {
+            return;
+        }
+        let mut old: Vec<(u64, usize)> = self
+            .cache
+            .iter()
+            .enumerate()
+            .filter_map(|(c, e)| e.as_ref().filter(|(_, t)| *t != tick).map(|(_, t)| (*t, c)))
+            .collect();
+        old.sort_unstable();
+        for (_, c) in old {
+            if self.cached_bytes <= target {
+                break;
+            }
+            if let Some((d, _)) = self.cache[c].take() {
+                self.cached_bytes -= d.len() as u64 * self.index.voxel_type.size() as u64;
+                self.counters.evicted += 1;
+            }
+        }
+    }
+
+    /// Relevance, pyramid, bricks and atlas layout for `tf`, reading only the chunks
+    /// they need (see the module doc). The bricks equal those of
+    /// [`bricking::prepare`] on the whole volume in memory.
+    pub fn prepare(
+        &mut self,
+        tf: &TransferFunction,
+        opts: &BrickingOptions,
+        pyramid_opts: PyramidOptions,
+    ) -> Result<LazyPrepared> {
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        let relevant = self.relevant_chunks(tf, opts.alpha_thres);
+        let mut needed = self.with_neighbours(&relevant);
+        let t = Instant::now();
+        let first = self.load(&needed)?;
+        let mut load_ms = ms(t);
+        let t = Instant::now();
+        let pyramid = Pyramid::build(&first, pyramid_opts, &|_, _| {})?;
+        let pyramid_ms = ms(t);
+        let prepared = bricking::prepare(&first, &pyramid, tf, opts)?;
+        drop(first);
+        // The bricks' samples, with a one-sample halo.
+        let mut mark = vec![false; self.index.len()];
+        for &c in &needed {
+            mark[c] = true;
+        }
+        let dims = self.index.dims;
+        for b in &prepared.tree.bricks {
+            let lo: [usize; 3] =
+                std::array::from_fn(|a| (b.cells.lo[a] as usize).saturating_sub(1));
+            let hi: [usize; 3] =
+                std::array::from_fn(|a| (b.cells.hi[a] as usize + 1).min(dims[a] - 1));
+            self.mark_box(lo, hi, &mut mark);
+        }
+        needed = (0..mark.len()).filter(|&c| mark[c]).collect();
+        let t = Instant::now();
+        let volume = self.load(&needed)?;
+        load_ms += ms(t);
+        Ok(LazyPrepared {
+            volume,
+            pyramid,
+            prepared,
+            relevant_chunks: relevant.len(),
+            needed_chunks: needed.len(),
+            load_ms,
+            pyramid_ms,
+        })
+    }
+}
+
+/// Reads every chunk of `source` into one in-memory [`Volume`] (small chunked sources,
+/// and the reference the lazy path is compared with). Checks the memory gate first.
+pub fn read_whole(source: &dyn ChunkSource) -> Result<Volume> {
+    let dims = source.dims();
+    let count = super::volume::validate_dims(dims)?;
+    let ty = source.voxel_type();
+    super::budget::Estimate::default()
+        .with("samples", count.saturating_mul(ty.size() as u64))
+        .and(super::budget::planned(dims))
+        .check(&format!("reading {}", source.describe()))?;
+    let n = count as usize;
+    let mut data = match ty {
+        VoxelType::U8 => VoxelData::U8(super::budget::try_vec(n, 0, "samples")?),
+        VoxelType::U16 => VoxelData::U16(super::budget::try_vec(n, 0, "samples")?),
+        VoxelType::F32 => VoxelData::F32(super::budget::try_vec(n, 0.0, "samples")?),
+    };
+    let grid = source.chunk_grid();
+    for z in 0..grid[2] {
+        for y in 0..grid[1] {
+            for x in 0..grid[0] {
+                let (lo, size) = source.chunk_box([x, y, z]);
+                let c = source.read_chunk([x, y, z])?;
+                fn put<T: Copy>(
+                    dst: &mut [T],
+                    src: &[T],
+                    dims: [usize; 3],
+                    lo: [usize; 3],
+                    size: [usize; 3],
+                ) -> bool {
+                    if src.len() != size.iter().product::<usize>() {
+                        return false;
+                    }
+                    for k in 0..size[2] {
+                        for j in 0..size[1] {
+                            let d = lo[0] + dims[0] * (lo[1] + j + dims[1] * (lo[2] + k));
+                            let s = size[0] * (j + size[1] * k);
+                            dst[d..d + size[0]].copy_from_slice(&src[s..s + size[0]]);
+                        }
+                    }
+                    true
+                }
+                let ok = match (&mut data, &c) {
+                    (VoxelData::U8(d), VoxelData::U8(s)) => put(d, s, dims, lo, size),
+                    (VoxelData::U16(d), VoxelData::U16(s)) => put(d, s, dims, lo, size),
+                    (VoxelData::F32(d), VoxelData::F32(s)) => put(d, s, dims, lo, size),
+                    _ => false,
+                };
+                if !ok {
+                    return Err(Error::invalid(
+                        "chunk",
+                        format!(
+                            "chunk {:?} of {}: {} {} samples for a box of {size:?} {ty}",
+                            [x, y, z],
+                            source.describe(),
+                            c.len(),
+                            c.voxel_type()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    let mut v = Volume::new(dims, [1.0; 3], data)?;
+    v.set_world_from_voxel(source.world_from_voxel())?;
+    Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::chunked::VolumeChunks;
+    use crate::core::transfer::{ControlPoint, TransferFunction};
+
+    /// A mostly dark u16 volume with a few bright blobs and noise.
+    fn sparse_volume(dims: [usize; 3], seed: u64) -> Volume {
+        let mut s = seed;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as u32
+        };
+        let centres: Vec<[f32; 3]> = (0..4)
+            .map(|_| std::array::from_fn(|a| (rnd() % dims[a] as u32) as f32))
+            .collect();
+        let mut data = Vec::with_capacity(dims.iter().product());
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let p = [x as f32, y as f32, z as f32];
+                    let mut v = (rnd() % 300) as f32;
+                    for c in &centres {
+                        let d2: f32 = (0..3).map(|a| (p[a] - c[a]).powi(2)).sum();
+                        v = v.max(4000.0 * (-d2 / 6.0).exp());
+                    }
+                    data.push(v as u16);
+                }
+            }
+        }
+        Volume::new(dims, [1.0, 1.0, 1.5], VoxelData::U16(data)).unwrap()
+    }
+
+    fn tf(lo: f32, hi: f32) -> TransferFunction {
+        TransferFunction::from_points(
+            &[
+                ControlPoint {
+                    value: 0.0,
+                    rgba: [0.0; 4],
+                },
+                ControlPoint {
+                    value: lo,
+                    rgba: [0.2, 0.3, 0.9, 0.0],
+                },
+                ControlPoint {
+                    value: hi,
+                    rgba: [1.0, 0.9, 0.2, 0.8],
+                },
+                ControlPoint {
+                    value: 4000.0,
+                    rgba: [1.0, 1.0, 1.0, 0.9],
+                },
+            ],
+            1024,
+        )
+        .unwrap()
+    }
+
+    fn texels(v: &Volume, p: &Prepared) -> Vec<Vec<u8>> {
+        let dims = v.dims();
+        p.tree
+            .bricks
+            .iter()
+            .map(|b| {
+                let lo: [usize; 3] =
+                    std::array::from_fn(|a| (b.cells.lo[a] as usize).saturating_sub(1));
+                let hi: [usize; 3] =
+                    std::array::from_fn(|a| (b.cells.hi[a] as usize + 1).min(dims[a] - 1));
+                let size: [usize; 3] = std::array::from_fn(|a| hi[a] - lo[a] + 1);
+                let mut out = vec![0u8; size.iter().product::<usize>() * 2];
+                v.write_texels(lo, size, &mut out);
+                out
+            })
+            .collect()
+    }
+
+    #[test]
+    fn lazy_bricks_and_texels_equal_the_in_memory_path_across_colormap_edits() {
+        let u = sparse_volume([37, 29, 23], 5);
+        // The same samples as f32 (quantised pyramid codes, normalised texels).
+        let VoxelData::U16(d) = u.data() else {
+            panic!()
+        };
+        let f = Volume::new(
+            u.dims(),
+            u.spacing(),
+            VoxelData::F32(d.iter().map(|&x| x as f32 * 1.03 - 7.0).collect()),
+        )
+        .unwrap();
+        for (v, chunk) in [
+            (&u, [8, 8, 8]),
+            (&u, [7, 5, 6]),
+            (&u, [16, 29, 4]),
+            (&f, [7, 5, 6]),
+        ] {
+            let mut partial = false;
+            let src = VolumeChunks::new(v, chunk, format!("lazy{chunk:?}"));
+            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+            let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+            let opts = BrickingOptions::default();
+            let popts = PyramidOptions {
+                min_extent: 2,
+                ..Default::default()
+            };
+            let pyr = Pyramid::build(v, popts, &|_, _| {}).unwrap();
+            let mut read_before = 0;
+            for (lo, hi) in [
+                (2500.0, 3500.0),
+                (600.0, 1500.0),
+                (3000.0, 3900.0),
+                (250.0, 400.0),
+            ] {
+                let t = tf(lo, hi);
+                let want = bricking::prepare(v, &pyr, &t, &opts).unwrap();
+                let got = lazy.prepare(&t, &opts, popts).unwrap();
+                assert_eq!(
+                    got.prepared.tree.bricks, want.tree.bricks,
+                    "{chunk:?} {lo}..{hi}"
+                );
+                assert!(!want.tree.bricks.is_empty());
+                assert_eq!(texels(&got.volume, &got.prepared), texels(v, &want));
+                let res = got.volume.resident().unwrap();
+                assert_eq!(res.misses(), 0, "a sample of an absent chunk was read");
+                partial |= res.resident_count() < ix.len();
+                // Chunks read ⊆ chunks whose range is relevant, their neighbours and
+                // the bricks' chunks; at least the relevant ones.
+                assert!(got.relevant_chunks > 0);
+                assert!(got.needed_chunks >= got.relevant_chunks);
+                assert!(res.resident_count() >= got.needed_chunks);
+                let c = lazy.counters();
+                assert!(c.chunks_read >= read_before);
+                read_before = c.chunks_read;
+                // Same coverage statistics as in memory.
+                let rel = Relevance::new(&t, &got.pyramid, v.spacing(), opts.alpha_thres);
+                let rel0 = Relevance::new(&t, &pyr, v.spacing(), opts.alpha_thres);
+                let a = bricking::coverage(&got.pyramid, &got.volume, &rel, &got.prepared.tree);
+                let b = bricking::coverage(&pyr, v, &rel0, &want.tree);
+                assert_eq!(
+                    (a.relevant_cells, a.covered_cells),
+                    (b.relevant_cells, b.covered_cells)
+                );
+            }
+            assert!(partial, "{chunk:?}: every colormap read the whole volume");
+            // Never more reads than chunks (nothing was evicted with no budget).
+            assert!(lazy.counters().chunks_read <= ix.len() as u64);
+            assert_eq!(lazy.counters().evicted, 0);
+        }
+    }
+
+    #[test]
+    fn chunks_read_lie_in_the_relevant_ones_and_their_reach() {
+        let v = sparse_volume([40, 40, 40], 9);
+        let src = VolumeChunks::new(&v, [8, 8, 8], "reach");
+        let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+        let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+        let t = tf(3000.0, 3900.0);
+        let opts = BrickingOptions::default();
+        let got = lazy.prepare(&t, &opts, PyramidOptions::default()).unwrap();
+        let relevant = lazy.relevant_chunks(&t, opts.alpha_thres);
+        // Relevant chunks are exactly those holding a relevant cell (brute force).
+        let cells = crate::core::datasets::relevant_cells(&v, &t, opts.alpha_thres);
+        let cd = v.cell_dims();
+        let mut want = vec![false; ix.len()];
+        for (n, &r) in cells.iter().enumerate() {
+            if r {
+                let (i, j, k) = (n % cd[0], n / cd[0] % cd[1], n / (cd[0] * cd[1]));
+                want[ix.linear([i / 8, j / 8, k / 8])] = true;
+            }
+        }
+        let want: Vec<usize> = (0..ix.len()).filter(|&c| want[c]).collect();
+        assert_eq!(relevant, want);
+        // What was read is exactly: the relevant chunks, the upper neighbours their
+        // cells reach into, and the chunks holding the bricks' samples (± 1).
+        let res = got.volume.resident().unwrap();
+        let mut expect = vec![false; ix.len()];
+        for &r in &relevant {
+            let e = ix.coords(r);
+            for o in 0..8usize {
+                let u: [usize; 3] = std::array::from_fn(|a| e[a] + (o >> a & 1));
+                if (0..3).all(|a| u[a] < ix.grid[a]) {
+                    expect[ix.linear(u)] = true;
+                }
+            }
+        }
+        for b in &got.prepared.tree.bricks {
+            for z in b.cells.lo[2].saturating_sub(1)..=(b.cells.hi[2] + 1).min(39) {
+                for y in b.cells.lo[1].saturating_sub(1)..=(b.cells.hi[1] + 1).min(39) {
+                    for x in b.cells.lo[0].saturating_sub(1)..=(b.cells.hi[0] + 1).min(39) {
+                        expect[ix.linear([x as usize / 8, y as usize / 8, z as usize / 8])] = true;
+                    }
+                }
+            }
+        }
+        let read: Vec<bool> = (0..ix.len()).map(|c| res.is_resident(c)).collect();
+        assert_eq!(read, expect);
+        assert_eq!(lazy.counters().chunks_read as usize, res.resident_count());
+        assert!(
+            res.resident_count() < ix.len() / 2,
+            "{} of {}",
+            res.resident_count(),
+            ix.len()
+        );
+    }
+
+    #[test]
+    fn a_tight_budget_drops_old_chunks_and_refuses_what_cannot_fit() {
+        let v = sparse_volume([40, 40, 40], 2);
+        let src = VolumeChunks::new(&v, [8, 8, 8], "budget");
+        let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+        let chunk_bytes = 8 * 8 * 8 * 2;
+        let mut lazy = LazyVolume::new(&src, ix.clone(), 30 * chunk_bytes).unwrap();
+        let a: Vec<usize> = (0..20).collect();
+        let b: Vec<usize> = (20..40).collect();
+        let va = lazy.load(&a).unwrap();
+        assert_eq!(lazy.counters().chunks_read, 20);
+        drop(va);
+        let vb = lazy.load(&b).unwrap();
+        // 20 new chunks needed room: 10 of the old ones went, oldest first.
+        assert_eq!(lazy.counters().chunks_read, 40);
+        assert_eq!(lazy.counters().evicted, 10);
+        assert!(lazy.cached_bytes() <= 30 * chunk_bytes);
+        let res = vb.resident().unwrap();
+        assert!(b.iter().all(|&c| res.is_resident(c)));
+        // Samples of every needed chunk are right.
+        for &c in &b {
+            let (lo, _) = src.chunk_box(ix.coords(c));
+            assert_eq!(vb.value(lo[0], lo[1], lo[2]), v.value(lo[0], lo[1], lo[2]));
+        }
+        // Re-needing the kept half of `a` reads nothing.
+        let kept: Vec<usize> = (10..20).collect();
+        lazy.load(&kept).unwrap();
+        assert_eq!(lazy.counters().chunks_read, 40);
+        let all: Vec<usize> = (0..31).collect();
+        let e = lazy.load(&all).err().expect("over budget");
+        assert!(e.to_string().contains("chunk budget"), "{e}");
+    }
+}

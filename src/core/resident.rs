@@ -1,0 +1,370 @@
+//! The samples of a chunked volume that are in memory: some chunks of a
+//! [`ChunkSource`](super::chunked::ChunkSource), each held whole, the others absent.
+//!
+//! A [`Resident`] is an immutable snapshot (the lazy loader builds a new one when a
+//! colormap needs other chunks), so reads take no lock. It answers what a [`Volume`]'s
+//! readers ask — a sample, a row of samples, GPU texels, the ranges of pyramid cells —
+//! and the pyramid's rule for cells it cannot see is exact for relevance:
+//!
+//! A chunk `D` is *complete* when every chunk holding samples of `D`'s cells is resident
+//! (D and its upper neighbours). Cells of a complete chunk get the range of their
+//! samples; cells of any other chunk get `D`'s cell range from the [`ChunkIndex`], which
+//! contains their true range. The loader makes every chunk with a relevant cell range
+//! complete, so a cell of an incomplete chunk is irrelevant under the colormap, and so
+//! is `D`'s whole range: every relevance tag (at every pyramid level, as a level's range
+//! is the union of its cells') equals the one the whole volume in memory gives.
+//!
+//! Reading a sample of an absent chunk is a loader bug, not a user error: it returns
+//! the chunk's smallest value and is counted ([`Resident::misses`]); the tests assert
+//! that it never happens on the lazy paths.
+//!
+//! [`Volume`]: super::Volume
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use rayon::prelude::*;
+
+use super::brick::CellBox;
+use super::chunkindex::ChunkIndex;
+use super::error::{Error, Result};
+use super::pyramid::Codec;
+use super::volume::{VoxelData, VoxelType};
+
+/// Some chunks of a chunked volume, held in memory.
+#[derive(Debug)]
+pub struct Resident {
+    index: Arc<ChunkIndex>,
+    chunks: Vec<Option<Arc<VoxelData>>>,
+    complete: Vec<bool>,
+    misses: AtomicU64,
+}
+
+/// A run of samples of one row inside one chunk.
+enum Seg<'a> {
+    U8(&'a [u8]),
+    U16(&'a [u16]),
+    F32(&'a [f32]),
+    /// Samples of an absent chunk: `len` times the fill value.
+    Absent(usize, f32),
+}
+
+impl Resident {
+    /// The snapshot holding `chunks` (one entry per chunk of `index`, x fastest).
+    /// Fails when the count, a chunk's sample count or its type disagrees with the index.
+    pub fn new(index: Arc<ChunkIndex>, chunks: Vec<Option<Arc<VoxelData>>>) -> Result<Self> {
+        if chunks.len() != index.len() {
+            return Err(Error::invalid(
+                "resident chunks",
+                format!("{} entries for {} chunks", chunks.len(), index.len()),
+            ));
+        }
+        for (i, c) in chunks.iter().enumerate() {
+            if let Some(d) = c {
+                let size = chunk_size(&index, index.coords(i));
+                let want: usize = size.iter().product();
+                if d.len() != want || d.voxel_type() != index.voxel_type {
+                    return Err(Error::invalid(
+                        "chunk",
+                        format!(
+                            "chunk {:?}: {} {} samples, the array has {want} {} per chunk box",
+                            index.coords(i),
+                            d.len(),
+                            d.voxel_type(),
+                            index.voxel_type
+                        ),
+                    ));
+                }
+            }
+        }
+        let g = index.grid;
+        let complete = (0..index.len())
+            .map(|i| {
+                let d = index.coords(i);
+                (0..8usize).all(|o| {
+                    let u: [usize; 3] = std::array::from_fn(|a| d[a] + (o >> a & 1));
+                    (0..3).any(|a| u[a] >= g[a]) || chunks[index.linear(u)].is_some()
+                })
+            })
+            .collect();
+        Ok(Resident {
+            index,
+            chunks,
+            complete,
+            misses: AtomicU64::new(0),
+        })
+    }
+
+    /// The chunk index this snapshot belongs to.
+    pub fn index(&self) -> &ChunkIndex {
+        &self.index
+    }
+
+    /// True when chunk `c` (linear index) is in memory.
+    pub fn is_resident(&self, c: usize) -> bool {
+        self.chunks[c].is_some()
+    }
+
+    /// Number of chunks in memory.
+    pub fn resident_count(&self) -> usize {
+        self.chunks.iter().filter(|c| c.is_some()).count()
+    }
+
+    /// Bytes of the chunks in memory.
+    pub fn resident_bytes(&self) -> u64 {
+        let s = self.index.voxel_type.size() as u64;
+        self.chunks
+            .iter()
+            .flatten()
+            .map(|d| d.len() as u64 * s)
+            .sum()
+    }
+
+    /// Reads of samples in absent chunks so far (0 unless the loader has a bug).
+    pub fn misses(&self) -> u64 {
+        self.misses.load(Ordering::Relaxed)
+    }
+
+    /// The fill value of absent chunk `c`: the smallest value its cells span (the
+    /// volume's minimum for a chunk without cells).
+    fn fill(&self, c: usize) -> f32 {
+        let m = self.index.cells[c][0];
+        if m.is_finite() { m } else { self.index.range.0 }
+    }
+
+    /// Sample (i, j, k) in data units.
+    #[inline]
+    pub fn value(&self, i: usize, j: usize, k: usize) -> f32 {
+        let ch = self.index.chunk;
+        let c = [i / ch[0], j / ch[1], k / ch[2]];
+        let ci = self.index.linear(c);
+        let Some(d) = &self.chunks[ci] else {
+            self.misses.fetch_add(1, Ordering::Relaxed);
+            return self.fill(ci);
+        };
+        let size = chunk_size(&self.index, c);
+        let n = (i - c[0] * ch[0]) + size[0] * ((j - c[1] * ch[1]) + size[1] * (k - c[2] * ch[2]));
+        match &**d {
+            VoxelData::U8(v) => v[n] as f32,
+            VoxelData::U16(v) => v[n] as f32,
+            VoxelData::F32(v) => v[n],
+        }
+    }
+
+    /// Calls `f(x_offset, segment)` for the chunk-wise pieces of samples
+    /// `x0 .. x0 + len` of row (y, z).
+    #[inline]
+    fn row(&self, x0: usize, y: usize, z: usize, len: usize, mut f: impl FnMut(usize, Seg)) {
+        let ch = self.index.chunk;
+        let (cy, cz) = (y / ch[1], z / ch[2]);
+        let mut x = x0;
+        while x < x0 + len {
+            let cx = x / ch[0];
+            let end = ((cx + 1) * ch[0]).min(x0 + len);
+            let c = [cx, cy, cz];
+            let ci = self.index.linear(c);
+            let n = end - x;
+            match &self.chunks[ci] {
+                None => {
+                    self.misses.fetch_add(n as u64, Ordering::Relaxed);
+                    f(x - x0, Seg::Absent(n, self.fill(ci)));
+                }
+                Some(d) => {
+                    let size = chunk_size(&self.index, c);
+                    let s = (x - cx * ch[0])
+                        + size[0] * ((y - cy * ch[1]) + size[1] * (z - cz * ch[2]));
+                    f(
+                        x - x0,
+                        match &**d {
+                            VoxelData::U8(v) => Seg::U8(&v[s..s + n]),
+                            VoxelData::U16(v) => Seg::U16(&v[s..s + n]),
+                            VoxelData::F32(v) => Seg::F32(&v[s..s + n]),
+                        },
+                    );
+                }
+            }
+            x = end;
+        }
+    }
+
+    /// As [`super::Volume::write_texels`]: the samples of the box `lo .. lo + size` as
+    /// GPU texels, float data normalised over `range`.
+    pub fn write_texels(
+        &self,
+        lo: [usize; 3],
+        size: [usize; 3],
+        range: (f32, f32),
+        out: &mut [u8],
+    ) {
+        let ts = self.index.voxel_type.texel_size();
+        let (lo_v, hi_v) = range;
+        let inv = if hi_v > lo_v {
+            1.0 / (hi_v - lo_v)
+        } else {
+            0.0
+        };
+        let f32_texel = |s: f32| {
+            let t = ((s - lo_v) * inv).clamp(0.0, 1.0);
+            (t * 65535.0).round() as u16
+        };
+        let mut o = 0;
+        for k in 0..size[2] {
+            for j in 0..size[1] {
+                let dst = &mut out[o..o + size[0] * ts];
+                self.row(lo[0], lo[1] + j, lo[2] + k, size[0], |x, seg| {
+                    let d = &mut dst[x * ts..];
+                    match seg {
+                        Seg::U8(v) => d[..v.len()].copy_from_slice(v),
+                        Seg::U16(v) => {
+                            for (d, s) in d.chunks_exact_mut(2).zip(v) {
+                                d.copy_from_slice(&s.to_le_bytes());
+                            }
+                        }
+                        Seg::F32(v) => {
+                            for (d, &s) in d.chunks_exact_mut(2).zip(v) {
+                                d.copy_from_slice(&f32_texel(s).to_le_bytes());
+                            }
+                        }
+                        Seg::Absent(n, fill) => {
+                            let t: Vec<u8> = match self.index.voxel_type {
+                                VoxelType::U8 => vec![fill as u8],
+                                VoxelType::U16 => (fill as u16).to_le_bytes().to_vec(),
+                                VoxelType::F32 => f32_texel(fill).to_le_bytes().to_vec(),
+                            };
+                            for d in d.chunks_exact_mut(ts).take(n) {
+                                d.copy_from_slice(&t);
+                            }
+                        }
+                    }
+                });
+                o += size[0] * ts;
+            }
+        }
+    }
+
+    /// `[min, max]` of samples `lo ..= hi` (inclusive box), data units.
+    fn sample_range(&self, lo: [usize; 3], hi: [usize; 3]) -> [f32; 2] {
+        let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+        let mut take = |x: f32| {
+            r[0] = r[0].min(x);
+            r[1] = r[1].max(x);
+        };
+        for z in lo[2]..=hi[2] {
+            for y in lo[1]..=hi[1] {
+                self.row(lo[0], y, z, hi[0] - lo[0] + 1, |_, seg| match seg {
+                    Seg::U8(v) => v.iter().for_each(|&x| take(x as f32)),
+                    Seg::U16(v) => v.iter().for_each(|&x| take(x as f32)),
+                    Seg::F32(v) => v.iter().for_each(|&x| take(x)),
+                    Seg::Absent(_, f) => take(f),
+                });
+            }
+        }
+        r
+    }
+
+    /// `[min, max]` codes of the cells of `region` at a pyramid level of `scale`, x
+    /// fastest (see the module doc for the rule); `parallel`: over z-layers.
+    pub fn cell_codes(
+        &self,
+        codec: Codec,
+        scale: [u32; 3],
+        region: &CellBox,
+        parallel: bool,
+    ) -> Vec<[u16; 2]> {
+        let [sx, sy, _] = region.size().map(|n| n as usize);
+        let layer = sx * sy;
+        let mut out = vec![[0u16; 2]; region.volume() as usize];
+        if layer == 0 {
+            return out;
+        }
+        let ix = &*self.index;
+        let nc = ix.dims.map(|n| n - 1);
+        let ch = ix.chunk;
+        let s = scale.map(|v| v as usize);
+        let inv = 1.0 / codec.scale;
+        let code = |r: [f32; 2]| -> [u16; 2] {
+            match ix.voxel_type {
+                VoxelType::F32 => [
+                    ((r[0] - codec.offset) * inv).clamp(0.0, 65535.0).floor() as u16,
+                    ((r[1] - codec.offset) * inv).clamp(0.0, 65535.0).ceil() as u16,
+                ],
+                _ => [r[0] as u16, r[1] as u16],
+            }
+        };
+        // The fill codes of incomplete chunks, once per call.
+        let fill: Vec<[u16; 2]> = ix.cells.iter().map(|&r| code(r)).collect();
+        let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
+            let k = region.lo[2] as usize + kk;
+            for jj in 0..sy {
+                let j = region.lo[1] as usize + jj;
+                for ii in 0..sx {
+                    let i = region.lo[0] as usize + ii;
+                    // Finest cells of this cell: f_lo .. f_hi per axis.
+                    let f_lo = [i * s[0], j * s[1], k * s[2]];
+                    let f_hi: [usize; 3] = std::array::from_fn(|a| (f_lo[a] + s[a]).min(nc[a]));
+                    // Finest cells inside one incomplete chunk (the common case in
+                    // the dark): that chunk's range, no sample read.
+                    let d0: [usize; 3] = std::array::from_fn(|a| f_lo[a] / ch[a]);
+                    if (0..3).all(|a| (f_hi[a] - 1) / ch[a] == d0[a]) {
+                        let di = ix.linear(d0);
+                        if !self.complete[di] {
+                            dst[jj * sx + ii] = fill[di];
+                            continue;
+                        }
+                    }
+                    let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+                    let mut filled = [u16::MAX, 0];
+                    for dz in f_lo[2] / ch[2]..=(f_hi[2] - 1) / ch[2] {
+                        for dy in f_lo[1] / ch[1]..=(f_hi[1] - 1) / ch[1] {
+                            for dx in f_lo[0] / ch[0]..=(f_hi[0] - 1) / ch[0] {
+                                let d = [dx, dy, dz];
+                                let di = ix.linear(d);
+                                if self.complete[di] {
+                                    // The part's cells span samples lo ..= hi.
+                                    let lo: [usize; 3] =
+                                        std::array::from_fn(|a| f_lo[a].max(d[a] * ch[a]));
+                                    let hi: [usize; 3] =
+                                        std::array::from_fn(|a| f_hi[a].min((d[a] + 1) * ch[a]));
+                                    let part = self.sample_range(lo, hi);
+                                    r = [r[0].min(part[0]), r[1].max(part[1])];
+                                } else {
+                                    let f = fill[di];
+                                    filled = [filled[0].min(f[0]), filled[1].max(f[1])];
+                                }
+                            }
+                        }
+                    }
+                    let c = if r[0] <= r[1] { code(r) } else { [u16::MAX, 0] };
+                    dst[jj * sx + ii] = [c[0].min(filled[0]), c[1].max(filled[1])];
+                }
+            }
+        };
+        if parallel {
+            out.par_chunks_mut(layer)
+                .enumerate()
+                .for_each(|(kk, dst)| one_layer(kk, dst));
+        } else {
+            for (kk, dst) in out.chunks_mut(layer).enumerate() {
+                one_layer(kk, dst);
+            }
+        }
+        out
+    }
+}
+
+/// Samples per axis of chunk `c` (clipped to the volume).
+#[inline]
+fn chunk_size(ix: &ChunkIndex, c: [usize; 3]) -> [usize; 3] {
+    std::array::from_fn(|a| ix.chunk[a].min(ix.dims[a] - c[a] * ix.chunk[a]))
+}
+
+impl super::raycast::field::Voxels for Resident {
+    #[inline]
+    fn get(&self, n: usize) -> f32 {
+        let d = self.index.dims;
+        let i = n % d[0];
+        let j = (n / d[0]) % d[1];
+        let k = n / (d[0] * d[1]);
+        self.value(i, j, k)
+    }
+}
