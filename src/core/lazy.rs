@@ -536,6 +536,42 @@ mod tests {
     }
 
     #[test]
+    fn lazy_ray_cast_pixels_equal_the_in_memory_ones() {
+        use crate::core::raycast::render::{Mode, RenderOptions, Scene};
+        use crate::core::raycast::skip::Occupancy;
+        use crate::core::{Camera, Orbit};
+        let v = sparse_volume([33, 30, 27], 11);
+        let src = VolumeChunks::new(&v, [6, 7, 5], "pixels");
+        let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+        let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+        let opts = BrickingOptions::default();
+        let popts = PyramidOptions::default();
+        let t = tf(2500.0, 3500.0);
+        let got = lazy.prepare(&t, &opts, popts).unwrap();
+        let res = got.volume.resident().unwrap();
+        assert!(res.resident_count() < ix.len());
+        let cam = Camera::orbit(v.world_bounds(), Orbit::parse("30,20,1.6").unwrap(), 1.0);
+        let ro = RenderOptions {
+            mode: Mode::Standard,
+            min_transparency: 0.0,
+            ..RenderOptions::default()
+        };
+        let occ = Occupancy::from_bricks(&got.prepared.tree.bricks, v.cell_dims(), 1);
+        let render = |vol: &Volume| {
+            Scene::new(vol, &t, cam, 40, 36)
+                .with_skip(&occ)
+                .render(&ro, None)
+                .unwrap()
+                .image
+                .pixels
+        };
+        let (a, b) = (render(&got.volume), render(&v));
+        assert_eq!(a, b);
+        assert!(b.iter().any(|p| p[3] > 0.05), "an empty picture proves nothing");
+        assert_eq!(res.misses(), 0);
+    }
+
+    #[test]
     fn chunks_read_lie_in_the_relevant_ones_and_their_reach() {
         let v = sparse_volume([40, 40, 40], 9);
         let src = VolumeChunks::new(&v, [8, 8, 8], "reach");

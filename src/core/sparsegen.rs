@@ -17,8 +17,10 @@ pub const NAME: &str = "sparse-tubes";
 /// Samples per axis at scale 1.
 pub const BASE_DIMS: usize = 512;
 
-/// Tubes at every scale (they grow with it, so the bright fraction stays put).
-const TUBES: usize = 110;
+/// Tubes at every scale (they grow with it, so the bright fraction stays put). Thick
+/// and few rather than thin and many: 0.2 % bright voxels then fill a small share of
+/// the 64³ chunks, as clustered structures in real sparse stacks do.
+const TUBES: usize = 36;
 
 /// Value of a tube's centre line; the core stays above [`BRIGHT`].
 const PEAK: f32 = 40000.0;
@@ -112,7 +114,7 @@ impl SparseTubes {
                 Tube {
                     a,
                     b,
-                    radius: (1.6 + 1.4 * rnd()) * f,
+                    radius: (3.0 + 3.0 * rnd()) * f,
                     rim: 1.5 * f.max(1.0),
                 }
             })
