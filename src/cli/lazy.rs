@@ -136,6 +136,7 @@ impl Chunked {
             "chunks_needed": got.needed_chunks,
             "chunks_read": c.chunks_read,
             "chunks_resident": res,
+            "chunks_faces_only": got.faces_chunks,
             "bytes_read": c.bytes_read,
             "resident_bytes": got.volume.bytes(),
             "volume_bytes": self.index.dims.iter().map(|&n| n as u64).product::<u64>()

@@ -26,7 +26,7 @@ use super::chunkindex::ChunkIndex;
 use super::error::{Error, Result};
 use super::pyramid::{self, Pyramid, PyramidOptions};
 use super::relevance::Relevance;
-use super::resident::Resident;
+use super::resident::{Faces, Held, Resident};
 use super::transfer::TransferFunction;
 use super::volume::{Volume, VoxelData, VoxelType};
 
@@ -45,7 +45,7 @@ pub struct LoadCounters {
 pub struct LazyVolume<'a> {
     source: &'a dyn ChunkSource,
     index: Arc<ChunkIndex>,
-    cache: Vec<Option<(Arc<VoxelData>, u64)>>,
+    cache: Vec<Option<(Held, u64)>>,
     cached_bytes: u64,
     tick: u64,
     budget: u64,
@@ -62,6 +62,8 @@ pub struct LazyPrepared {
     pub relevant_chunks: usize,
     /// Chunks this colormap needed in memory (relevant, their neighbours, the bricks').
     pub needed_chunks: usize,
+    /// Of those, the chunks of which only the faces are held.
+    pub faces_chunks: usize,
     /// Milliseconds spent reading chunks (both rounds).
     pub load_ms: f64,
     /// Milliseconds of the pyramid build on the resident chunks.
@@ -155,35 +157,41 @@ impl<'a> LazyVolume<'a> {
         (0..ix.len()).filter(|&c| mark[c]).collect()
     }
 
-    /// Chunks holding samples `lo ..= hi` (inclusive sample box) added to `mark`.
-    fn mark_box(&self, lo: [usize; 3], hi: [usize; 3], mark: &mut [bool]) {
-        let ix = &*self.index;
-        for z in lo[2] / ix.chunk[2]..=hi[2] / ix.chunk[2] {
-            for y in lo[1] / ix.chunk[1]..=hi[1] / ix.chunk[1] {
-                for x in lo[0] / ix.chunk[0]..=hi[0] / ix.chunk[0] {
-                    mark[ix.linear([x, y, z])] = true;
-                }
-            }
+    /// Bytes of chunk `c` once decoded (`full`), or of its faces.
+    fn chunk_bytes(&self, c: usize, full: bool) -> u64 {
+        let (_, size) = self.source.chunk_box(self.index.coords(c));
+        let ty = self.index.voxel_type;
+        if full {
+            size.iter().product::<usize>() as u64 * ty.size() as u64
+        } else {
+            Faces::bytes_for(size, ty)
         }
     }
 
-    /// Bytes of chunk `c` once decoded.
-    fn chunk_bytes(&self, c: usize) -> u64 {
-        let (_, size) = self.source.chunk_box(self.index.coords(c));
-        size.iter().product::<usize>() as u64 * self.index.voxel_type.size() as u64
-    }
-
-    /// A chunk-backed volume holding (at least) `needed`: missing chunks are read in
-    /// parallel, then chunks not needed are dropped, least recently needed first, while
-    /// the cache exceeds the budget. Refused before reading when `needed` alone does
-    /// not fit the budget.
-    pub fn load(&mut self, needed: &[usize]) -> Result<Volume> {
-        let need_bytes: u64 = needed.iter().map(|&c| self.chunk_bytes(c)).sum();
+    /// A chunk-backed volume holding (at least) the chunks `full` whole and the faces
+    /// of `faces`: missing ones are read in parallel (a chunk wanted for its faces is
+    /// read whole and cut down), after dropping chunks not wanted now, least recently
+    /// wanted first, while the cache would exceed the budget. Refused before reading
+    /// when the wanted chunks alone do not fit the budget.
+    pub fn load(&mut self, full: &[usize], faces: &[usize]) -> Result<Volume> {
+        let n = self.index.len();
+        // 0: not wanted, 1: faces, 2: whole.
+        let mut want = vec![0u8; n];
+        for &c in faces {
+            want[c] = 1;
+        }
+        for &c in full {
+            want[c] = 2;
+        }
+        let need_bytes: u64 = (0..n)
+            .filter(|&c| want[c] > 0)
+            .map(|c| self.chunk_bytes(c, want[c] == 2))
+            .sum();
         if need_bytes > self.budget {
             return Err(Error::Memory(format!(
                 "{} chunks of {} ({} MiB) are needed for this colormap, more than the \
                  chunk budget of {} MiB",
-                needed.len(),
+                want.iter().filter(|&&w| w > 0).count(),
                 self.source.describe(),
                 need_bytes.div_ceil(1 << 20),
                 self.budget >> 20
@@ -191,24 +199,23 @@ impl<'a> LazyVolume<'a> {
         }
         self.tick += 1;
         let tick = self.tick;
-        let missing: Vec<usize> = needed
-            .iter()
-            .copied()
-            .filter(|&c| self.cache[c].is_none())
-            .collect();
-        // Room first: drop what this colormap does not need until the new chunks fit.
-        let new_bytes: u64 = missing.iter().map(|&c| self.chunk_bytes(c)).sum();
-        for &c in needed {
-            if let Some((_, t)) = &mut self.cache[c] {
-                *t = tick;
+        let mut missing: Vec<(usize, bool)> = Vec::new();
+        for c in 0..n {
+            match (want[c], &mut self.cache[c]) {
+                (0, _) => {}
+                (2, Some((h, t))) if h.is_full() => *t = tick,
+                (1, Some((_, t))) => *t = tick,
+                (w, _) => missing.push((c, w == 2)),
             }
         }
+        // Room first: drop what this colormap does not want until the new chunks fit.
+        let new_bytes: u64 = missing.iter().map(|&(c, f)| self.chunk_bytes(c, f)).sum();
         self.evict_to(self.budget.saturating_sub(new_bytes), tick);
         let src = self.source;
         let ix = &*self.index;
-        let read: Vec<(usize, VoxelData)> = missing
+        let read: Vec<(usize, Held, u64)> = missing
             .par_iter()
-            .map(|&c| {
+            .map(|&(c, whole)| {
                 let cc = ix.coords(c);
                 let d = src.read_chunk(cc)?;
                 let (_, size) = src.chunk_box(cc);
@@ -225,20 +232,28 @@ impl<'a> LazyVolume<'a> {
                         ),
                     ));
                 }
-                Ok((c, d))
+                let b = d.len() as u64 * ix.voxel_type.size() as u64;
+                let held = if whole {
+                    Held::Full(Arc::new(d))
+                } else {
+                    Held::Faces(Arc::new(Faces::of(&d, size)))
+                };
+                Ok((c, held, b))
             })
             .collect::<Result<_>>()?;
-        for (c, d) in read {
-            let b = d.len() as u64 * ix.voxel_type.size() as u64;
+        for (c, held, b) in read {
             self.counters.chunks_read += 1;
             self.counters.bytes_read += b;
-            self.cached_bytes += b;
-            self.cache[c] = Some((Arc::new(d), tick));
+            if let Some((old, _)) = &self.cache[c] {
+                self.cached_bytes -= old.bytes();
+            }
+            self.cached_bytes += held.bytes();
+            self.cache[c] = Some((held, tick));
         }
         let chunks = self
             .cache
             .iter()
-            .map(|e| e.as_ref().map(|(d, _)| d.clone()))
+            .map(|e| e.as_ref().map(|(h, _)| h.clone()))
             .collect();
         let resident = Arc::new(Resident::new(self.index.clone(), chunks)?);
         Volume::from_resident(resident, self.source.world_from_voxel())
@@ -261,8 +276,8 @@ impl<'a> LazyVolume<'a> {
             if self.cached_bytes <= target {
                 break;
             }
-            if let Some((d, _)) = self.cache[c].take() {
-                self.cached_bytes -= d.len() as u64 * self.index.voxel_type.size() as u64;
+            if let Some((h, _)) = self.cache[c].take() {
+                self.cached_bytes -= h.bytes();
                 self.counters.evicted += 1;
             }
         }
@@ -279,38 +294,63 @@ impl<'a> LazyVolume<'a> {
     ) -> Result<LazyPrepared> {
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
         let relevant = self.relevant_chunks(tf, opts.alpha_thres);
-        let mut needed = self.with_neighbours(&relevant);
+        // Relevant chunks whole; the upper neighbours their cells reach into by faces.
+        let reach = self.with_neighbours(&relevant);
         let t = Instant::now();
-        let first = self.load(&needed)?;
+        let first = self.load(&relevant, &reach)?;
         let mut load_ms = ms(t);
         let t = Instant::now();
         let pyramid = Pyramid::build(&first, pyramid_opts, &|_, _| {})?;
         let pyramid_ms = ms(t);
         let prepared = bricking::prepare(&first, &pyramid, tf, opts)?;
         drop(first);
-        // The bricks' samples, with a one-sample halo.
-        let mut mark = vec![false; self.index.len()];
-        for &c in &needed {
-            mark[c] = true;
+        // The bricks' samples with a one-sample halo: whole chunks, or only faces
+        // where a brick's box meets a chunk in one of its boundary planes.
+        let n = self.index.len();
+        let mut want = vec![0u8; n];
+        for &c in &reach {
+            want[c] = 1;
         }
-        let dims = self.index.dims;
+        for &c in &relevant {
+            want[c] = 2;
+        }
+        let ix = self.index.clone();
+        let dims = ix.dims;
         for b in &prepared.tree.bricks {
             let lo: [usize; 3] =
                 std::array::from_fn(|a| (b.cells.lo[a] as usize).saturating_sub(1));
             let hi: [usize; 3] =
                 std::array::from_fn(|a| (b.cells.hi[a] as usize + 1).min(dims[a] - 1));
-            self.mark_box(lo, hi, &mut mark);
+            let ch = ix.chunk;
+            for z in lo[2] / ch[2]..=hi[2] / ch[2] {
+                for y in lo[1] / ch[1]..=hi[1] / ch[1] {
+                    for x in lo[0] / ch[0]..=hi[0] / ch[0] {
+                        let d = [x, y, z];
+                        let (clo, size) = self.source.chunk_box(d);
+                        let on_face = (0..3).any(|a| {
+                            let l = lo[a].max(clo[a]) - clo[a];
+                            let h = hi[a].min(clo[a] + size[a] - 1) - clo[a];
+                            l == h && (l == 0 || l == size[a] - 1)
+                        });
+                        let c = ix.linear(d);
+                        want[c] = want[c].max(if on_face { 1 } else { 2 });
+                    }
+                }
+            }
         }
-        needed = (0..mark.len()).filter(|&c| mark[c]).collect();
+        let full: Vec<usize> = (0..n).filter(|&c| want[c] == 2).collect();
+        let faces: Vec<usize> = (0..n).filter(|&c| want[c] == 1).collect();
         let t = Instant::now();
-        let volume = self.load(&needed)?;
+        let volume = self.load(&full, &faces)?;
         load_ms += ms(t);
+        let needed = full.len() + faces.len();
         Ok(LazyPrepared {
             volume,
             pyramid,
             prepared,
             relevant_chunks: relevant.len(),
-            needed_chunks: needed.len(),
+            needed_chunks: needed,
+            faces_chunks: faces.len(),
             load_ms,
             pyramid_ms,
         })
@@ -514,7 +554,7 @@ mod tests {
                 // the bricks' chunks; at least the relevant ones.
                 assert!(got.relevant_chunks > 0);
                 assert!(got.needed_chunks >= got.relevant_chunks);
-                assert!(res.resident_count() >= got.needed_chunks);
+                assert!(res.resident_count() + res.faces_count() >= got.needed_chunks);
                 let c = lazy.counters();
                 assert!(c.chunks_read >= read_before);
                 read_before = c.chunks_read;
@@ -529,8 +569,9 @@ mod tests {
                 );
             }
             assert!(partial, "{chunk:?}: every colormap read the whole volume");
-            // Never more reads than chunks (nothing was evicted with no budget).
-            assert!(lazy.counters().chunks_read <= ix.len() as u64);
+            // With no budget nothing is dropped: a chunk is read at most twice (for
+            // its faces, then whole).
+            assert!(lazy.counters().chunks_read <= 2 * ix.len() as u64);
             assert_eq!(lazy.counters().evicted, 0);
         }
     }
@@ -567,7 +608,10 @@ mod tests {
         };
         let (a, b) = (render(&got.volume), render(&v));
         assert_eq!(a, b);
-        assert!(b.iter().any(|p| p[3] > 0.05), "an empty picture proves nothing");
+        assert!(
+            b.iter().any(|p| p[3] > 0.05),
+            "an empty picture proves nothing"
+        );
         assert_eq!(res.misses(), 0);
     }
 
@@ -615,9 +659,18 @@ mod tests {
                 }
             }
         }
-        let read: Vec<bool> = (0..ix.len()).map(|c| res.is_resident(c)).collect();
+        let read: Vec<bool> = (0..ix.len()).map(|c| res.held(c).is_some()).collect();
         assert_eq!(read, expect);
-        assert_eq!(lazy.counters().chunks_read as usize, res.resident_count());
+        assert_eq!(
+            lazy.counters().chunks_read as usize,
+            res.resident_count() + res.faces_count()
+        );
+        // Whole chunks are relevant ones or ones a brick enters beyond a face; the
+        // merely neighbouring ones keep only their faces.
+        assert!(res.faces_count() > 0);
+        for &r in &relevant {
+            assert!(res.is_resident(r));
+        }
         assert!(
             res.resident_count() < ix.len() / 2,
             "{} of {}",
@@ -635,10 +688,10 @@ mod tests {
         let mut lazy = LazyVolume::new(&src, ix.clone(), 30 * chunk_bytes).unwrap();
         let a: Vec<usize> = (0..20).collect();
         let b: Vec<usize> = (20..40).collect();
-        let va = lazy.load(&a).unwrap();
+        let va = lazy.load(&a, &[]).unwrap();
         assert_eq!(lazy.counters().chunks_read, 20);
         drop(va);
-        let vb = lazy.load(&b).unwrap();
+        let vb = lazy.load(&b, &[]).unwrap();
         // 20 new chunks needed room: 10 of the old ones went, oldest first.
         assert_eq!(lazy.counters().chunks_read, 40);
         assert_eq!(lazy.counters().evicted, 10);
@@ -652,10 +705,10 @@ mod tests {
         }
         // Re-needing the kept half of `a` reads nothing.
         let kept: Vec<usize> = (10..20).collect();
-        lazy.load(&kept).unwrap();
+        lazy.load(&kept, &[]).unwrap();
         assert_eq!(lazy.counters().chunks_read, 40);
         let all: Vec<usize> = (0..31).collect();
-        let e = lazy.load(&all).err().expect("over budget");
+        let e = lazy.load(&all, &[]).err().expect("over budget");
         assert!(e.to_string().contains("chunk budget"), "{e}");
     }
 }

@@ -35,9 +35,134 @@ use super::volume::{VoxelData, VoxelType};
 #[derive(Debug)]
 pub struct Resident {
     index: Arc<ChunkIndex>,
-    chunks: Vec<Option<Arc<VoxelData>>>,
+    chunks: Vec<Option<Held>>,
     complete: Vec<bool>,
     misses: AtomicU64,
+}
+
+/// How much of a chunk is held.
+#[derive(Clone, Debug)]
+pub enum Held {
+    /// Every sample.
+    Full(Arc<VoxelData>),
+    /// Only the six boundary planes: what the cells of a neighbouring chunk, and the
+    /// border samples of a brick ending at the chunk's face, read (a few % of a chunk).
+    Faces(Arc<Faces>),
+}
+
+impl Held {
+    /// Bytes held.
+    pub fn bytes(&self) -> u64 {
+        match self {
+            Held::Full(d) => d.len() as u64 * d.voxel_type().size() as u64,
+            Held::Faces(f) => f
+                .planes
+                .iter()
+                .map(|p| p.len() as u64 * p.voxel_type().size() as u64)
+                .sum(),
+        }
+    }
+
+    /// True for a whole chunk.
+    pub fn is_full(&self) -> bool {
+        matches!(self, Held::Full(_))
+    }
+}
+
+/// The six boundary planes of a chunk of `size` samples: x = 0, x = last (y fastest,
+/// then z), y = 0, y = last (x, then z), z = 0, z = last (x, then y).
+#[derive(Debug)]
+pub struct Faces {
+    size: [usize; 3],
+    planes: [VoxelData; 6],
+}
+
+impl Faces {
+    /// The faces of a chunk's samples (`data`, x fastest, `size` samples per axis).
+    pub fn of(data: &VoxelData, size: [usize; 3]) -> Faces {
+        fn go<T: Copy>(v: &[T], s: [usize; 3], wrap: fn(Vec<T>) -> VoxelData) -> [VoxelData; 6] {
+            let at = |x: usize, y: usize, z: usize| v[x + s[0] * (y + s[1] * z)];
+            let (lx, ly, lz) = (s[0] - 1, s[1] - 1, s[2] - 1);
+            let px = |x: usize| {
+                let mut o = Vec::with_capacity(s[1] * s[2]);
+                for z in 0..s[2] {
+                    for y in 0..s[1] {
+                        o.push(at(x, y, z));
+                    }
+                }
+                wrap(o)
+            };
+            let py = |y: usize| {
+                let mut o = Vec::with_capacity(s[0] * s[2]);
+                for z in 0..s[2] {
+                    let r = s[0] * (y + s[1] * z);
+                    o.extend_from_slice(&v[r..r + s[0]]);
+                }
+                wrap(o)
+            };
+            let pz = |z: usize| {
+                let r = s[0] * s[1] * z;
+                wrap(v[r..r + s[0] * s[1]].to_vec())
+            };
+            [px(0), px(lx), py(0), py(ly), pz(0), pz(lz)]
+        }
+        let planes = match data {
+            VoxelData::U8(v) => go(v, size, VoxelData::U8),
+            VoxelData::U16(v) => go(v, size, VoxelData::U16),
+            VoxelData::F32(v) => go(v, size, VoxelData::F32),
+        };
+        Faces { size, planes }
+    }
+
+    /// Bytes the faces of a chunk of `size` samples of `ty` take.
+    pub fn bytes_for(size: [usize; 3], ty: VoxelType) -> u64 {
+        let [x, y, z] = size.map(|n| n as u64);
+        2 * (y * z + x * z + x * y) * ty.size() as u64
+    }
+
+    /// Sample at local (x, y, z) when it lies on a face.
+    #[inline]
+    fn get(&self, x: usize, y: usize, z: usize) -> Option<f32> {
+        let s = self.size;
+        let (p, n) = if z == 0 || z == s[2] - 1 {
+            (4 + (z != 0) as usize, x + s[0] * y)
+        } else if y == 0 || y == s[1] - 1 {
+            (2 + (y != 0) as usize, x + s[0] * z)
+        } else if x == 0 || x == s[0] - 1 {
+            ((x != 0) as usize, y + s[1] * z)
+        } else {
+            return None;
+        };
+        Some(match &self.planes[p] {
+            VoxelData::U8(v) => v[n] as f32,
+            VoxelData::U16(v) => v[n] as f32,
+            VoxelData::F32(v) => v[n],
+        })
+    }
+
+    /// Local samples `x .. x + n` of row (y, z), when the whole row lies on a face.
+    #[inline]
+    fn row(&self, x: usize, y: usize, z: usize, n: usize) -> Option<Seg<'_>> {
+        let s = self.size;
+        let (p, start) = if z == 0 || z == s[2] - 1 {
+            (4 + (z != 0) as usize, x + s[0] * y)
+        } else if y == 0 || y == s[1] - 1 {
+            (2 + (y != 0) as usize, x + s[0] * z)
+        } else {
+            return None;
+        };
+        Some(slice(&self.planes[p], start, n))
+    }
+}
+
+/// Samples `s .. s + n` of `d` as a segment.
+#[inline]
+fn slice(d: &VoxelData, s: usize, n: usize) -> Seg<'_> {
+    match d {
+        VoxelData::U8(v) => Seg::U8(&v[s..s + n]),
+        VoxelData::U16(v) => Seg::U16(&v[s..s + n]),
+        VoxelData::F32(v) => Seg::F32(&v[s..s + n]),
+    }
 }
 
 /// A run of samples of one row inside one chunk.
@@ -52,7 +177,7 @@ enum Seg<'a> {
 impl Resident {
     /// The snapshot holding `chunks` (one entry per chunk of `index`, x fastest).
     /// Fails when the count, a chunk's sample count or its type disagrees with the index.
-    pub fn new(index: Arc<ChunkIndex>, chunks: Vec<Option<Arc<VoxelData>>>) -> Result<Self> {
+    pub fn new(index: Arc<ChunkIndex>, chunks: Vec<Option<Held>>) -> Result<Self> {
         if chunks.len() != index.len() {
             return Err(Error::invalid(
                 "resident chunks",
@@ -60,8 +185,16 @@ impl Resident {
             ));
         }
         for (i, c) in chunks.iter().enumerate() {
-            if let Some(d) = c {
-                let size = chunk_size(&index, index.coords(i));
+            let size = chunk_size(&index, index.coords(i));
+            if let Some(Held::Faces(f)) = c
+                && (f.size != size || f.planes.iter().any(|p| p.voxel_type() != index.voxel_type))
+            {
+                return Err(Error::invalid(
+                    "chunk",
+                    format!("faces of chunk {:?} do not match its box", index.coords(i)),
+                ));
+            }
+            if let Some(Held::Full(d)) = c {
                 let want: usize = size.iter().product();
                 if d.len() != want || d.voxel_type() != index.voxel_type {
                     return Err(Error::invalid(
@@ -81,10 +214,12 @@ impl Resident {
         let complete = (0..index.len())
             .map(|i| {
                 let d = index.coords(i);
-                (0..8usize).all(|o| {
-                    let u: [usize; 3] = std::array::from_fn(|a| d[a] + (o >> a & 1));
-                    (0..3).any(|a| u[a] >= g[a]) || chunks[index.linear(u)].is_some()
-                })
+                // The chunk itself whole, its upper neighbours at least by their faces.
+                chunks[i].as_ref().is_some_and(Held::is_full)
+                    && (1..8usize).all(|o| {
+                        let u: [usize; 3] = std::array::from_fn(|a| d[a] + (o >> a & 1));
+                        (0..3).any(|a| u[a] >= g[a]) || chunks[index.linear(u)].is_some()
+                    })
             })
             .collect();
         Ok(Resident {
@@ -100,24 +235,33 @@ impl Resident {
         &self.index
     }
 
-    /// True when chunk `c` (linear index) is in memory.
+    /// What is held of chunk `c` (linear index).
+    pub fn held(&self, c: usize) -> Option<&Held> {
+        self.chunks[c].as_ref()
+    }
+
+    /// True when chunk `c` (linear index) is in memory whole.
     pub fn is_resident(&self, c: usize) -> bool {
-        self.chunks[c].is_some()
+        self.chunks[c].as_ref().is_some_and(Held::is_full)
     }
 
-    /// Number of chunks in memory.
+    /// Number of chunks in memory whole.
     pub fn resident_count(&self) -> usize {
-        self.chunks.iter().filter(|c| c.is_some()).count()
+        self.chunks.iter().flatten().filter(|c| c.is_full()).count()
     }
 
-    /// Bytes of the chunks in memory.
-    pub fn resident_bytes(&self) -> u64 {
-        let s = self.index.voxel_type.size() as u64;
+    /// Number of chunks of which only the faces are held.
+    pub fn faces_count(&self) -> usize {
         self.chunks
             .iter()
             .flatten()
-            .map(|d| d.len() as u64 * s)
-            .sum()
+            .filter(|c| !c.is_full())
+            .count()
+    }
+
+    /// Bytes held (whole chunks and faces).
+    pub fn resident_bytes(&self) -> u64 {
+        self.chunks.iter().flatten().map(Held::bytes).sum()
     }
 
     /// Reads of samples in absent chunks so far (0 unless the loader has a bug).
@@ -138,16 +282,27 @@ impl Resident {
         let ch = self.index.chunk;
         let c = [i / ch[0], j / ch[1], k / ch[2]];
         let ci = self.index.linear(c);
-        let Some(d) = &self.chunks[ci] else {
-            self.misses.fetch_add(1, Ordering::Relaxed);
-            return self.fill(ci);
-        };
-        let size = chunk_size(&self.index, c);
-        let n = (i - c[0] * ch[0]) + size[0] * ((j - c[1] * ch[1]) + size[1] * (k - c[2] * ch[2]));
-        match &**d {
-            VoxelData::U8(v) => v[n] as f32,
-            VoxelData::U16(v) => v[n] as f32,
-            VoxelData::F32(v) => v[n],
+        let l = [i - c[0] * ch[0], j - c[1] * ch[1], k - c[2] * ch[2]];
+        match &self.chunks[ci] {
+            Some(Held::Full(d)) => {
+                let size = chunk_size(&self.index, c);
+                let n = l[0] + size[0] * (l[1] + size[1] * l[2]);
+                match &**d {
+                    VoxelData::U8(v) => v[n] as f32,
+                    VoxelData::U16(v) => v[n] as f32,
+                    VoxelData::F32(v) => v[n],
+                }
+            }
+            held => {
+                let on_face = match held {
+                    Some(Held::Faces(f)) => f.get(l[0], l[1], l[2]),
+                    _ => None,
+                };
+                on_face.unwrap_or_else(|| {
+                    self.misses.fetch_add(1, Ordering::Relaxed);
+                    self.fill(ci)
+                })
+            }
         }
     }
 
@@ -164,24 +319,30 @@ impl Resident {
             let c = [cx, cy, cz];
             let ci = self.index.linear(c);
             let n = end - x;
+            let l = [x - cx * ch[0], y - cy * ch[1], z - cz * ch[2]];
+            let absent = |x: usize, n: usize, f: &mut dyn FnMut(usize, Seg)| {
+                self.misses.fetch_add(n as u64, Ordering::Relaxed);
+                f(x - x0, Seg::Absent(n, self.fill(ci)));
+            };
             match &self.chunks[ci] {
-                None => {
-                    self.misses.fetch_add(n as u64, Ordering::Relaxed);
-                    f(x - x0, Seg::Absent(n, self.fill(ci)));
-                }
-                Some(d) => {
+                None => absent(x, n, &mut f),
+                Some(Held::Full(d)) => {
                     let size = chunk_size(&self.index, c);
-                    let s = (x - cx * ch[0])
-                        + size[0] * ((y - cy * ch[1]) + size[1] * (z - cz * ch[2]));
-                    f(
-                        x - x0,
-                        match &**d {
-                            VoxelData::U8(v) => Seg::U8(&v[s..s + n]),
-                            VoxelData::U16(v) => Seg::U16(&v[s..s + n]),
-                            VoxelData::F32(v) => Seg::F32(&v[s..s + n]),
-                        },
-                    );
+                    let s = l[0] + size[0] * (l[1] + size[1] * l[2]);
+                    f(x - x0, slice(d, s, n));
                 }
+                Some(Held::Faces(fc)) => match fc.row(l[0], l[1], l[2], n) {
+                    Some(seg) => f(x - x0, seg),
+                    None => {
+                        // Only the x faces of this row are held: sample by sample.
+                        for (m, xx) in (x..end).enumerate() {
+                            match fc.get(l[0] + m, l[1], l[2]) {
+                                Some(v) => f(xx - x0, Seg::Absent(1, v)),
+                                None => absent(xx, 1, &mut f),
+                            }
+                        }
+                    }
+                },
             }
             x = end;
         }
