@@ -75,11 +75,11 @@ fn partials(data: &VoxelData, size: [usize; 3]) -> Result<[[f32; 2]; 8]> {
                 let base = ((y == 0) as usize) << 1 | ((z == 0) as usize) << 2;
                 // Every o whose y/z bits are satisfied by this row takes the row
                 // (x bit clear) or its first sample (x bit set).
-                for o in 0..8usize {
+                for (o, acc) in out.iter_mut().enumerate() {
                     if o & 6 & !base != 0 {
                         continue;
                     }
-                    out[o] = union(out[o], if o & 1 == 0 { r } else { first });
+                    *acc = union(*acc, if o & 1 == 0 { r } else { first });
                 }
             }
         }
@@ -176,15 +176,14 @@ impl ChunkIndex {
                 if (0..3).any(|a| lo[a] >= dims[a] - 1 || size[a] == 0) {
                     return EMPTY;
                 }
-                let mut r = EMPTY;
-                for o in 0..8usize {
+                // Offset o (a bit per axis) names both the neighbour and its partial.
+                (0..8usize).fold(EMPTY, |r, o| {
                     let u: [usize; 3] = std::array::from_fn(|a| d[a] + (o >> a & 1));
                     if (0..3).any(|a| u[a] >= grid[a]) {
-                        continue;
+                        return r;
                     }
-                    r = union(r, parts[u[0] + grid[0] * (u[1] + grid[1] * u[2])][o]);
-                }
-                r
+                    union(r, parts[u[0] + grid[0] * (u[1] + grid[1] * u[2])][o])
+                })
             })
             .collect();
         Ok(ChunkIndex {

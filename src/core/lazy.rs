@@ -200,8 +200,8 @@ impl<'a> LazyVolume<'a> {
         self.tick += 1;
         let tick = self.tick;
         let mut missing: Vec<(usize, bool)> = Vec::new();
-        for c in 0..n {
-            match (want[c], &mut self.cache[c]) {
+        for (c, (&w, entry)) in want.iter().zip(self.cache.iter_mut()).enumerate() {
+            match (w, entry) {
                 (0, _) => {}
                 (2, Some((h, t))) if h.is_full() => *t = tick,
                 (1, Some((_, t))) => *t = tick,
@@ -708,7 +708,7 @@ mod tests {
         lazy.load(&kept, &[]).unwrap();
         assert_eq!(lazy.counters().chunks_read, 40);
         let all: Vec<usize> = (0..31).collect();
-        let e = lazy.load(&all, &[]).err().expect("over budget");
+        let e = lazy.load(&all, &[]).expect_err("over budget");
         assert!(e.to_string().contains("chunk budget"), "{e}");
     }
 }
