@@ -8,6 +8,7 @@ mod calibrate;
 mod channels;
 mod convert;
 mod info;
+mod lazy;
 mod message;
 mod plot;
 mod prepare;

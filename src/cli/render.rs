@@ -195,24 +195,41 @@ fn render_with(
     background: [f32; 3],
 ) -> Result<serde_json::Value> {
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
-    let loaded = if args.source.input.is_some() {
-        let (loaded, more) = super::channels::load(&args.source, Some(&args.bricking))?;
-        if let Some(stack) = args.channels.resolve(&loaded, more, &args.tf)? {
-            if stack.len() > 1 {
-                return render_stack(ctx, args, (w, h), orbit, background, loaded, stack);
+    let chunked = args.source.chunked()?;
+    if chunked.is_some() && !args.channels.channel.is_empty() {
+        bail!("--channel needs a multi-channel --input file");
+    }
+    let loaded = match &chunked {
+        Some(c) => c.empty_loaded()?,
+        None if args.source.input.is_some() => {
+            let (loaded, more) = super::channels::load(&args.source, Some(&args.bricking))?;
+            if let Some(stack) = args.channels.resolve(&loaded, more, &args.tf)? {
+                if stack.len() > 1 {
+                    return render_stack(ctx, args, (w, h), orbit, background, loaded, stack);
+                }
+                let tf = stack.tfs[0].clone();
+                return render_loaded(ctx, args, (w, h), orbit, background, loaded, tf, None);
             }
-            let tf = stack.tfs[0].clone();
-            return render_loaded(ctx, args, (w, h), orbit, background, loaded, tf);
+            loaded
         }
-        loaded
-    } else {
-        if !args.channels.channel.is_empty() {
-            bail!("--channel needs a multi-channel --input file");
+        None => {
+            if !args.channels.channel.is_empty() {
+                bail!("--channel needs a multi-channel --input file");
+            }
+            args.source.load_for_bricking(&args.bricking)?
         }
-        args.source.load_for_bricking(&args.bricking)?
     };
     let tf = args.tf.resolve(&loaded)?;
-    render_loaded(ctx, args, (w, h), orbit, background, loaded, tf)
+    render_loaded(
+        ctx,
+        args,
+        (w, h),
+        orbit,
+        background,
+        loaded,
+        tf,
+        chunked.as_ref(),
+    )
 }
 
 /// A stack of 2–4 channels: union bricks, one multi-component atlas, one still
@@ -297,7 +314,9 @@ fn render_stack(
     }))
 }
 
-/// The single-channel still (or timed frames) of `loaded` under `tf`.
+/// The single-channel still (or timed frames) of `loaded` under `tf`; a chunked
+/// source reads only the chunks the colormap needs (`loaded` is then its empty stand-in).
+#[allow(clippy::too_many_arguments)]
 fn render_loaded(
     ctx: &Context,
     args: &RenderArgs,
@@ -306,6 +325,7 @@ fn render_loaded(
     background: [f32; 3],
     loaded: super::source::Loaded,
     tf: sparsevol::core::TransferFunction,
+    chunked: Option<&super::lazy::Chunked>,
 ) -> Result<serde_json::Value> {
     let view = super::args::view_frame(
         args.view.as_deref(),
@@ -327,7 +347,14 @@ fn render_loaded(
     let t = Instant::now();
     // Bricks from the mode's relevance (SPEC §12); the picture uses `tf` itself.
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
-    let scene = prepare(&loaded, relevance_tf, &bricking, 1)?;
+    let (scene, loaded, chunks) = match chunked {
+        // Chunked inputs read only the chunks the colormap needs (super::lazy).
+        Some(c) => {
+            let (scene, loaded, report) = c.prepare(relevance_tf, &bricking)?;
+            (scene, loaded, Some(report))
+        }
+        None => (prepare(&loaded, relevance_tf, &bricking, 1)?, loaded, None),
+    };
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let volume = Arc::new(loaded.volume);
     let p = &scene.prepared;
@@ -422,7 +449,7 @@ fn render_loaded(
     std::hint::black_box(&dst);
     let memcpy_mb_s = upload.bytes as f64 / 1e3 / memcpy_ms.max(1e-6);
 
-    let out = json!({
+    let mut out = json!({
         "image": args.out,
         "width": w,
         "height": h,
@@ -459,6 +486,13 @@ fn render_loaded(
             "frame_median": frame_ms,
         },
     });
+    if let Some(c) = &chunks {
+        out["chunks"] = c.0.clone();
+        out["peak_rss_mib"] = json!(super::prepare::peak_rss_mib());
+        if !args.json {
+            println!("{}", c.line());
+        }
+    }
     if !args.json {
         println!(
             "{} ({}x{}x{}) {} on {}: {} bricks in {} atlas(es), {:.1} MiB, occupancy {:.1} %",

@@ -438,9 +438,22 @@ impl<'a> Scene<'a> {
         }
         let start = Instant::now();
         if !self.more_channels.is_empty() {
+            if self.volume.resident().is_some() {
+                return Err(Error::invalid(
+                    "channels",
+                    "a stack of chunk-backed volumes is not supported; load the channels whole",
+                ));
+            }
             return self.render_channels(opts, progress, start);
         }
+        let resident = self.volume.resident();
         let (pixels, mut stats) = match self.volume.data() {
+            // A chunk-backed volume reads its samples through the chunks in memory.
+            _ if resident.is_some() => self.render_tiles(
+                &Field::new(self.volume, resident.expect("checked"), self.tf),
+                opts,
+                progress,
+            ),
             VoxelData::U8(d) => self.render_tiles(
                 &Field::new(self.volume, d.as_slice(), self.tf),
                 opts,
