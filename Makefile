@@ -2,7 +2,7 @@
 CARGO ?= cargo
 BIN := $(or $(CARGO_TARGET_DIR),target)/release/sparsevol
 
-.PHONY: run view test deps test-deps build check bench clean
+.PHONY: run view test deps test-deps build check bench clean vtk-compare
 
 deps:
 	@sh scripts/install-deps.sh run
@@ -29,6 +29,10 @@ check:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --all-targets -- -D warnings
 	@sh scripts/deny.sh
+
+# sparsevol against VTK 9 at the same picture (docs/vtk.md; needs PyPI for the venv).
+vtk-compare: build
+	BIN=$(BIN) sh scripts/vtk-compare.sh
 
 clean:
 	$(CARGO) clean
