@@ -159,7 +159,29 @@ def write_results(a, results):
     return text
 
 
+def table(path):
+    """The markdown table of docs/vtk.md from a results JSON."""
+    with open(path) as f:
+        out = json.load(f)
+    rows = ["| data set | dims | VTK fixed | VTK gpu (llvmpipe) | sparsevol (lavapipe) "
+            "| sparsevol vs VTK's best | PSNR sv~fixed / sv~gpu / fixed~gpu | SSIM sv~fixed |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in out["results"]:
+        m, p = r["median_ms"], r["psnr"]
+        rows.append("| %s | %s | %.0f ms | %.0f ms | %.0f ms | **%.2f×** (rounds %s) "
+                    "| %.1f / %.1f / %.1f dB | %.3f |" % (
+                        r["dataset"], "×".join(map(str, r["dims"])), m["fixed"], m["gpu"],
+                        m["sparsevol"], r["speedup_vs_vtk_best"],
+                        ", ".join("%.2f" % x for x in r["speedup_rounds"]),
+                        p["fixed~sparsevol"]["psnr_db"], p["gpu~sparsevol"]["psnr_db"],
+                        p["fixed~gpu"]["psnr_db"], p["fixed~sparsevol"]["ssim"]))
+    return "\n".join(rows)
+
+
 def main():
+    if len(sys.argv) == 3 and sys.argv[1] == "--table":
+        print(table(sys.argv[2]))
+        return
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bin", required=True, help="the sparsevol binary")
@@ -175,6 +197,7 @@ def main():
     ap.add_argument("--mappers", default="fixed,gpu")
     ap.add_argument("--work", default="/var/tmp/sv-vtk-compare")
     ap.add_argument("--json", help="write the results here")
+    # (`vtk-compare.py --table RESULTS.json` prints the markdown table of docs/vtk.md.)
     a = ap.parse_args()
 
     os.makedirs(a.work, exist_ok=True)
