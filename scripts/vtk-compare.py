@@ -196,6 +196,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=3, help="interleaved runs per renderer")
     ap.add_argument("--mappers", default="fixed,gpu")
     ap.add_argument("--work", default="/var/tmp/sv-vtk-compare")
+    ap.add_argument("--sv-args", default="", help="extra `sparsevol render` arguments, e.g. "
+                    "'--device NAME' (split on spaces)")
     ap.add_argument("--json", help="write the results here")
     # (`vtk-compare.py --table RESULTS.json` prints the markdown table of docs/vtk.md.)
     a = ap.parse_args()
@@ -223,7 +225,7 @@ def main():
         sv_cmd = [a.bin, "render", "--raw", raw, "--dims", ",".join(map(str, dims)),
                   "--type", "u8", "--tf", tf, "--size", a.size, "--camera", a.camera,
                   "--slice-spacing", str(a.sample_distance), "--frames", str(a.frames + 1),
-                  "--orbit", "1", "--json", "--out", pngs["sparsevol"]]
+                  "--orbit", "1", "--json", "--out", pngs["sparsevol"], *a.sv_args.split()]
         runs = {k: [] for k in pngs}
         walls = {k: [] for k in pngs}
         for r in range(a.rounds):
