@@ -197,7 +197,7 @@ def main():
     ap.add_argument("--mappers", default="fixed,gpu")
     ap.add_argument("--work", default="/var/tmp/sv-vtk-compare")
     ap.add_argument("--sv-args", default="", help="extra `sparsevol render` arguments, e.g. "
-                    "'--device NAME' (split on spaces)")
+                    "--sv-args='--device NAME' (split on spaces; use the = form)")
     ap.add_argument("--json", help="write the results here")
     # (`vtk-compare.py --table RESULTS.json` prints the markdown table of docs/vtk.md.)
     a = ap.parse_args()
