@@ -168,13 +168,19 @@ def table(path):
             "|---|---|---|---|---|---|---|---|"]
     for r in out["results"]:
         m, p = r["median_ms"], r["psnr"]
-        rows.append("| %s | %s | %.0f ms | %.0f ms | %.0f ms | **%.2f×** (rounds %s) "
-                    "| %.1f / %.1f / %.1f dB | %.3f |" % (
-                        r["dataset"], "×".join(map(str, r["dims"])), m["fixed"], m["gpu"],
-                        m["sparsevol"], r["speedup_vs_vtk_best"],
-                        ", ".join("%.2f" % x for x in r["speedup_rounds"]),
-                        p["fixed~sparsevol"]["psnr_db"], p["gpu~sparsevol"]["psnr_db"],
-                        p["fixed~gpu"]["psnr_db"], p["fixed~sparsevol"]["ssim"]))
+
+        def ms(k):
+            return "%.0f ms" % m[k] if k in m else "—"
+
+        def db(k):
+            v = p.get(k, {}).get("psnr_db", "—")
+            return "%.1f" % v if isinstance(v, float) else ("identical" if v is None else v)
+        rows.append("| %s | %s | %s | %s | %s | **%.2f×** (rounds %s) | %s / %s / %s dB | %.3f |" % (
+            r["dataset"], "×".join(map(str, r["dims"])), ms("fixed"), ms("gpu"),
+            ms("sparsevol"), r["speedup_vs_vtk_best"],
+            ", ".join("%.2f" % x for x in r["speedup_rounds"]),
+            db("fixed~sparsevol"), db("gpu~sparsevol"), db("fixed~gpu"),
+            p.get("fixed~sparsevol", {}).get("ssim", float("nan"))))
     return "\n".join(rows)
 
 

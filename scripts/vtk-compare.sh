@@ -2,7 +2,8 @@
 # sparsevol against VTK at the same picture (docs/vtk.md): makes a venv with pinned
 # numpy + vtk under the user's cache dir, then runs scripts/vtk-compare.py.
 # Environment: BIN (sparsevol binary), VTK_SCRIPT (vtk_render.py), VTK_ARGS (extra
-# arguments for vtk-compare.py, e.g. "--datasets molecule --rounds 1").
+# arguments for vtk-compare.py, e.g. "--datasets molecule --rounds 1"), VTK_JSON (where
+# the results go; default docs/vtk.json, which this overwrites).
 set -eu
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(dirname "$here")
@@ -19,4 +20,4 @@ if ! "$venv/bin/python" -c "import numpy, vtk" 2>/dev/null; then
 fi
 # shellcheck disable=SC2086
 exec "$venv/bin/python" "$here/vtk-compare.py" --bin "$BIN" --vtk-script "$VTK_SCRIPT" \
-    --json "$root/docs/vtk.json" ${VTK_ARGS:-}
+    --json "${VTK_JSON:-$root/docs/vtk.json}" ${VTK_ARGS:-}
