@@ -29,6 +29,7 @@ use super::relevance::{Changes, Relevance};
 use super::volume::Volume;
 
 mod pairs;
+pub mod tagging;
 
 /// Clustering parameters.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -96,96 +97,131 @@ pub struct AmrCounters {
     pub merges: u32,
 }
 
-/// Tags of a region at one level, kept as a summed-area table so that any box's tag
-/// count and signatures cost O(perimeter) instead of O(volume): Berger–Rigoutsos
-/// recomputes the signatures of every box it visits, and the cost model visits deep.
+/// Tags of a region at one level, bit-packed twice: rows along x (for the y and z
+/// signatures) and columns along y (for the x signatures), 2 bits per cell in all.
+/// Berger–Rigoutsos recomputes the signatures of every box it visits; with both
+/// packings every signature is a sum of masked popcounts, 64 cells a word.
 pub struct TagGrid {
     pub region: CellBox,
-    /// `sat[(x, y, z)]`: tags in `[0, x) × [0, y) × [0, z)` of the region (relative
-    /// coordinates), over `(sx+1) × (sy+1) × (sz+1)` entries; wrapping `u32` sums,
-    /// exact for any region of fewer than 2³² cells.
-    sat: Vec<u32>,
+    size: [usize; 3],
+    /// Words per row (x) and per column (y).
+    wx: usize,
+    wy: usize,
+    /// `rows[(j + sy·k)·wx + w]`: bit `i % 64` of word `i / 64` is the tag of (i, j, k)
+    /// (relative coordinates).
+    rows: Vec<u64>,
+    /// `cols[(i + sx·k)·wy + w]`: bit `j % 64` of word `j / 64` is the tag of (i, j, k).
+    cols: Vec<u64>,
 }
 
 impl TagGrid {
     /// The grid of `region` (level coordinates); `fill(j, k, row)` writes the tags of
     /// row `(j, k)` (level coordinates), x fastest.
     pub fn from_rows(region: CellBox, mut fill: impl FnMut(u32, u32, &mut [bool])) -> Self {
-        let [sx, sy, sz] = region.size().map(|n| n as usize);
-        let (nx, ny) = (sx + 1, sy + 1);
-        let mut sat = vec![0u32; nx * ny * (sz + 1)];
+        let [sx, sy, _] = region.size().map(|n| n as usize);
         let mut row = vec![false; sx];
-        let mut acc = vec![0u32; sx];
+        let mut bytes = vec![0u8; sx];
+        let wx = tagging::words(sx);
+        TagGrid::from_layers(region, |k, out| {
+            for jj in 0..sy {
+                fill(region.lo[1] + jj as u32, k, &mut row);
+                for (b, &t) in bytes.iter_mut().zip(&row) {
+                    *b = t as u8;
+                }
+                tagging::pack(&bytes, &mut out[jj * wx..(jj + 1) * wx]);
+            }
+        })
+    }
+
+    /// The grid of `region` (level coordinates); `fill(k, words)` writes layer `k`
+    /// (level coordinates) as `sy` bit-packed rows of `⌈sx/64⌉` words (tail bits 0).
+    pub fn from_layers(region: CellBox, mut fill: impl FnMut(u32, &mut [u64])) -> Self {
+        let size = region.size().map(|n| n as usize);
+        let [sx, sy, sz] = size;
+        let (wx, wy) = (tagging::words(sx), tagging::words(sy));
+        let mut rows = vec![0u64; wx * sy * sz];
+        let mut cols = vec![0u64; wy * sx * sz];
+        let mut block = [0u64; 64];
         for k in 0..sz {
-            acc.fill(0);
-            for j in 0..sy {
-                fill(region.lo[1] + j as u32, region.lo[2] + k as u32, &mut row);
-                let below = (j + 1) * nx + k * nx * ny;
-                let here = (j + 1) * nx + (k + 1) * nx * ny;
-                let mut run = 0u32;
-                for i in 0..sx {
-                    run = run.wrapping_add(row[i] as u32);
-                    acc[i] = acc[i].wrapping_add(run);
-                    sat[here + i + 1] = sat[below + i + 1].wrapping_add(acc[i]);
+            let layer = &mut rows[k * sy * wx..(k + 1) * sy * wx];
+            fill(region.lo[2] + k as u32, layer);
+            // Columns: 64 × 64 blocks of the layer, transposed.
+            for jb in (0..sy).step_by(64) {
+                for w in 0..wx {
+                    for (r, b) in block.iter_mut().enumerate() {
+                        *b = if jb + r < sy {
+                            layer[(jb + r) * wx + w]
+                        } else {
+                            0
+                        };
+                    }
+                    tagging::transpose64(&mut block);
+                    for (c, &b) in block.iter().enumerate() {
+                        let i = w * 64 + c;
+                        if i < sx {
+                            cols[(i + sx * k) * wy + jb / 64] = b;
+                        }
+                    }
                 }
             }
         }
-        TagGrid { region, sat }
-    }
-
-    #[inline]
-    fn at(&self, x: u32, y: u32, z: u32) -> u32 {
-        let s = self.region.size();
-        let (nx, ny) = ((s[0] + 1) as usize, (s[1] + 1) as usize);
-        self.sat[x as usize + nx * (y as usize + ny * z as usize)]
+        TagGrid {
+            region,
+            size,
+            wx,
+            wy,
+            rows,
+            cols,
+        }
     }
 
     /// Tags in `b` (level coordinates inside the region).
     pub fn count(&self, b: &CellBox) -> u32 {
         let o = self.region.lo;
-        let [x0, y0, z0] = [0, 1, 2].map(|a| b.lo[a] - o[a]);
-        let [x1, y1, z1] = [0, 1, 2].map(|a| b.hi[a] - o[a]);
-        let f = |x| {
-            self.at(x, y1, z1)
-                .wrapping_sub(self.at(x, y0, z1))
-                .wrapping_sub(self.at(x, y1, z0))
-                .wrapping_add(self.at(x, y0, z0))
-        };
-        f(x1).wrapping_sub(f(x0))
+        let [x0, y0, z0] = [0, 1, 2].map(|a| (b.lo[a] - o[a]) as usize);
+        let [x1, y1, z1] = [0, 1, 2].map(|a| (b.hi[a] - o[a]) as usize);
+        let mut n = 0;
+        for k in z0..z1 {
+            for j in y0..y1 {
+                n += tagging::ones(self.row(j, k), x0, x1);
+            }
+        }
+        n
+    }
+
+    #[inline]
+    fn row(&self, j: usize, k: usize) -> &[u64] {
+        let at = (j + self.size[1] * k) * self.wx;
+        &self.rows[at..at + self.wx]
+    }
+
+    #[inline]
+    fn col(&self, i: usize, k: usize) -> &[u64] {
+        let at = (i + self.size[0] * k) * self.wy;
+        &self.cols[at..at + self.wy]
     }
 
     /// Signatures of `b` (number of tags per plane, per axis).
     fn signatures(&self, b: &CellBox) -> [Vec<u32>; 3] {
         let o = self.region.lo;
-        let lo = [0, 1, 2].map(|a| b.lo[a] - o[a]);
-        let hi = [0, 1, 2].map(|a| b.hi[a] - o[a]);
-        let at = |p: [u32; 3]| self.at(p[0], p[1], p[2]);
-        [0, 1, 2].map(|a| {
-            let (u, v) = ((a + 1) % 3, (a + 2) % 3);
-            // Tags below plane `t` on axis `a`, over the box's extent on the other axes.
-            let below = |t: u32| {
-                let mut p = [0u32; 3];
-                p[a] = t;
-                let mut q = |pu, pv| {
-                    p[u] = pu;
-                    p[v] = pv;
-                    at(p)
-                };
-                q(hi[u], hi[v])
-                    .wrapping_sub(q(lo[u], hi[v]))
-                    .wrapping_sub(q(hi[u], lo[v]))
-                    .wrapping_add(q(lo[u], lo[v]))
-            };
-            let mut prev = below(lo[a]);
-            (lo[a]..hi[a])
-                .map(|t| {
-                    let next = below(t + 1);
-                    let n = next.wrapping_sub(prev);
-                    prev = next;
-                    n
-                })
-                .collect()
-        })
+        let [x0, y0, z0] = [0, 1, 2].map(|a| (b.lo[a] - o[a]) as usize);
+        let [x1, y1, z1] = [0, 1, 2].map(|a| (b.hi[a] - o[a]) as usize);
+        let mut sig = [
+            vec![0u32; x1 - x0],
+            vec![0u32; y1 - y0],
+            vec![0u32; z1 - z0],
+        ];
+        for k in z0..z1 {
+            for j in y0..y1 {
+                let n = tagging::ones(self.row(j, k), x0, x1);
+                sig[1][j - y0] += n;
+                sig[2][k - z0] += n;
+            }
+            for i in x0..x1 {
+                sig[0][i - x0] += tagging::ones(self.col(i, k), y0, y1);
+            }
+        }
+        sig
     }
 }
 
@@ -538,6 +574,8 @@ struct Ctx<'a> {
     pyramid: &'a Pyramid,
     volume: &'a Volume,
     relevance: &'a Relevance,
+    /// [`Relevance::sample_labels`], for tagging the levels that are not stored.
+    labels: Option<Vec<u16>>,
     opts: AmrOptions,
     reuse: Option<(&'a CacheState, Changes)>,
 }
@@ -584,6 +622,7 @@ pub fn build_cached(
         pyramid,
         volume,
         relevance,
+        labels: relevance.sample_labels(),
         opts,
         reuse,
     };
@@ -736,28 +775,16 @@ fn refine(ctx: &Ctx, l: usize, region: CellBox) -> (Option<Arc<Sub>>, AmrCounter
     let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let t = Instant::now();
-    let sx = region.size()[0] as usize;
-    // Levels that are not stored are read from the samples, one z-layer at a time.
-    let mut layer: (u32, Vec<[u16; 2]>) = (u32::MAX, Vec::new());
-    let grid = TagGrid::from_rows(region, |j, k, row| {
-        let cells: &[[u16; 2]] = if level.is_stored() {
-            let start = level.index(region.lo[0], j, k);
-            &level.minmax[start..start + sx]
-        } else {
-            if layer.0 != k {
-                let b = CellBox::new(
-                    [region.lo[0], region.lo[1], k],
-                    [region.hi[0], region.hi[1], k + 1],
-                );
-                layer = (k, pyramid.cells(ctx.volume, l, &b));
-            }
-            let start = (j - region.lo[1]) as usize * sx;
-            &layer.1[start..start + sx]
-        };
-        for (t, &m) in row.iter_mut().zip(cells) {
-            *t = ctx.relevance.test(m);
-        }
-    });
+    let mut tagger = tagging::Tagger::new(
+        pyramid,
+        ctx.volume,
+        ctx.relevance,
+        ctx.labels.as_deref(),
+        l,
+        region,
+    );
+    let grid = TagGrid::from_layers(region, |k, out| tagger.layer(k, out));
+    drop(tagger);
     let t1 = Instant::now();
     // Cost mode: coarse levels only narrow down where to look (the seed's rule, which
     // cuts eagerly and so inspects few cells); the finest level clusters by cost and the

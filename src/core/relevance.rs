@@ -11,6 +11,9 @@ use super::pyramid::{Codec, Pyramid};
 use super::transfer::TransferFunction;
 use super::volume::Volume;
 
+/// The label of a relevant code in [`Relevance::sample_labels`].
+pub const SAMPLE_RELEVANT: u16 = u16::MAX;
+
 /// Default opacity threshold.
 pub const DEFAULT_ALPHA_THRES: f32 = 0.03;
 
@@ -96,6 +99,27 @@ impl Relevance {
             points.push(p);
         }
         Some(Changes { units, points })
+    }
+
+    /// Per-code labels for tagging cells straight from integer samples:
+    /// `labels[c]` = [`SAMPLE_RELEVANT`] when the value of code `c` alone is relevant, else
+    /// the number of relevant unit intervals below `c`. A cell (whose codes are exactly
+    /// its samples', integer data) is irrelevant iff all its samples carry one label other
+    /// than [`SAMPLE_RELEVANT`]: equal prefix counts mean no relevant unit interval
+    /// between its min and max, and a relevant point at any sample makes the unit
+    /// interval next to it relevant ([`TransferFunction::max_alpha`] over an interval is
+    /// at least its ends'). `None` when the counts do not fit below the marker.
+    pub fn sample_labels(&self) -> Option<Vec<u16>> {
+        if *self.relevant_units.last()? as usize >= SAMPLE_RELEVANT as usize {
+            return None;
+        }
+        Some(
+            self.relevant_units
+                .iter()
+                .zip(&self.relevant_point)
+                .map(|(&u, &p)| if p { SAMPLE_RELEVANT } else { u as u16 })
+                .collect(),
+        )
     }
 
     /// Tags of the cells of `region` (level coordinates) at level `l`, x fastest

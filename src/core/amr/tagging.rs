@@ -1,0 +1,320 @@
+//! Bit-packed tags of one region at one pyramid level, one z-layer at a time: what
+//! [`super::TagGrid`] is built from.
+//!
+//! Stored levels test their `[min, max]` entries. Levels that are not stored (the finest
+//! ones) are read from the samples; for integer data every sample is first mapped to
+//! its label ([`Relevance::sample_labels`]), and a cell is irrelevant iff all samples of
+//! its window carry one label other than [`SAMPLE_RELEVANT`] — equality compares on
+//! 16-bit lanes, with no per-cell range lookup. Float data (whose codes are ranges)
+//! takes the `[min, max]` path through [`Pyramid::cells`].
+
+use crate::core::brick::CellBox;
+use crate::core::pyramid::Pyramid;
+use crate::core::relevance::{Relevance, SAMPLE_RELEVANT};
+use crate::core::volume::{Volume, VoxelData};
+
+/// Words of a bit-packed row of `n` cells.
+#[inline]
+pub fn words(n: usize) -> usize {
+    n.div_ceil(64)
+}
+
+/// Packs 0/1 bytes into words, bit `i % 64` of word `i / 64` (the tail bits stay 0).
+#[inline]
+pub fn pack(bits: &[u8], out: &mut [u64]) {
+    for (w, chunk) in out.iter_mut().zip(bits.chunks(64)) {
+        let mut word = 0u64;
+        for (b, &x) in chunk.iter().enumerate() {
+            word |= (x as u64) << b;
+        }
+        *w = word;
+    }
+}
+
+/// Tags of `region` at level `l`, layer by layer.
+pub struct Tagger<'a> {
+    pyramid: &'a Pyramid,
+    volume: &'a Volume,
+    relevance: &'a Relevance,
+    labels: Option<&'a [u16]>,
+    l: usize,
+    region: CellBox,
+    /// Labelled sample layers (z, labels of the region's sample rectangle) still needed.
+    cache: Vec<(usize, Vec<u16>)>,
+    bytes: Vec<u8>,
+}
+
+impl<'a> Tagger<'a> {
+    /// A tagger of `region` (level coordinates) at level `l`; `labels` from
+    /// [`Relevance::sample_labels`] (only used for integer data).
+    pub fn new(
+        pyramid: &'a Pyramid,
+        volume: &'a Volume,
+        relevance: &'a Relevance,
+        labels: Option<&'a [u16]>,
+        l: usize,
+        region: CellBox,
+    ) -> Self {
+        let labels = labels.filter(|_| !matches!(volume.data(), VoxelData::F32(_)));
+        Tagger {
+            pyramid,
+            volume,
+            relevance,
+            labels,
+            l,
+            region,
+            cache: Vec::new(),
+            bytes: Vec::new(),
+        }
+    }
+
+    /// Writes the tags of layer `k` (level coordinates) into `out`: `sy` rows of
+    /// [`words`]`(sx)` words each, x fastest.
+    pub fn layer(&mut self, k: u32, out: &mut [u64]) {
+        let r = self.region;
+        let [sx, sy, _] = r.size().map(|n| n as usize);
+        let wx = words(sx);
+        let level = &self.pyramid.levels[self.l];
+        self.bytes.resize(sx, 0);
+        if level.is_stored() {
+            for jj in 0..sy {
+                let start = level.index(r.lo[0], r.lo[1] + jj as u32, k);
+                for (t, &m) in self.bytes.iter_mut().zip(&level.minmax[start..start + sx]) {
+                    *t = self.relevance.test(m) as u8;
+                }
+                pack(&self.bytes, &mut out[jj * wx..(jj + 1) * wx]);
+            }
+            return;
+        }
+        let Some(labels) = self.labels else {
+            let b = CellBox::new([r.lo[0], r.lo[1], k], [r.hi[0], r.hi[1], k + 1]);
+            let cells = self.pyramid.cells(self.volume, self.l, &b);
+            for jj in 0..sy {
+                for (t, &m) in self.bytes.iter_mut().zip(&cells[jj * sx..(jj + 1) * sx]) {
+                    *t = self.relevance.test(m) as u8;
+                }
+                pack(&self.bytes, &mut out[jj * wx..(jj + 1) * wx]);
+            }
+            return;
+        };
+        let s = level.scale.map(|v| v as usize);
+        let dims = self.volume.dims();
+        let x0 = r.lo[0] as usize * s[0];
+        let x1 = (r.hi[0] as usize * s[0]).min(dims[0] - 1);
+        let width = x1 - x0 + 1;
+        let y0 = r.lo[1] as usize * s[1];
+        let y1 = (r.hi[1] as usize * s[1]).min(dims[1] - 1);
+        let z0 = k as usize * s[2];
+        let z1 = ((k as usize + 1) * s[2]).min(dims[2] - 1);
+        // Label the sample layers of this window (the first is usually the previous
+        // window's last).
+        self.cache.retain(|(z, _)| (z0..=z1).contains(z));
+        for z in z0..=z1 {
+            if self.cache.iter().any(|(c, _)| *c == z) {
+                continue;
+            }
+            let mut lab = vec![0u16; width * (y1 - y0 + 1)];
+            for (yy, row) in lab.chunks_mut(width).enumerate() {
+                let start = self.volume.index(x0, y0 + yy, z);
+                label_row(self.volume.data(), labels, start, row);
+            }
+            self.cache.push((z, lab));
+        }
+        self.cache.sort_by_key(|(z, _)| *z);
+        let mut v = vec![0u16; width];
+        let mut ok = vec![0u8; width];
+        for jj in 0..sy {
+            let j = r.lo[1] as usize + jj;
+            let (ya, yb) = (j * s[1], ((j + 1) * s[1]).min(dims[1] - 1));
+            let mut first = true;
+            for (_, lab) in &self.cache {
+                for y in ya..=yb {
+                    let row = &lab[(y - y0) * width..(y - y0 + 1) * width];
+                    if first {
+                        v.copy_from_slice(row);
+                        for (o, &x) in ok.iter_mut().zip(row) {
+                            *o = (x != SAMPLE_RELEVANT) as u8;
+                        }
+                        first = false;
+                    } else {
+                        for ((o, &x), &w) in ok.iter_mut().zip(row).zip(&v) {
+                            *o &= (x == w) as u8;
+                        }
+                    }
+                }
+            }
+            // A cell is untagged iff every column of its window is uniform with the
+            // same label.
+            if s[0] == 1 {
+                let pairs = ok.windows(2).zip(v.windows(2));
+                for (t, (o, w)) in self.bytes.iter_mut().zip(pairs) {
+                    *t = 1 - (o[0] & o[1] & (w[0] == w[1]) as u8);
+                }
+            } else {
+                for (ii, t) in self.bytes.iter_mut().enumerate() {
+                    let a = ii * s[0];
+                    let b = ((ii + 1) * s[0]).min(width - 1);
+                    let uniform = ok[a..=b].iter().all(|&o| o == 1)
+                        && v[a + 1..=b].iter().all(|&w| w == v[a]);
+                    *t = !uniform as u8;
+                }
+            }
+            pack(&self.bytes, &mut out[jj * wx..(jj + 1) * wx]);
+        }
+    }
+}
+
+/// Labels of `row.len()` samples from `start`.
+#[inline]
+fn label_row(data: &VoxelData, labels: &[u16], start: usize, row: &mut [u16]) {
+    let n = row.len();
+    match data {
+        VoxelData::U8(d) => {
+            for (o, &x) in row.iter_mut().zip(&d[start..start + n]) {
+                *o = labels[x as usize];
+            }
+        }
+        VoxelData::U16(d) => {
+            for (o, &x) in row.iter_mut().zip(&d[start..start + n]) {
+                *o = labels[x as usize];
+            }
+        }
+        VoxelData::F32(_) => unreachable!("float data takes the range path"),
+    }
+}
+
+/// Transposes a 64×64 bit matrix in place: bit `c` of `a[r]` becomes bit `r` of `a[c]`.
+pub fn transpose64(a: &mut [u64; 64]) {
+    let mut j = 32usize;
+    let mut m: u64 = 0x0000_0000_FFFF_FFFF;
+    while j != 0 {
+        let mut k = 0usize;
+        while k < 64 {
+            // Rows k and k + j exchange the high half of k's j-bit groups with the low
+            // half of k + j's.
+            let t = ((a[k] >> j) ^ a[k + j]) & m;
+            a[k] ^= t << j;
+            a[k + j] ^= t;
+            k = (k + j + 1) & !j;
+        }
+        j >>= 1;
+        m ^= m << j;
+    }
+}
+
+/// Set bits among bits `a .. b` of `words`.
+#[inline]
+pub fn ones(words: &[u64], a: usize, b: usize) -> u32 {
+    if a >= b {
+        return 0;
+    }
+    let (wa, wb) = (a / 64, (b - 1) / 64);
+    let ma = !0u64 << (a % 64);
+    let mb = !0u64 >> (63 - (b - 1) % 64);
+    if wa == wb {
+        return (words[wa] & ma & mb).count_ones();
+    }
+    let mut n = (words[wa] & ma).count_ones() + (words[wb] & mb).count_ones();
+    for w in &words[wa + 1..wb] {
+        n += w.count_ones();
+    }
+    n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::pyramid::PyramidOptions;
+    use crate::core::transfer::{Interpolation, TransferFunction};
+
+    #[test]
+    fn transpose_matches_naive() {
+        let mut s = 11u64;
+        let mut a = [0u64; 64];
+        for w in &mut a {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            *w = s;
+        }
+        let mut t = a;
+        transpose64(&mut t);
+        for (r, &row) in a.iter().enumerate() {
+            for (c, &col) in t.iter().enumerate() {
+                assert_eq!(row >> c & 1, col >> r & 1, "{r} {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn ones_counts_ranges() {
+        let w = [0xF0F0_0000_0000_000Fu64, !0, 0b1011];
+        let bit = |i: usize| (w[i / 64] >> (i % 64) & 1) as u32;
+        for a in 0..192 {
+            for b in a..=192 {
+                assert_eq!(ones(&w, a, b), (a..b).map(bit).sum::<u32>(), "{a}..{b}");
+            }
+        }
+    }
+
+    proptest::proptest! {
+        /// Label tagging equals the range test at every level, stored or not, for any
+        /// region and colormap, on u8 and u16 data.
+        #[test]
+        fn layers_equal_the_range_test(
+            dims in (2usize..20, 2usize..20, 2usize..12),
+            seed in 0u64..1_000_000,
+            wide in proptest::bool::ANY,
+            nearest in proptest::bool::ANY,
+        ) {
+            let mut st = seed;
+            let mut rnd = move || {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (st >> 33) as f32 / (1u64 << 31) as f32
+            };
+            let n = dims.0 * dims.1 * dims.2;
+            // Smooth-ish data so that uniform windows occur.
+            let data = if wide {
+                VoxelData::U16((0..n).map(|i| ((i % 7) as f32 * 300.0 * rnd()) as u16).collect())
+            } else {
+                VoxelData::U8((0..n).map(|i| ((i % 5) as f32 * 60.0 * rnd()) as u8).collect())
+            };
+            let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
+            let p = Pyramid::build(&v, PyramidOptions { min_extent: 1, ..Default::default() }, &|_, _| {}).unwrap();
+            let table: Vec<[f32; 4]> = (0..32)
+                .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.6 { 0.0 } else { rnd() * 0.3 }])
+                .collect();
+            let (lo, hi) = v.range();
+            let interp = if nearest { Interpolation::Nearest } else { Interpolation::Linear };
+            let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, interp);
+            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let labels = rel.sample_labels();
+            proptest::prop_assert!(labels.is_some());
+            for l in 0..p.levels.len() {
+                let d = p.levels[l].dims;
+                let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
+                let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
+                let region = CellBox::new(lo, hi);
+                let [sx, sy, _] = region.size().map(|n| n as usize);
+                let mut t = Tagger::new(&p, &v, &rel, labels.as_deref(), l, region);
+                let mut out = vec![0u64; sy * words(sx)];
+                for k in lo[2]..hi[2] {
+                    out.fill(0);
+                    t.layer(k, &mut out);
+                    let b = CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]);
+                    let want = rel.tags(&p, &v, l, &b);
+                    for jj in 0..sy {
+                        for ii in 0..sx {
+                            let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                            proptest::prop_assert_eq!(got, want[jj * sx + ii], "level {} cell {} {} {}", l, ii, jj, k);
+                        }
+                        // Tail bits stay clear.
+                        if sx % 64 != 0 {
+                            proptest::prop_assert_eq!(out[jj * words(sx) + sx / 64] >> (sx % 64), 0);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
