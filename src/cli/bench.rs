@@ -29,7 +29,8 @@ pub struct BenchArgs {
     /// Comma-separated built-in data sets.
     #[arg(long, default_value = "neurons,vessels,molecule,brain")]
     pub datasets: String,
-    /// Comma-separated strategies: amr (frame-cost model), amr:η:m (the seed's rule),
+    /// Comma-separated strategies: amr (frame-cost model of the device), amr:lavapipe /
+    /// amr:discrete (a built-in cost model), amr:η:m (the seed's rule),
     /// octree:LEAF[:r], full.
     #[arg(
         long,
@@ -68,8 +69,27 @@ pub fn default_slices(dataset: &str) -> u32 {
     }
 }
 
+/// The built-in cost model a strategy `amr:NAME` names.
+fn builtin_model(name: &str) -> Option<CostModel> {
+    match name {
+        "lavapipe" => Some(CostModel::lavapipe()),
+        "discrete" => Some(CostModel::discrete()),
+        _ => None,
+    }
+}
+
 /// Parses one strategy spec.
 pub fn parse_method(spec: &str) -> Result<(String, BrickingOptions)> {
+    if let Some(name) = spec
+        .strip_prefix("amr:")
+        .filter(|n| builtin_model(n).is_some())
+    {
+        let o = BrickingOptions {
+            amr: AmrOptions::cost_model(BoxCost::default(), COST_MIN_EXTENT),
+            ..Default::default()
+        };
+        return Ok((format!("amr:{name}"), o));
+    }
     let parts: Vec<&str> = spec.split(':').collect();
     let num = |i: usize, what: &str| -> Result<f64> {
         parts[i]
@@ -102,7 +122,9 @@ pub fn parse_method(spec: &str) -> Result<(String, BrickingOptions)> {
                 },
             };
         }
-        _ => bail!("strategy `{spec}`: expected amr[:η:m], octree:LEAF[:r] or full"),
+        _ => bail!(
+            "strategy `{spec}`: expected amr[:η:m], amr:lavapipe, amr:discrete, octree:LEAF[:r] or full"
+        ),
     }
     // The same ranges as the flags of `stats` (a spec is flags in short).
     super::args::validate_bricking(&o, &format!("strategy `{spec}`"))?;
@@ -186,8 +208,13 @@ fn bench_rows(
                 texel_bytes: volume.voxel_type().texel_size() as u32,
                 ..o.pack
             };
+            // `amr:NAME` bricks with that built-in model; predictions stay the device's.
+            let brick_model = label
+                .strip_prefix("amr:")
+                .and_then(builtin_model)
+                .unwrap_or_else(|| model.clone());
             if o.amr.cost.is_some() {
-                o.amr.cost = Some(model.weights(&shape));
+                o.amr.cost = Some(brick_model.weights(&shape));
             }
             let p = median_prepare(&volume, &pyramid, &tf, &o, args.repeat)?;
             let incremental_ms = incremental_change(&volume, &pyramid, &tf, &edits, &o)?;

@@ -249,6 +249,8 @@ pub fn timed_slicing(
     let mut times = Vec::new();
     let mut geo = SliceGeometry::default();
     for _ in 0..repeat.max(1) {
+        // The previous geometry goes first: two at once would double the peak memory.
+        drop(std::mem::take(&mut geo));
         let t = Instant::now();
         geo = slice_frame(&scene, cam, Slicing::Spacing(delta));
         times.push(t.elapsed().as_secs_f64() * 1e3);

@@ -59,14 +59,20 @@ impl CostModel {
         }
     }
 
-    /// Built-in defaults for a typical discrete GPU (fill rate in the tens of
-    /// Gfragments/s; draw calls and polygons cost microseconds).
+    /// Built-in defaults for a typical discrete GPU (not calibrated: no such device was
+    /// at hand). Per brick ~2 µs (a draw, a descriptor rebind, its back-to-front visit);
+    /// per polygon 0.1 µs, which is CPU work on every device (slicing on the CPU was
+    /// measured at 0.1–0.5 µs a polygon here, and its ~7 vertices go through the vertex
+    /// ring); per fragment 0.1 ns (~10 Gfragments/s: a 3D-texture fetch, a colormap
+    /// fetch and blending into a float target). Relative to fragments a brick costs
+    /// 20 000 fragments here against 125 on lavapipe, so the bricking makes far fewer,
+    /// larger bricks.
     pub fn discrete() -> Self {
         CostModel {
             device: "discrete".into(),
             c_brick: 2e-3,
-            c_poly: 2e-5,
-            c_frag: 5e-8,
+            c_poly: 1e-4,
+            c_frag: 1e-7,
             source: "built-in".into(),
         }
     }
