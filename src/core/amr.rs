@@ -1030,8 +1030,13 @@ mod tests {
     #[test]
     fn table_signatures_equal_counted_ones() {
         let mut st = 5u64;
-        for round in 0..30 {
-            let dims = [3 + round % 7, 2 + round % 5, 1 + round % 4];
+        for round in 0..32 {
+            // The last two rounds span several words per row and several 64-row blocks.
+            let dims = match round {
+                30 => [70, 130, 2],
+                31 => [129, 64, 3],
+                _ => [3 + round % 7, 2 + round % 5, 1 + round % 4],
+            };
             let mut bits = Vec::new();
             let g = grid(dims, |_, _, _| {
                 st = st
