@@ -32,3 +32,16 @@ fi
 # The tests assert values computed from exactly this file.
 echo "f5626d500c7a738cd321698f43df36e2ac149d98456579c5cbcf8af48c7253e8  $out/img3d.tif" | sha256sum -c -
 ls -l "$out"
+# OME-Zarr interop fixtures (tests/zarr_interop.rs): written by PyPI `zarr` and `ome-zarr`
+# (pinned) from a venv under the user's cache directory, into tests/data/zarr/.
+zarr_out=tests/data/zarr
+zarr_pins="zarr==3.1.6 ome-zarr==0.18.0 numcodecs==0.16.6 numpy==2.4.6"
+if [ ! -f "$zarr_out/VERSION" ] || [ scripts/make-zarr-fixtures.py -nt "$zarr_out/VERSION" ]; then
+    venv="${XDG_CACHE_HOME:-$HOME/.cache}/sparsevol/zarr-venv"
+    if ! "$venv/bin/python" -c "import sys, zarr, ome_zarr; sys.exit(zarr.__version__ != '3.1.6')" \
+        >/dev/null 2>&1; then
+        python3 -m venv "$venv"
+        "$venv/bin/python" -m pip install --quiet $zarr_pins
+    fi
+    "$venv/bin/python" scripts/make-zarr-fixtures.py "$zarr_out"
+fi

@@ -1,11 +1,13 @@
 //! `sparsevol convert`: load any data source and write it as NRRD (`.nrrd`, raw or
-//! gzip) or MetaImage (`.mha`, raw or zlib).
+//! gzip) or MetaImage (`.mha`, raw or zlib), or stream it into OME-Zarr (`.ome.zarr`:
+//! OME-NGFF 0.5, 64³ zstd chunks, a 2× pyramid).
 
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use clap::Args;
 
+use super::message::escape;
 use super::source::SourceArgs;
 use sparsevol::core::io::{metaimage, nrrd};
 
@@ -14,7 +16,9 @@ use sparsevol::core::io::{metaimage, nrrd};
 pub struct ConvertArgs {
     #[command(flatten)]
     pub source: SourceArgs,
-    /// Output file: `.nrrd` (NRRD, data attached) or `.mha` (MetaImage, data attached).
+    /// Output file: `.nrrd` (NRRD, data attached), `.mha` (MetaImage, data attached) or
+    /// `.zarr` / `.ome.zarr` (OME-NGFF 0.5 directory; from an OME-Zarr input it is
+    /// streamed chunk by chunk, re-chunked).
     #[arg(long)]
     pub out: PathBuf,
     /// Compress the samples (NRRD gzip encoding, MetaImage zlib).
@@ -29,9 +33,13 @@ pub fn run(args: &ConvertArgs) -> Result<()> {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
+    if ext == "zarr" {
+        return write_zarr(args);
+    }
     if !matches!(ext.as_str(), "nrrd" | "mha") {
         bail!(
-            "--out {}: unknown output format; expected a name ending in .nrrd or .mha",
+            "--out {}: unknown output format; expected a name ending in .nrrd, .mha or \
+             .ome.zarr",
             args.out.display()
         );
     }
@@ -49,6 +57,84 @@ pub fn run(args: &ConvertArgs) -> Result<()> {
         v.spacing(),
         sparsevol::core::world::format_rows(&v.world_from_voxel()),
         if args.gzip { " (compressed)" } else { "" }
+    );
+    Ok(())
+}
+
+/// Writes `--out X.ome.zarr`: an OME-Zarr input streams level by level from its chunks
+/// (its `--level`, default the finest); any other source is loaded and cut into chunks.
+fn write_zarr(args: &ConvertArgs) -> Result<()> {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    use sparsevol::core::chunked::VolumeChunks;
+    use sparsevol::core::io::zarr;
+    use std::io::IsTerminal;
+    use std::sync::Arc;
+    if args.gzip {
+        bail!("--gzip: OME-Zarr output is always compressed with zstd; drop --gzip");
+    }
+    let bar = ProgressBar::new(0);
+    if std::io::stderr().is_terminal() {
+        bar.set_style(
+            ProgressStyle::with_template("writing {msg} [{bar:40}] {pos}/{len} chunks {elapsed}")
+                .expect("static template")
+                .progress_chars("=> "),
+        );
+        bar.set_message(args.out.display().to_string());
+    } else {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let report = bar.clone();
+    let opts = zarr::WriteOptions {
+        progress: Some(Arc::new(move |done, total| {
+            report.set_length(total);
+            report.set_position(done);
+        })),
+        name: args
+            .out
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned()),
+        ..Default::default()
+    };
+    let input = args.source.input.as_deref().filter(|p| zarr::is_zarr(p));
+    let written = if let Some(path) = input {
+        // Streaming needs no whole-volume memory: `auto` means the finest level here.
+        let level = match args.source.level.unwrap_or_default() {
+            zarr::Level::Auto => zarr::Level::Index(0),
+            l => l,
+        };
+        let src = zarr::open(&path.to_string_lossy(), level)?;
+        for n in src.notes() {
+            eprintln!(
+                "note: {}: {}",
+                escape(&path.display().to_string()),
+                escape(n)
+            );
+        }
+        zarr::write_ome_zarr(&src, &args.out, &opts)?
+    } else {
+        let loaded = args.source.load()?;
+        let src = VolumeChunks::new(&loaded.volume, [opts.chunk; 3], loaded.name.clone());
+        zarr::write_ome_zarr(&src, &args.out, &opts)?
+    };
+    bar.finish_and_clear();
+    for n in &written.notes {
+        eprintln!(
+            "note: {}: {}",
+            escape(&args.out.display().to_string()),
+            escape(n)
+        );
+    }
+    let levels: Vec<String> = written
+        .levels
+        .iter()
+        .map(|d| format!("{}x{}x{}", d[0], d[1], d[2]))
+        .collect();
+    eprintln!(
+        "wrote {}: OME-NGFF 0.5, levels {}, {} of {} chunks stored (the rest all zero)",
+        args.out.display(),
+        levels.join(" "),
+        written.chunks_stored,
+        written.chunks_total
     );
     Ok(())
 }

@@ -10,6 +10,7 @@ use super::args;
 use super::message::escape;
 use sparsevol::core::io::colormap::{OpacityRamp, load_colormap};
 use sparsevol::core::io::raw::{RawDesc, parse_triple, read_raw};
+use sparsevol::core::io::zarr;
 use sparsevol::core::volume::VoxelType;
 use sparsevol::core::{ControlPoint, TransferFunction, Volume, datasets};
 
@@ -20,9 +21,14 @@ pub struct SourceArgs {
     #[arg(long, conflicts_with = "raw")]
     pub dataset: Option<String>,
     /// Volume file with a header: NRRD (.nrrd, .nhdr), NIfTI (.nii, .nii.gz), MetaImage
-    /// (.mha, .mhd) or a TIFF stack (.tif); dims, spacing and type come from the file.
+    /// (.mha, .mhd) or a TIFF stack (.tif); or an OME-Zarr / Zarr directory (.zarr,
+    /// .ome.zarr) or http:// URL; dims, spacing and type come from the file.
     #[arg(long, conflicts_with_all = ["raw", "dataset"])]
     pub input: Option<PathBuf>,
+    /// Resolution level of an OME-Zarr --input: N (0 is the finest) or `auto` (the
+    /// finest level whose load fits the memory available). Default: auto.
+    #[arg(long, value_name = "N|auto", value_parser = parse_level)]
+    pub level: Option<zarr::Level>,
     /// Shrink the built-in data set by this factor per axis.
     #[arg(long, default_value_t = 1.0, value_parser = args::scale, value_name = args::SCALE.text)]
     pub scale: f32,
@@ -82,8 +88,19 @@ impl SourceArgs {
                 }
             }
         }
+        let is_zarr = self.input.as_deref().is_some_and(zarr::is_zarr);
+        if self.level.is_some() && !is_zarr {
+            bail!(
+                "--level picks a resolution of an OME-Zarr --input (a .zarr directory or URL); \
+                 this source has one resolution"
+            );
+        }
         if let Some(path) = &self.input {
-            let (volume, notes) = sparsevol::core::io::read_volume(path)?;
+            let (volume, notes) = if is_zarr {
+                read_zarr_with_progress(path, self.level.unwrap_or_default())?
+            } else {
+                sparsevol::core::io::read_volume(path)?
+            };
             for n in notes {
                 eprintln!(
                     "note: {}: {}",
@@ -132,6 +149,39 @@ impl SourceArgs {
             dataset: Some(name.clone()),
         })
     }
+}
+
+/// `--level`: N or auto.
+fn parse_level(s: &str) -> std::result::Result<zarr::Level, String> {
+    zarr::Level::parse(s).map_err(|e| e.to_string())
+}
+
+/// Reads an OME-Zarr level with a progress bar over its chunks on a terminal (none
+/// when stderr is piped).
+fn read_zarr_with_progress(
+    path: &std::path::Path,
+    level: zarr::Level,
+) -> Result<sparsevol::core::io::Loaded> {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    use std::io::IsTerminal;
+    let src = zarr::open(&path.to_string_lossy(), level)?;
+    let bar = ProgressBar::new(0);
+    if std::io::stderr().is_terminal() {
+        bar.set_style(
+            ProgressStyle::with_template("reading {msg} [{bar:40}] {pos}/{len} chunks {elapsed}")
+                .expect("static template")
+                .progress_chars("=> "),
+        );
+        bar.set_message(file_label(path));
+    } else {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let loaded = src.read_volume(&|done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    })?;
+    bar.finish_and_clear();
+    Ok(loaded)
 }
 
 /// A file's name for reports (the whole path when it has none).

@@ -15,6 +15,7 @@ pub mod nifti;
 pub mod nrrd;
 pub mod raw;
 pub mod tiff;
+pub mod zarr;
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Seek, SeekFrom};
