@@ -38,8 +38,8 @@ pub fn run(args: &ConvertArgs) -> Result<()> {
     }
     if !matches!(ext.as_str(), "nrrd" | "mha") {
         bail!(
-            "--out {}: unknown output format; expected a name ending in .nrrd, .mha or \
-             .ome.zarr",
+            "--out {}: unknown output format; expected a name ending in .nrrd or .mha (or \
+             .ome.zarr for an OME-Zarr directory)",
             args.out.display()
         );
     }

@@ -477,6 +477,8 @@ impl ChunkSource for ZarrSource {
         }
     }
 
+    // The macro's arms include f32, where `as f32` is a no-op.
+    #[allow(clippy::unnecessary_cast)]
     fn read_chunk(&self, chunk: [usize; 3]) -> Result<VoxelData> {
         self.check_chunk(chunk)?;
         let (lo, size) = self.chunk_box(chunk);

@@ -284,10 +284,10 @@ fn write_into(src: &dyn ChunkSource, dir: &Path, opts: &WriteOptions) -> Result<
         report: opts.progress.clone(),
     };
     write_level(&arrays[0], src, c, dir, &counter)?;
-    for k in 1..levels.len() {
+    for (k, array) in arrays.iter().enumerate().skip(1) {
         let finer = super::open(&dir.to_string_lossy(), Level::Index(k - 1))?;
         let down = Half::new(&finer, c, opts.downsample);
-        write_level(&arrays[k], &down, c, dir, &counter)?;
+        write_level(array, &down, c, dir, &counter)?;
     }
     Ok(Written {
         levels,
@@ -419,9 +419,12 @@ fn cache_cap() -> u64 {
     (crate::core::budget::available().bytes / 4).min(1 << 30)
 }
 
+/// A cached source chunk: its samples and its box (first sample, extent).
+type Cached = (Arc<VoxelData>, [usize; 3], [usize; 3]);
+
 /// Source chunks that later rows still need.
 struct Cache {
-    chunks: HashMap<[usize; 3], (Arc<VoxelData>, [usize; 3], [usize; 3])>,
+    chunks: HashMap<[usize; 3], Cached>,
     bytes: u64,
     cap: u64,
 }
@@ -457,7 +460,7 @@ fn read_region(
     src: &dyn ChunkSource,
     lo: [usize; 3],
     size: [usize; 3],
-    mut cache: Option<&mut Cache>,
+    cache: Option<&mut Cache>,
 ) -> Result<VoxelData> {
     let cs = src.chunk_shape();
     let first: [usize; 3] = std::array::from_fn(|a| lo[a] / cs[a]);
@@ -510,7 +513,7 @@ fn read_region(
     for (k, d) in &fresh {
         place(*k, d)?;
     }
-    if let Some(c) = cache.as_deref_mut() {
+    if let Some(c) = cache {
         let region_hi = [lo[1] + size[1], lo[2] + size[2]];
         for (k, d) in fresh {
             let (clo, csize) = src.chunk_box(k);
@@ -541,6 +544,7 @@ fn copy_box(
     if (0..3).any(|a| lo[a] >= hi[a]) {
         return;
     }
+    #[allow(clippy::too_many_arguments)]
     fn go<T: Copy>(
         s: &[T],
         d: &mut [T],
