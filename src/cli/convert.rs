@@ -128,6 +128,11 @@ fn write_zarr(args: &ConvertArgs) -> Result<()> {
             );
         }
         zarr::write_ome_zarr(&src, &args.out, &opts)?
+    } else if args.source.dataset.as_deref() == Some(sparsevol::core::sparsegen::NAME) {
+        // The chunk-wise generator streams: nothing ever holds the whole array.
+        let src =
+            sparsevol::core::sparsegen::SparseTubes::new(args.source.scale, args.source.seed)?;
+        zarr::write_ome_zarr(&src, &args.out, &opts)?
     } else {
         let loaded = args.source.load()?;
         let src = VolumeChunks::new(&loaded.volume, [opts.chunk; 3], loaded.name.clone());

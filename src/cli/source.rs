@@ -90,6 +90,29 @@ impl SourceArgs {
                 self.chunk_budget_mib,
             )?));
         }
+        // An OME-Zarr input reads only the chunks the colormap needs; `--level auto` is
+        // the finest level here (the memory gate counts resident chunks, not the level).
+        if let Some(path) = self.input.as_deref().filter(|p| zarr::is_zarr(p)) {
+            let level = match self.level.unwrap_or_default() {
+                zarr::Level::Auto => zarr::Level::Index(0),
+                l => l,
+            };
+            let src = zarr::open(&path.to_string_lossy(), level)?;
+            for n in src.notes() {
+                eprintln!(
+                    "note: {}: {}",
+                    escape(&path.display().to_string()),
+                    escape(n)
+                );
+            }
+            let name = sparsevol::core::chunked::ChunkSource::describe(&src);
+            return Ok(Some(super::lazy::Chunked::open(
+                Box::new(src),
+                name,
+                None,
+                self.chunk_budget_mib,
+            )?));
+        }
         Ok(None)
     }
 
