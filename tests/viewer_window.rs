@@ -175,6 +175,100 @@ fn script_screenshots_equal_render_across_edits_and_resize() {
     assert_eq!(rep["screenshots"].as_array().unwrap().len(), 3);
 }
 
+/// `blend` switches live: each screenshot equals `render --blend` of the same camera
+/// (so the worker bricks with the mode's relevance and the scene draws the projection),
+/// and the three modes give three different pictures.
+#[test]
+fn blend_switches_live_and_matches_render() {
+    let d = dir("blend");
+    let p = |n: &str| d.join(n).to_str().unwrap().to_string();
+    let script = format!(
+        "size 320 240\n\
+         camera 30 20 1.6\n\
+         slices 300\n\
+         wait 2\n\
+         screenshot {c}\n\
+         blend mip\n\
+         wait 1\n\
+         screenshot {m}\n\
+         blend minip\n\
+         opacity 40 255 0.7\n\
+         wait 1\n\
+         screenshot {n}\n\
+         blend composite\n\
+         wait 1\n\
+         screenshot {b}\n\
+         quit\n",
+        c = p("composite.png"),
+        m = p("mip.png"),
+        n = p("minip.png"),
+        b = p("back.png"),
+    );
+    std::fs::write(d.join("s.txt"), script).unwrap();
+    let report = d.join("r.json");
+    let mut args: Vec<&str> = SOURCE.to_vec();
+    let (s, r) = (p("s.txt"), report.to_str().unwrap().to_string());
+    args.extend([
+        "--slices",
+        "300",
+        "--validation",
+        "--script",
+        &s,
+        "--report",
+        &r,
+    ]);
+    let o = view_under_xvfb(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "view failed:\n{stderr}");
+
+    let cases: [(&str, Vec<&str>); 4] = [
+        ("composite.png", vec![]),
+        ("mip.png", vec!["--blend", "mip"]),
+        (
+            "minip.png",
+            vec!["--blend", "minip", "--opacity", "40:255:0.7"],
+        ),
+        ("back.png", vec!["--opacity", "40:255:0.7"]),
+    ];
+    let mut shots = Vec::new();
+    for (name, extra) in &cases {
+        let shot = image::open(d.join(name)).unwrap().to_rgba8();
+        let want = render(
+            &d.join(format!("ref-{name}")),
+            "320x240",
+            "30,20,1.6",
+            extra,
+        );
+        let db = psnr(&shot, &want).unwrap();
+        eprintln!("{name}: {db:.1} dB against render {extra:?}");
+        assert!(db >= 40.0, "{name}: {db:.1} dB against render {extra:?}");
+        // minIP of the molecule is the background's colour (every ray meets a 0,
+        // transparent here), so only the others must show something.
+        if *name != "minip.png" {
+            assert!(
+                shot.pixels().any(|px| px.0[..3].iter().any(|&c| c > 40)),
+                "{name} is black"
+            );
+        }
+        shots.push(shot);
+    }
+    // The modes really differ, so matching each reference is not trivial.
+    for (i, j) in [(0, 1), (1, 2), (0, 2)] {
+        let db = psnr(&shots[i], &shots[j]).unwrap();
+        assert!(db < 30.0, "{} vs {}: {db:.1} dB", cases[i].0, cases[j].0);
+    }
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let commands: Vec<&str> = rep["edits"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["command"].as_str().unwrap())
+        .collect();
+    assert!(commands.contains(&"blend mip"), "{rep}");
+    assert_eq!(rep["validation_messages"].as_array().unwrap().len(), 0);
+}
+
 #[test]
 fn without_a_display_it_says_so_and_fails() {
     let o = Command::new(bin())

@@ -40,6 +40,10 @@ pub struct ViewArgs {
     /// NRRD `space`, MetaImage); up is superior (anterior for superior/inferior).
     #[arg(long, value_parser = super::args::view, value_name = super::args::VIEW_TEXT)]
     pub view: Option<String>,
+    /// How samples along a ray become a pixel (as `render --blend`); the panel and the
+    /// B key switch it live.
+    #[arg(long, value_enum, default_value_t = super::args::BlendArg::Composite)]
+    pub blend: super::args::BlendArg,
     /// Background colour R,G,B in 0..1.
     #[arg(long, default_value = "0,0,0", value_parser = super::args::background, value_name = super::args::RGB_TEXT)]
     pub background: String,
@@ -123,6 +127,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
         device: args.device.clone(),
         script,
         frames_in_flight: args.frames_in_flight,
+        blend: args.blend.into(),
     };
     let report = viewer::run(desc)?;
     if let Some(path) = &args.report {

@@ -118,6 +118,7 @@ impl App {
             opacity: desc.opacity.map(|o| [o.lo, o.hi, o.max]),
             alpha_thres: desc.options.alpha_thres,
             method: desc.options.method,
+            blend: desc.blend,
             slices: desc.slices,
             show_boxes: false,
             alpha_curve: panel::alpha_curve(&desc.tf, volume.range()),
@@ -205,18 +206,25 @@ impl App {
         let made = (|| -> Result<()> {
             gpu.format = pick_format(&gpu.host)?;
             let fif = self.desc.frames_in_flight.max(1);
-            let mut scene = Scene::new(&gpu.host, self.volume.clone(), fif)?;
+            let blend = self.desc.blend;
+            let mut scene = Scene::new(&gpu.host, self.volume.clone(), fif, blend)?;
             // The device's 3D image limit bounds the atlas extent.
             self.desc.options.pack.max_extent =
                 self.desc.options.pack.max_extent.min(scene.max_extent());
+            // Bricked with the mode's relevance, as the re-bricking worker does.
+            let relevance = crate::core::blend::relevance_colormap(
+                &self.desc.tf,
+                blend,
+                self.desc.options.alpha_thres,
+            );
             let first = crate::core::bricking::prepare(
                 &self.volume,
                 &self.pyramid,
-                &self.desc.tf,
+                &relevance,
                 &self.desc.options,
             )
             .map_err(ViewerError::from)
-            .and_then(|p| scene.apply(p, &self.desc.tf, self.desc.options.pack));
+            .and_then(|p| scene.apply(p, &self.desc.tf, self.desc.options.pack, blend));
             if let Err(e) = first {
                 scene.destroy();
                 return Err(e);
@@ -308,7 +316,13 @@ impl App {
         options.method = self.panel.method;
         let id = self.next_edit;
         self.next_edit += 1;
-        self.rebricker.submit(Request { id, tf, options });
+        let blend = self.panel.blend;
+        self.rebricker.submit(Request {
+            id,
+            tf,
+            options,
+            blend,
+        });
         self.inflight = Some(id);
         self.edits.push(Edit {
             id,
@@ -353,7 +367,7 @@ impl App {
             .scene
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
-        scene.apply(prepared, &done.tf, done.options.pack)?;
+        scene.apply(prepared, &done.tf, done.options.pack, done.blend)?;
         self.panel.alpha_curve = panel::alpha_curve(&done.tf, self.volume.range());
         scene.take_uploaded();
         let handed = Instant::now();
@@ -430,6 +444,7 @@ impl App {
                 Command::Opacity(lo, hi, max) => self.panel.opacity = Some([*lo, *hi, *max]),
                 Command::AlphaThres(a) => self.panel.alpha_thres = *a,
                 Command::Method(m) => self.panel.method = *m,
+                Command::Blend(b) => self.panel.blend = *b,
                 Command::Slices(n) => self.panel.slices = *n,
                 Command::Wait(n) => {
                     self.script.wait_frames = *n;
@@ -1048,6 +1063,12 @@ impl ApplicationHandler for App {
                 match event.logical_key.as_ref() {
                     Key::Character("r") | Key::Character("R") => self.camera.reset(),
                     Key::Character("s") | Key::Character("S") => self.key_screenshot(),
+                    Key::Character("b") | Key::Character("B") => {
+                        self.panel.blend = panel::next_blend(self.panel.blend);
+                        if let Err(e) = self.submit_edit(format!("key b: {}", self.panel.blend)) {
+                            self.hud.message = Some(e.to_string());
+                        }
+                    }
                     Key::Named(NamedKey::Escape) => self.quit = true,
                     _ => {}
                 }

@@ -65,6 +65,8 @@ pub struct ViewerDesc {
     /// A parsed `--script`: its file name and lines. The window closes when it ends.
     pub script: Option<(String, Vec<script::Line>)>,
     pub frames_in_flight: u32,
+    /// The blend mode at start (the panel and the `B` key switch it).
+    pub blend: crate::core::Blend,
 }
 
 /// Reads and parses a script file (all of it, before any window opens).

@@ -1,11 +1,11 @@
 //! The egui side panel: colormap presets, the opacity window `lo:hi:max` as handles over
-//! a log-count histogram of the volume, a colormap file, alpha-thres, method, slices,
+//! a log-count histogram of the volume, a colormap file, alpha-thres, method, blend mode, slices,
 //! brick boxes, named views, and the HUD line. It only edits a [`PanelState`] and
 //! returns [`Action`]s; the frame loop carries them out.
 
-use crate::core::Volume;
 use crate::core::bricking::Method;
 use crate::core::io::colormap::PRESETS;
+use crate::core::{Blend, Volume};
 
 use super::camera::AxisView;
 
@@ -47,6 +47,8 @@ pub struct PanelState {
     pub opacity: Option<[f32; 3]>,
     pub alpha_thres: f32,
     pub method: Method,
+    /// Composite, MIP or minIP (a change re-bricks: the relevance depends on it).
+    pub blend: Blend,
     pub slices: u32,
     pub show_boxes: bool,
     /// Opacity of the colormap in use at [`BINS`] points over the data range: drawn
@@ -62,6 +64,19 @@ pub fn alpha_curve(tf: &crate::core::TransferFunction, range: (f32, f32)) -> Vec
             tf.lookup(v)[3].clamp(0.0, 1.0)
         })
         .collect()
+}
+
+/// The blend modes in the order the `B` key steps through them.
+pub const BLENDS: [(Blend, &str); 3] = [
+    (Blend::Composite, "composite"),
+    (Blend::Mip, "mip"),
+    (Blend::Minip, "minip"),
+];
+
+/// The mode after `b` (the `B` key): composite → mip → minip → composite.
+pub fn next_blend(b: Blend) -> Blend {
+    let i = BLENDS.iter().position(|(m, _)| *m == b).unwrap_or(0);
+    BLENDS[(i + 1) % BLENDS.len()].0
 }
 
 /// What the user asked for this frame.
@@ -171,6 +186,14 @@ pub fn show(
                     }
                 }
             });
+            ui.horizontal(|ui| {
+                ui.label("blend (B)");
+                for (b, name) in BLENDS {
+                    if ui.radio_value(&mut state.blend, b, name).changed() {
+                        actions.push(Action::Edit);
+                    }
+                }
+            });
             ui.add(egui::Slider::new(&mut state.slices, 16..=4000).text("slices"));
             ui.checkbox(&mut state.show_boxes, "brick boxes");
             ui.separator();
@@ -193,7 +216,7 @@ pub fn show(
                 ui.colored_label(egui::Color32::LIGHT_RED, m);
             }
             ui.separator();
-            ui.small("left drag: orbit · middle / shift+left: pan · wheel: zoom · R: reset · S: screenshot");
+            ui.small("left drag: orbit · middle / shift+left: pan · wheel: zoom · R: reset · S: screenshot · B: blend composite/mip/minip");
         });
     actions.dedup();
     actions

@@ -1,6 +1,7 @@
 //! Re-bricking off the render thread. A colormap or bricking change becomes a
 //! [`Request`]; one worker thread runs relevance → clustering → packing for it
-//! (`core::bricking::prepare_cached`) while the window keeps drawing the current set. Requests
+//! (`core::bricking::prepare_cached`, bricked with the blend mode's relevance colormap
+//! as `render --blend` is, SPEC §12) while the window keeps drawing the current set. Requests
 //! that arrive while one is being prepared coalesce: only the newest waiting one runs
 //! next, the ones it replaced are reported as superseded by it.
 
@@ -9,7 +10,9 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use crate::core::Blend;
 use crate::core::amr::AmrCache;
+use crate::core::blend::relevance_colormap;
 use crate::core::bricking::{self, BrickingOptions, Prepared};
 use crate::core::pyramid::Pyramid;
 use crate::core::{TransferFunction, Volume};
@@ -18,8 +21,10 @@ use crate::core::{TransferFunction, Volume};
 pub struct Request {
     /// Increasing id of the edit.
     pub id: u64,
+    /// The colormap drawn (the bricks follow its relevance for `blend`).
     pub tf: TransferFunction,
     pub options: BrickingOptions,
+    pub blend: Blend,
 }
 
 /// A prepared change (or why it failed).
@@ -27,6 +32,7 @@ pub struct Done {
     pub id: u64,
     pub tf: TransferFunction,
     pub options: BrickingOptions,
+    pub blend: Blend,
     pub prepared: crate::core::Result<Prepared>,
     /// Wall time of the preparation, ms.
     pub wall_ms: f64,
@@ -122,11 +128,17 @@ fn work(
             }
         };
         let t = Instant::now();
-        let prepared = bricking::prepare_cached(volume, pyramid, &req.tf, &req.options, &mut cache);
+        // MIP/minIP keep cells by their value range against the visible values, not by
+        // opacity: the same derived table `render --blend` bricks with. The cache
+        // compares relevance tables, so a mode switch re-clusters what it changes.
+        let relevance = relevance_colormap(&req.tf, req.blend, req.options.alpha_thres);
+        let prepared =
+            bricking::prepare_cached(volume, pyramid, &relevance, &req.options, &mut cache);
         let done = Done {
             id: req.id,
             tf: req.tf,
             options: req.options,
+            blend: req.blend,
             prepared,
             wall_ms: t.elapsed().as_secs_f64() * 1e3,
         };
@@ -157,6 +169,7 @@ mod tests {
                 id,
                 tf: tf.clone(),
                 options,
+                blend: Blend::Composite,
             });
             replaced.extend(r);
         }

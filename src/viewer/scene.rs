@@ -17,7 +17,7 @@ use gpu_allocator::MemoryLocation;
 
 use crate::core::bricking::Prepared;
 use crate::core::frame::{FrameScene, Slicing, slice_frame};
-use crate::core::{Camera, PackOptions, TransferFunction, Volume};
+use crate::core::{Blend, Camera, PackOptions, TransferFunction, Volume};
 use crate::gpu::buffer::{Buffer, BufferDesc};
 use crate::gpu::image::{Image, ImageDesc};
 use crate::gpu::{
@@ -52,6 +52,9 @@ pub struct Scene {
     target: Option<Target>,
     volume: Arc<Volume>,
     prepared: Option<Prepared>,
+    /// The blend mode the renderer was built for (a switch rebuilds it).
+    blend: Blend,
+    frames_in_flight: u32,
     /// Bytes uploaded since the last [`Scene::take_uploaded`].
     uploaded: u64,
     /// Polygons of the last frame's geometry.
@@ -59,8 +62,14 @@ pub struct Scene {
 }
 
 impl Scene {
-    /// Wraps `host`'s device and creates the renderer for `frames_in_flight` frames.
-    pub fn new(host: &Host, volume: Arc<Volume>, frames_in_flight: u32) -> Result<Scene> {
+    /// Wraps `host`'s device and creates the renderer for `frames_in_flight` frames,
+    /// drawing with `blend`.
+    pub fn new(
+        host: &Host,
+        volume: Arc<Volume>,
+        frames_in_flight: u32,
+        blend: Blend,
+    ) -> Result<Scene> {
         let allocator = host
             .allocator
             .clone()
@@ -88,10 +97,12 @@ impl Scene {
             target: None,
             volume,
             prepared: None,
+            blend,
+            frames_in_flight,
             uploaded: 0,
             polygons: 0,
         };
-        match scene.create(frames_in_flight) {
+        match scene.create() {
             Ok(()) => Ok(scene),
             Err(e) => {
                 scene.destroy();
@@ -100,7 +111,7 @@ impl Scene {
         }
     }
 
-    fn create(&mut self, frames_in_flight: u32) -> Result<()> {
+    fn create(&mut self) -> Result<()> {
         let need = vk::FormatFeatureFlags::BLIT_SRC | vk::FormatFeatureFlags::TRANSFER_SRC;
         // SAFETY: plain query.
         let props = unsafe {
@@ -115,7 +126,8 @@ impl Scene {
             )));
         }
         let mut desc = RendererDesc::dynamic(self.format.vk());
-        desc.frames_in_flight = frames_in_flight;
+        desc.frames_in_flight = self.frames_in_flight;
+        desc.blend = self.blend;
         self.renderer = Some(Renderer::new(&self.ctx, &desc)?);
         Ok(())
     }
@@ -130,15 +142,34 @@ impl Scene {
         self.prepared.as_ref()
     }
 
+    /// The blend mode being drawn.
+    pub fn blend(&self) -> Blend {
+        self.blend
+    }
+
     /// Hands a new brick set and its colormap to the renderer, which repacks it
     /// against what is resident and streams the rest in over the next frames (see
-    /// [`Scene::is_complete`]). Never waits for the device.
+    /// [`Scene::is_complete`]). Never waits for the device, except when `blend`
+    /// differs from the mode being drawn: a renderer is built for one mode (a
+    /// projection owns a value target and a resolve pipeline), so the scene waits for
+    /// the device, destroys it and makes one for `blend`, which uploads every brick anew.
     pub fn apply(
         &mut self,
         prepared: Prepared,
         tf: &TransferFunction,
         pack: PackOptions,
+        blend: Blend,
     ) -> Result<Applied> {
+        if blend != self.blend {
+            self.ctx.wait_idle()?;
+            if let Some(r) = self.renderer.take() {
+                // SAFETY: the device is idle; nothing recorded with it is pending.
+                unsafe { r.destroy(&self.ctx) };
+            }
+            self.prepared = None;
+            self.blend = blend;
+            self.create()?;
+        }
         let volume = self.volume.clone();
         let d0 = tf.unit_distance(volume.spacing());
         let ctx = &self.ctx;
@@ -292,6 +323,20 @@ impl Scene {
                 break;
             }
         }
+        if has_set && r.blend().is_projection() {
+            // SAFETY: outside a pass, after the uploads, in the submission of the
+            // record_draw below (which resolves the values); set_camera came first.
+            unsafe {
+                r.record_values(
+                    ctx,
+                    cb,
+                    &DrawView {
+                        view_proj,
+                        area: full_area(extent),
+                    },
+                )
+            }?;
+        }
         // The previous frame's blit/copy read the target: wait for it, then discard.
         let to_attachment = vk::ImageMemoryBarrier2::default()
             .src_stage_mask(vk::PipelineStageFlags2::ALL_TRANSFER)
@@ -306,10 +351,7 @@ impl Scene {
             .subresource_range(color_range());
         // SAFETY: recording, outside a pass; our image.
         unsafe { barrier(d, cb, &[to_attachment], &[]) };
-        let area = vk::Rect2D {
-            offset: vk::Offset2D { x: 0, y: 0 },
-            extent,
-        };
+        let area = full_area(extent);
         let attachments = [vk::RenderingAttachmentInfo::default()
             .image_view(view)
             .image_layout(vk::ImageLayout::COLOR_ATTACHMENT_OPTIMAL)
@@ -467,6 +509,14 @@ impl Scene {
         }
         // SAFETY: a host context destroys nothing; everything made with it is gone.
         unsafe { self.ctx.destroy() };
+    }
+}
+
+/// The whole of an `extent` large target.
+fn full_area(extent: vk::Extent2D) -> vk::Rect2D {
+    vk::Rect2D {
+        offset: vk::Offset2D { x: 0, y: 0 },
+        extent,
     }
 }
 

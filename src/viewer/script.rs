@@ -10,6 +10,7 @@
 //! opacity LO HI MAX     as --opacity LO:HI:MAX
 //! alpha-thres A
 //! method amr|octree|full
+//! blend composite|mip|minip   as --blend (re-bricks with the mode's relevance)
 //! slices N
 //! wait N                present N frames
 //! screenshot PATH
@@ -18,8 +19,8 @@
 
 use std::path::PathBuf;
 
-use crate::core::Orbit;
 use crate::core::bricking::Method;
+use crate::core::{Blend, Orbit};
 
 /// One script command.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,6 +33,7 @@ pub enum Command {
     Opacity(f32, f32, f32),
     AlphaThres(f32),
     Method(Method),
+    Blend(Blend),
     Slices(u32),
     Wait(u32),
     Screenshot(PathBuf),
@@ -43,7 +45,11 @@ impl Command {
     pub fn is_edit(&self) -> bool {
         matches!(
             self,
-            Command::Tf(_) | Command::Opacity(..) | Command::AlphaThres(_) | Command::Method(_)
+            Command::Tf(_)
+                | Command::Opacity(..)
+                | Command::AlphaThres(_)
+                | Command::Method(_)
+                | Command::Blend(_)
         )
     }
 }
@@ -167,6 +173,15 @@ fn parse_line(line: &str) -> Result<Command, String> {
                 m => return Err(format!("method `{m}`: expected amr, octree or full")),
             })
         }
+        "blend" => {
+            want(1)?;
+            Command::Blend(match args[0] {
+                "composite" => Blend::Composite,
+                "mip" => Blend::Mip,
+                "minip" => Blend::Minip,
+                b => return Err(format!("blend `{b}`: expected composite, mip or minip")),
+            })
+        }
         "slices" => {
             want(1)?;
             let n = count(0)?;
@@ -201,7 +216,7 @@ mod tests {
     #[test]
     fn parses_every_command_and_skips_comments() {
         let s = "# a session\nsize 320 240\ncamera 30 20 1.6 # as --camera\norbit 5 -2\nzoom 0.9\n\
-                 tf magma\nopacity 20 200 0.8\nalpha-thres 0.05\nmethod octree\nslices 300\n\
+                 tf magma\nopacity 20 200 0.8\nalpha-thres 0.05\nmethod octree\nblend mip\nslices 300\n\
                  wait 3\nscreenshot out dir/a b.png\n\nquit\n";
         let lines = parse(s).unwrap();
         let cmds: Vec<_> = lines.iter().map(|l| l.command.clone()).collect();
@@ -220,6 +235,7 @@ mod tests {
                 Command::Opacity(20.0, 200.0, 0.8),
                 Command::AlphaThres(0.05),
                 Command::Method(Method::Octree),
+                Command::Blend(Blend::Mip),
                 Command::Slices(300),
                 Command::Wait(3),
                 Command::Screenshot("out dir/a b.png".into()),
