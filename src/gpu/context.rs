@@ -9,7 +9,7 @@ use std::ffi::{CStr, CString, c_void};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use ash::vk;
-use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+use gpu_allocator::vulkan::Allocator;
 
 use super::error::{Error, Result, VkResultExt};
 
@@ -248,16 +248,6 @@ pub fn messenger_info(log: &ValidationLog) -> vk::DebugUtilsMessengerCreateInfoE
         .user_data(log as *const ValidationLog as *mut c_void)
 }
 
-fn device_type_rank(t: vk::PhysicalDeviceType) -> u32 {
-    match t {
-        vk::PhysicalDeviceType::DISCRETE_GPU => 0,
-        vk::PhysicalDeviceType::INTEGRATED_GPU => 1,
-        vk::PhysicalDeviceType::VIRTUAL_GPU => 2,
-        vk::PhysicalDeviceType::CPU => 3,
-        _ => 4,
-    }
-}
-
 /// Everything created so far in `Context::new`, undone in reverse on failure.
 struct Partial {
     instance: Option<ash::Instance>,
@@ -412,40 +402,25 @@ impl Context {
             });
         }
 
-        let (physical_device, properties, queue_family, timestamp_valid_bits) =
-            pick_device(&instance, desc.device_filter.as_deref())?;
-
-        let priorities = [1.0f32];
-        let queues = [vk::DeviceQueueCreateInfo::default()
-            .queue_family_index(queue_family)
-            .queue_priorities(&priorities)];
-        // The one list of what we need, shared with hosts that create their own device.
-        let mut features = required_device_features();
-        let extensions: Vec<_> = REQUIRED_DEVICE_EXTENSIONS
-            .iter()
-            .map(|e| e.as_ptr())
-            .collect();
-        let info = vk::DeviceCreateInfo::default()
-            .queue_create_infos(&queues)
-            .enabled_extension_names(&extensions)
-            .push_next(&mut features.vulkan12)
-            .push_next(&mut features.vulkan13);
-        // SAFETY: `physical_device` comes from this instance; `info` lives through the call.
-        let device =
-            unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
-        partial.device = Some(device.clone());
-        // SAFETY: the family and index were requested at device creation.
-        let queue = unsafe { device.get_device_queue(queue_family, 0) };
-
-        let allocator = Allocator::new(&AllocatorCreateDesc {
-            instance: instance.clone(),
-            device: device.clone(),
+        let super::host::Picked {
             physical_device,
-            debug_settings: Default::default(),
-            buffer_device_address: false,
-            allocation_sizes: Default::default(),
-        })
-        .map_err(|e| Error::allocation("allocator creation", e))?;
+            properties,
+            queue_family,
+            timestamp_valid_bits,
+            ..
+        } = super::host::pick_physical_device(
+            &instance,
+            desc.device_filter.as_deref(),
+            "graphics queue",
+            &|_, _| true,
+        )?;
+
+        // SAFETY: `physical_device` and `queue_family` come from this instance; the
+        // device is destroyed before it (`Partial`, `Context::destroy`).
+        let (device, queue) =
+            unsafe { super::host::create_device(&instance, physical_device, queue_family, &[]) }?;
+        partial.device = Some(device.clone());
+        let allocator = super::host::create_allocator(&instance, &device, physical_device)?;
 
         let debug_device =
             debug_utils.then(|| ash::ext::debug_utils::Device::new(&instance, &device));
@@ -666,64 +641,4 @@ impl Context {
         // The loader library goes last.
         drop(entry);
     }
-}
-
-/// Picks a device with Vulkan 1.3, the [`required_device_features`] and a graphics queue.
-fn pick_device(
-    instance: &ash::Instance,
-    filter: Option<&str>,
-) -> Result<(vk::PhysicalDevice, vk::PhysicalDeviceProperties, u32, u32)> {
-    // SAFETY: valid instance.
-    let devices =
-        unsafe { instance.enumerate_physical_devices() }.vk("vkEnumeratePhysicalDevices")?;
-    if devices.is_empty() {
-        return Err(Error::NoDevice(
-            "the Vulkan loader reports no device (for a CPU device install mesa-vulkan-drivers, which brings lavapipe)".into(),
-        ));
-    }
-    let mut names = Vec::new();
-    let mut candidates = Vec::new();
-    let mut rejected = Vec::new();
-    for &pd in &devices {
-        // SAFETY: `pd` comes from this instance.
-        let props = unsafe { instance.get_physical_device_properties(pd) };
-        let name = props
-            .device_name_as_c_str()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        names.push(name.clone());
-        if let Some(f) = filter
-            && !name.to_lowercase().contains(&f.to_lowercase())
-        {
-            continue;
-        }
-        if props.api_version < REQUIRED_API_VERSION {
-            rejected.push(format!("{name}: Vulkan 1.3 required"));
-            continue;
-        }
-        let missing = required_device_features().missing(instance, pd);
-        if !missing.is_empty() {
-            rejected.push(format!("{name}: lacks {}", missing.join(", ")));
-            continue;
-        }
-        // SAFETY: as above.
-        let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
-        let Some((family, fp)) = families
-            .iter()
-            .enumerate()
-            .find(|(_, f)| f.queue_flags.contains(vk::QueueFlags::GRAPHICS))
-        else {
-            rejected.push(format!("{name}: no graphics queue"));
-            continue;
-        };
-        candidates.push((pd, props, family as u32, fp.timestamp_valid_bits));
-    }
-    candidates.sort_by_key(|c| device_type_rank(c.1.device_type));
-    candidates.into_iter().next().ok_or_else(|| {
-        let why = match filter {
-            Some(f) if rejected.is_empty() => format!("no device name contains `{f}`"),
-            _ => format!("rejected: {}", rejected.join("; ")),
-        };
-        Error::NoDevice(format!("{why}; available: {}", names.join(", ")))
-    })
 }

@@ -65,6 +65,7 @@ pub mod barrier;
 pub mod buffer;
 pub mod context;
 pub mod error;
+pub mod host;
 pub mod image;
 pub mod memory;
 pub mod offscreen;

@@ -7,7 +7,7 @@ use std::ffi::CStr;
 use std::sync::{Arc, Mutex};
 
 use ash::vk;
-use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+use gpu_allocator::vulkan::Allocator;
 use raw_window_handle::{HasDisplayHandle, HasWindowHandle};
 
 use super::error::{Result, ViewerError, VkExt};
@@ -189,38 +189,33 @@ impl Host {
                 .vk("vkCreateSurfaceKHR")?;
         partial.surface = Some((surface_loader.clone(), surface));
 
+        let picked = crate::gpu::host::pick_physical_device(
+            &instance,
+            device_filter,
+            "graphics queue that can present to this window",
+            // SAFETY: plain query; `family` is a queue family of `pd`.
+            &|pd, family| unsafe {
+                surface_loader
+                    .get_physical_device_surface_support(pd, family, surface)
+                    .unwrap_or(false)
+            },
+        )?;
         let (physical_device, queue_family, device_name) =
-            pick_device(&instance, &surface_loader, surface, device_filter)?;
-        let priorities = [1.0f32];
-        let queues = [vk::DeviceQueueCreateInfo::default()
-            .queue_family_index(queue_family)
-            .queue_priorities(&priorities)];
-        let device_ext: Vec<_> = std::iter::once(ash::khr::swapchain::NAME)
-            .chain(crate::gpu::REQUIRED_DEVICE_EXTENSIONS.iter().copied())
-            .map(CStr::as_ptr)
-            .collect();
-        // What the renderer's embedding contract asks of a host device.
-        let mut f = crate::gpu::required_device_features();
-        let info = vk::DeviceCreateInfo::default()
-            .queue_create_infos(&queues)
-            .enabled_extension_names(&device_ext)
-            .push_next(&mut f.vulkan12)
-            .push_next(&mut f.vulkan13);
-        // SAFETY: physical device of this instance; `info` lives through the call.
-        let device =
-            unsafe { instance.create_device(physical_device, &info, None) }.vk("vkCreateDevice")?;
+            (picked.physical_device, picked.queue_family, picked.name);
+        // The renderer's extensions and features (the embedding contract) plus the
+        // swapchain.
+        // SAFETY: physical device and family of this instance; the device is destroyed
+        // before it (`Partial`, `Host::destroy`).
+        let (device, queue) = unsafe {
+            crate::gpu::host::create_device(
+                &instance,
+                physical_device,
+                queue_family,
+                &[ash::khr::swapchain::NAME],
+            )
+        }?;
         partial.device = Some(device.clone());
-        // SAFETY: family and index requested above.
-        let queue = unsafe { device.get_device_queue(queue_family, 0) };
-        let allocator = Allocator::new(&AllocatorCreateDesc {
-            instance: instance.clone(),
-            device: device.clone(),
-            physical_device,
-            debug_settings: Default::default(),
-            buffer_device_address: false,
-            allocation_sizes: Default::default(),
-        })
-        .map_err(|e| ViewerError::Unsupported(format!("allocator: {e}")))?;
+        let allocator = crate::gpu::host::create_allocator(&instance, &device, physical_device)?;
         let messenger = partial.messenger.take();
         partial.device = None;
         partial.surface = None;
@@ -266,70 +261,4 @@ impl Host {
             self.instance.destroy_instance(None);
         }
     }
-}
-
-/// The first device (by type: discrete, integrated, virtual, CPU) with Vulkan 1.3 and a
-/// graphics queue that can present to `surface`, optionally filtered by name.
-fn pick_device(
-    instance: &ash::Instance,
-    surface_loader: &ash::khr::surface::Instance,
-    surface: vk::SurfaceKHR,
-    filter: Option<&str>,
-) -> Result<(vk::PhysicalDevice, u32, String)> {
-    // SAFETY: plain queries on a live instance.
-    let devices =
-        unsafe { instance.enumerate_physical_devices() }.vk("vkEnumeratePhysicalDevices")?;
-    let mut found = Vec::new();
-    let mut seen = Vec::new();
-    for pd in devices {
-        // SAFETY: as above.
-        let props = unsafe { instance.get_physical_device_properties(pd) };
-        let name = props
-            .device_name_as_c_str()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        seen.push(name.clone());
-        if props.api_version < crate::gpu::REQUIRED_API_VERSION
-            || !crate::gpu::required_device_features()
-                .missing(instance, pd)
-                .is_empty()
-        {
-            continue;
-        }
-        if let Some(f) = filter
-            && !name.to_lowercase().contains(&f.to_lowercase())
-        {
-            continue;
-        }
-        // SAFETY: as above.
-        let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
-        for (i, fam) in families.iter().enumerate() {
-            // SAFETY: as above; `i` is a family of `pd`.
-            let present = unsafe {
-                surface_loader.get_physical_device_surface_support(pd, i as u32, surface)
-            }
-            .unwrap_or(false);
-            if fam.queue_flags.contains(vk::QueueFlags::GRAPHICS) && present {
-                let rank = match props.device_type {
-                    vk::PhysicalDeviceType::DISCRETE_GPU => 0,
-                    vk::PhysicalDeviceType::INTEGRATED_GPU => 1,
-                    vk::PhysicalDeviceType::VIRTUAL_GPU => 2,
-                    _ => 3,
-                };
-                found.push((rank, pd, i as u32, name.clone()));
-                break;
-            }
-        }
-    }
-    found.sort_by_key(|f| f.0);
-    found
-        .into_iter()
-        .next()
-        .map(|(_, pd, q, n)| (pd, q, n))
-        .ok_or_else(|| {
-            ViewerError::Unsupported(format!(
-                "no Vulkan 1.3 device{} with a queue that can present to this window (devices: {seen:?})",
-                filter.map(|f| format!(" matching `{f}`")).unwrap_or_default()
-            ))
-        })
 }
