@@ -195,7 +195,7 @@ impl RequiredFeatures {
     }
 }
 
-const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+use super::host::VALIDATION_LAYER;
 
 /// Records a debug-utils message in the [`ValidationLog`] given as user data.
 ///
@@ -335,57 +335,14 @@ impl Context {
                 ));
             }
         };
-        // SAFETY: as above.
-        let extensions = unsafe { entry.enumerate_instance_extension_properties(None) }
-            .vk("vkEnumerateInstanceExtensionProperties")?;
-        let has_ext = |name: &CStr| {
-            extensions
-                .iter()
-                .any(|e| e.extension_name_as_c_str() == Ok(name))
-        };
-        let debug_utils = has_ext(ash::ext::debug_utils::NAME);
-        let mut ext_names = Vec::new();
-        if debug_utils {
-            ext_names.push(ash::ext::debug_utils::NAME.as_ptr());
-        }
-        let mut layer_names = Vec::new();
-        let mut sync_validation = false;
-        if validation {
-            layer_names.push(VALIDATION_LAYER.as_ptr());
-            // SAFETY: as above, for the layer's own extensions.
-            let layer_ext =
-                unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
-                    .vk("vkEnumerateInstanceExtensionProperties")?;
-            if layer_ext
-                .iter()
-                .any(|e| e.extension_name_as_c_str() == Ok(ash::ext::validation_features::NAME))
-            {
-                ext_names.push(ash::ext::validation_features::NAME.as_ptr());
-                sync_validation = true;
-            }
-        }
         let app_name = CString::new(desc.app_name.as_str()).unwrap_or_default();
-        let app = vk::ApplicationInfo::default()
-            .application_name(&app_name)
-            .engine_name(c"sparsevol")
-            .api_version(REQUIRED_API_VERSION);
         let log_box = Box::new(log.clone());
-        let mut instance_messenger = messenger_info(&log_box);
-        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut features =
-            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
-        let mut info = vk::InstanceCreateInfo::default()
-            .application_info(&app)
-            .enabled_layer_names(&layer_names)
-            .enabled_extension_names(&ext_names);
-        if debug_utils {
-            info = info.push_next(&mut instance_messenger);
-        }
-        if sync_validation {
-            info = info.push_next(&mut features);
-        }
-        // SAFETY: `info` and everything it points to live until the call returns.
-        let instance = unsafe { entry.create_instance(&info, None) }.vk("vkCreateInstance")?;
+        // SAFETY: the layer is there when `validation` (checked above); the box keeps the
+        // log's address until the `Messenger` that owns it is dropped, after the instance.
+        let super::host::CreatedInstance {
+            instance,
+            debug_utils,
+        } = unsafe { super::host::create_instance(entry, &app_name, validation, &[], &log_box) }?;
         partial.instance = Some(instance.clone());
 
         if debug_utils {

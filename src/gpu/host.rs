@@ -7,13 +7,93 @@
 //! what it made; on an error nothing of it is left (the caller destroys what came
 //! before, in reverse order).
 
-use std::ffi::CStr;
+use std::ffi::{CStr, c_char};
 
 use ash::vk;
 use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
 
 use super::context::{REQUIRED_API_VERSION, REQUIRED_DEVICE_EXTENSIONS, required_device_features};
+use super::context::{ValidationLog, messenger_info};
 use super::error::{Error, Result, VkResultExt};
+
+/// The Khronos validation layer.
+pub const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+/// An instance [`create_instance`] made.
+pub struct CreatedInstance {
+    pub instance: ash::Instance,
+    /// `VK_EXT_debug_utils` is enabled (object names, messengers); a messenger chained
+    /// into the create info reports into the log during creation and destruction.
+    pub debug_utils: bool,
+}
+
+/// An instance for [`REQUIRED_API_VERSION`] with `extra_extensions` (a window's surface
+/// extensions), `VK_EXT_debug_utils` where available, and with `validation` the Khronos
+/// layer plus synchronization validation where the layer offers it. Messages during
+/// creation and destruction go to `log`.
+///
+/// # Safety
+/// With `validation` the layer is installed (the caller checked and said so clearly
+/// otherwise); `log` stays at its address until the instance is destroyed (box it);
+/// the caller destroys the instance last.
+pub unsafe fn create_instance(
+    entry: &ash::Entry,
+    app_name: &CStr,
+    validation: bool,
+    extra_extensions: &[*const c_char],
+    log: &ValidationLog,
+) -> Result<CreatedInstance> {
+    // SAFETY: plain queries on a loaded entry.
+    let available = unsafe { entry.enumerate_instance_extension_properties(None) }
+        .vk("vkEnumerateInstanceExtensionProperties")?;
+    let debug_utils = available
+        .iter()
+        .any(|e| e.extension_name_as_c_str() == Ok(ash::ext::debug_utils::NAME));
+    let mut extensions = extra_extensions.to_vec();
+    if debug_utils {
+        extensions.push(ash::ext::debug_utils::NAME.as_ptr());
+    }
+    let mut layers = Vec::new();
+    let mut sync_validation = false;
+    if validation {
+        layers.push(VALIDATION_LAYER.as_ptr());
+        // SAFETY: as above, for the layer's own extensions.
+        let layer_ext =
+            unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
+                .vk("vkEnumerateInstanceExtensionProperties")?;
+        if layer_ext
+            .iter()
+            .any(|e| e.extension_name_as_c_str() == Ok(ash::ext::validation_features::NAME))
+        {
+            extensions.push(ash::ext::validation_features::NAME.as_ptr());
+            sync_validation = true;
+        }
+    }
+    let app = vk::ApplicationInfo::default()
+        .application_name(app_name)
+        .engine_name(c"sparsevol")
+        .api_version(REQUIRED_API_VERSION);
+    let mut chained = messenger_info(log);
+    let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+    let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
+    let mut info = vk::InstanceCreateInfo::default()
+        .application_info(&app)
+        .enabled_layer_names(&layers)
+        .enabled_extension_names(&extensions);
+    if debug_utils {
+        info = info.push_next(&mut chained);
+    }
+    if sync_validation {
+        info = info.push_next(&mut features);
+    }
+    // SAFETY: `info` and everything it points to live until the call returns; the
+    // caller's contract for `log`.
+    let instance = unsafe { entry.create_instance(&info, None) }.vk("vkCreateInstance")?;
+    Ok(CreatedInstance {
+        instance,
+        debug_utils,
+    })
+}
 
 /// A device with one queue of `queue_family` and the renderer's extensions and
 /// features, plus `extra_extensions` (say, `VK_KHR_swapchain`); returns it and its queue.

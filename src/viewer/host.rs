@@ -3,7 +3,6 @@
 //! a device with `VK_KHR_swapchain` and a queue that can present to the window's
 //! surface, and the allocator. The renderer only borrows these (see `scene`).
 
-use std::ffi::CStr;
 use std::sync::{Arc, Mutex};
 
 use ash::vk;
@@ -12,7 +11,7 @@ use raw_window_handle::{HasDisplayHandle, HasWindowHandle};
 
 use super::error::{Result, ViewerError, VkExt};
 
-const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+use crate::gpu::host::VALIDATION_LAYER;
 
 use crate::gpu::ValidationLog;
 use crate::gpu::context::messenger_info;
@@ -111,25 +110,10 @@ impl Host {
             .window_handle()
             .map_err(|e| ViewerError::Window(format!("window handle: {e}")))?
             .as_raw();
-        let mut extensions = ash_window::enumerate_required_extensions(display)
-            .vk("vkEnumerateInstanceExtensionProperties (surface)")?
-            .to_vec();
-        // SAFETY: plain queries on a loaded entry.
-        let available = unsafe { entry.enumerate_instance_extension_properties(None) }
-            .vk("vkEnumerateInstanceExtensionProperties")?;
-        let has = |n: &CStr| {
-            available
-                .iter()
-                .any(|e| e.extension_name_as_c_str() == Ok(n))
-        };
-        let debug_utils = has(ash::ext::debug_utils::NAME);
-        if debug_utils {
-            extensions.push(ash::ext::debug_utils::NAME.as_ptr());
-        }
-        let mut layers = Vec::new();
-        let mut sync_validation = false;
+        let extensions = ash_window::enumerate_required_extensions(display)
+            .vk("vkEnumerateInstanceExtensionProperties (surface)")?;
         if validation {
-            // SAFETY: as above.
+            // SAFETY: plain query on a loaded entry.
             let have = unsafe { entry.enumerate_instance_layer_properties() }
                 .vk("vkEnumerateInstanceLayerProperties")?;
             if !have
@@ -140,39 +124,21 @@ impl Host {
                     "--validation: the Khronos validation layer is not installed (Debian: vulkan-validationlayers)".into(),
                 ));
             }
-            layers.push(VALIDATION_LAYER.as_ptr());
-            // SAFETY: as above.
-            let layer_ext =
-                unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
-                    .vk("vkEnumerateInstanceExtensionProperties")?;
-            if layer_ext
-                .iter()
-                .any(|e| e.extension_name_as_c_str() == Ok(ash::ext::validation_features::NAME))
-            {
-                extensions.push(ash::ext::validation_features::NAME.as_ptr());
-                sync_validation = true;
-            }
         }
-        let app = vk::ApplicationInfo::default()
-            .application_name(c"sparsevol view")
-            .engine_name(c"sparsevol")
-            .api_version(vk::API_VERSION_1_3);
-        let mut chained = messenger_info(log_box);
-        let enables = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut features =
-            vk::ValidationFeaturesEXT::default().enabled_validation_features(&enables);
-        let mut info = vk::InstanceCreateInfo::default()
-            .application_info(&app)
-            .enabled_layer_names(&layers)
-            .enabled_extension_names(&extensions);
-        if debug_utils {
-            info = info.push_next(&mut chained);
-        }
-        if sync_validation {
-            info = info.push_next(&mut features);
-        }
-        // SAFETY: `info` and what it points to live through the call.
-        let instance = unsafe { entry.create_instance(&info, None) }.vk("vkCreateInstance")?;
+        // SAFETY: the layer is there when `validation` (checked above); `log_box` is the
+        // viewer's boxed log, which outlives the host.
+        let crate::gpu::host::CreatedInstance {
+            instance,
+            debug_utils,
+        } = unsafe {
+            crate::gpu::host::create_instance(
+                &entry,
+                c"sparsevol view",
+                validation,
+                extensions,
+                log_box,
+            )
+        }?;
         partial.instance = Some(instance.clone());
         if debug_utils {
             let loader = ash::ext::debug_utils::Instance::new(&entry, &instance);
