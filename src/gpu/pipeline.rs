@@ -16,7 +16,7 @@ use crate::core::shade::{NormalMatrix, Shading};
 
 static SLICE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.vert.spv"));
 static SLICE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice.frag.spv"));
-static VALUE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_value.vert.spv"));
+static UNLIT_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_unlit.vert.spv"));
 static VALUE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_value.frag.spv"));
 static CHANNELS_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_channels.frag.spv"));
 static RESOLVE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.vert.spv"));
@@ -239,14 +239,14 @@ impl SlicePipeline {
         let (vs, fs, names) = match kind {
             PipelineKind::Composite => (SLICE_VERT, SLICE_FRAG, ["slice.vert", "slice.frag"]),
             PipelineKind::Values(_) => (
-                VALUE_VERT,
+                UNLIT_VERT,
                 VALUE_FRAG,
-                ["slice_value.vert", "slice_value.frag"],
+                ["slice_unlit.vert", "slice_value.frag"],
             ),
             PipelineKind::Channels => (
-                SLICE_VERT,
+                UNLIT_VERT,
                 CHANNELS_FRAG,
-                ["slice.vert", "slice_channels.frag"],
+                ["slice_unlit.vert", "slice_channels.frag"],
             ),
             PipelineKind::Resolve => (RESOLVE_VERT, RESOLVE_FRAG, ["resolve.vert", "resolve.frag"]),
         };

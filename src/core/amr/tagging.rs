@@ -55,7 +55,10 @@ impl<'a> Tagger<'a> {
         l: usize,
         region: CellBox,
     ) -> Self {
-        let labels = labels.filter(|_| !matches!(volume.data(), VoxelData::F32(_)));
+        // Labels read the samples directly: float data and chunk-backed volumes (whose
+        // samples live in chunks, `Volume::resident`) take the range path instead.
+        let labels = labels
+            .filter(|_| !matches!(volume.data(), VoxelData::F32(_)) && volume.resident().is_none());
         Tagger {
             pyramid,
             volume,

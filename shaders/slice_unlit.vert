@@ -1,6 +1,7 @@
 #version 450
-// Slice polygons of a projection (MIP / minIP): slice.vert without the shading
-// headlight output, which slice_value.frag does not consume.
+// Slice polygons without lighting: slice.vert minus the shading headlight output,
+// for the fragment shaders that do not consume it (projections, slice_value.frag, and
+// stacks, slice_channels.frag): an unconsumed output is a validation warning.
 
 #include "slice_common.glsl"
 
