@@ -232,6 +232,44 @@ fn render_with(
     )
 }
 
+/// The camera frame (`--view`, `--view-up`) and the bricking flags for this device:
+/// atlas extent within the device's 3D image limit, and the cost model bricking for
+/// the frames drawn (as `stats` and `bench` do; with a slice spacing it assumes one
+/// slice per cell of the diagonal).
+fn view_and_bricking(
+    ctx: &Context,
+    args: &RenderArgs,
+    loaded: &super::source::Loaded,
+) -> Result<(sparsevol::core::camera::ViewFrame, BrickingArgs)> {
+    let view = super::args::view_frame(
+        args.view.as_deref(),
+        args.view_up.as_deref(),
+        &loaded.volume,
+        &loaded.name,
+    )?;
+    let mut bricking = args.bricking.clone();
+    bricking.max_extent = bricking
+        .max_extent
+        .min(ctx.properties().limits.max_image_dimension3_d);
+    if args.slice_spacing.is_none() {
+        bricking.slices_hint = Some(args.slices);
+    }
+    Ok((view, bricking))
+}
+
+/// `--slices N`, or `--slice-spacing` in units of the smallest voxel spacing.
+fn slicing_for(args: &RenderArgs, volume: &sparsevol::core::Volume) -> Slicing {
+    let min_spacing = volume
+        .spacing()
+        .iter()
+        .copied()
+        .fold(f32::INFINITY, f32::min);
+    match args.slice_spacing {
+        Some(sp) => Slicing::Spacing(sp * min_spacing),
+        None => Slicing::Count(args.slices),
+    }
+}
+
 /// A stack of 2–4 channels: union bricks, one multi-component atlas, one still
 /// (composite only; no --frames, --orbit or --turntable).
 fn render_stack(
@@ -256,19 +294,7 @@ fn render_stack(
     if args.shade.shade {
         bail!("--shade is not supported for a stack of channels yet (composite without lighting)");
     }
-    let view = super::args::view_frame(
-        args.view.as_deref(),
-        args.view_up.as_deref(),
-        &loaded.volume,
-        &loaded.name,
-    )?;
-    let mut bricking = args.bricking.clone();
-    bricking.max_extent = bricking
-        .max_extent
-        .min(ctx.properties().limits.max_image_dimension3_d);
-    if args.slice_spacing.is_none() {
-        bricking.slices_hint = Some(args.slices);
-    }
+    let (view, bricking) = view_and_bricking(ctx, args, &loaded)?;
     let t = Instant::now();
     let p = super::prepare::prepare_channels(&loaded, &stack, &bricking)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -281,13 +307,8 @@ fn render_stack(
         .with_context(|| format!("creating the {w}x{h} offscreen target (try a smaller --size)"))?;
     let result = (|| -> Result<_> {
         let (_, upload) = off.load_channels(ctx, &volumes, &tfs, &p.tree.bricks, &p.layout)?;
-        let s = volume.spacing();
-        let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
         let frame_scene = FrameScene::new(&volume, &p.tree, &p.layout);
-        let slicing = match args.slice_spacing {
-            Some(sp) => Slicing::Spacing(sp * min_spacing),
-            None => Slicing::Count(args.slices),
-        };
+        let slicing = slicing_for(args, &volume);
         let cam = Camera::orbit_in(frame_scene.bounds, orbit, view, w as f32 / h as f32);
         let geo = slice_frame(&frame_scene, &cam, slicing);
         let fr = off.draw(ctx, &geo, cam.view_projection(), background)?;
@@ -327,21 +348,7 @@ fn render_loaded(
     tf: sparsevol::core::TransferFunction,
     chunked: Option<&super::lazy::Chunked>,
 ) -> Result<serde_json::Value> {
-    let view = super::args::view_frame(
-        args.view.as_deref(),
-        args.view_up.as_deref(),
-        &loaded.volume,
-        &loaded.name,
-    )?;
-    let mut bricking = args.bricking.clone();
-    bricking.max_extent = bricking
-        .max_extent
-        .min(ctx.properties().limits.max_image_dimension3_d);
-    // The cost model bricks for the frames drawn (as `stats` and `bench` do); with a
-    // slice spacing it assumes one slice per cell of the diagonal.
-    if args.slice_spacing.is_none() {
-        bricking.slices_hint = Some(args.slices);
-    }
+    let (view, mut bricking) = view_and_bricking(ctx, args, &loaded)?;
     let blend = args.blend.into();
     let shading = shading_for(args, &mut bricking)?;
     let t = Instant::now();
@@ -368,8 +375,6 @@ fn render_loaded(
             .set_shading(shading.map(|s| (s, normal_from_voxel(&volume))))?;
         let (_, upload) = off.load(ctx, volume.clone(), &tf, &p.tree.bricks, &p.layout)?;
         pb.finish_and_clear();
-        let s = volume.spacing();
-        let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
         let frame_scene = FrameScene {
             tree: &p.tree,
             layout: &p.layout,
@@ -377,10 +382,7 @@ fn render_loaded(
             bounds: volume.world_bounds(),
             drawable: None,
         };
-        let slicing = match args.slice_spacing {
-            Some(sp) => Slicing::Spacing(sp * min_spacing),
-            None => Slicing::Count(args.slices),
-        };
+        let slicing = slicing_for(args, &volume);
         let camera_at = |f: u32| {
             let mut o = orbit;
             o.azimuth_deg += f as f32 * args.orbit;
