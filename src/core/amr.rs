@@ -202,28 +202,73 @@ impl TagGrid {
     }
 
     /// Signatures of `b` (number of tags per plane, per axis).
-    fn signatures(&self, b: &CellBox) -> [Vec<u32>; 3] {
+    fn signatures(&self, b: &CellBox) -> Signatures {
+        self.scan(b, true)
+    }
+
+    /// [`TagGrid::signatures`]; without `with_x` the x signature is left empty (the
+    /// column scan is skipped).
+    fn scan(&self, b: &CellBox, with_x: bool) -> Signatures {
         let o = self.region.lo;
         let [x0, y0, z0] = [0, 1, 2].map(|a| (b.lo[a] - o[a]) as usize);
         let [x1, y1, z1] = [0, 1, 2].map(|a| (b.hi[a] - o[a]) as usize);
         let mut sig = [
-            vec![0u32; x1 - x0],
+            vec![0u32; if with_x { x1 - x0 } else { 0 }],
             vec![0u32; y1 - y0],
             vec![0u32; z1 - z0],
         ];
         for k in z0..z1 {
+            let mut layer = 0;
             for j in y0..y1 {
                 let n = tagging::ones(self.row(j, k), x0, x1);
                 sig[1][j - y0] += n;
-                sig[2][k - z0] += n;
+                layer += n;
             }
-            for i in x0..x1 {
-                sig[0][i - x0] += tagging::ones(self.col(i, k), y0, y1);
+            sig[2][k - z0] = layer;
+            if with_x {
+                for i in x0..x1 {
+                    sig[0][i - x0] += tagging::ones(self.col(i, k), y0, y1);
+                }
             }
         }
         sig
     }
+
+    /// Signatures of the two halves of `b` cut at plane `pos` on `axis`, given `sig`,
+    /// those of `b`: on the cut axis they are parts of `sig`; on the others the smaller
+    /// half is scanned and the larger one is `sig` minus it.
+    fn halves(&self, b: &CellBox, sig: &Signatures, axis: usize, pos: u32) -> [Signatures; 2] {
+        let p = (pos - b.lo[axis]) as usize;
+        let (mut low, mut high) = (*b, *b);
+        low.hi[axis] = pos;
+        high.lo[axis] = pos;
+        let low_is_small = low.volume() <= high.volume();
+        let (small, side) = if low_is_small { (low, 0) } else { (high, 1) };
+        let mut scanned = self.scan(&small, axis != 0);
+        let (lo_part, hi_part) = sig[axis].split_at(p);
+        let parts = [lo_part, hi_part];
+        scanned[axis] = parts[side].to_vec();
+        let other: Signatures = [0, 1, 2].map(|a| {
+            if a == axis {
+                parts[1 - side].to_vec()
+            } else {
+                sig[a]
+                    .iter()
+                    .zip(&scanned[a])
+                    .map(|(&n, &m)| n - m)
+                    .collect()
+            }
+        });
+        if low_is_small {
+            [scanned, other]
+        } else {
+            [other, scanned]
+        }
+    }
 }
+
+/// Tags per plane of a box, per axis (x, y, z).
+type Signatures = [Vec<u32>; 3];
 
 /// Berger–Rigoutsos on one tag grid: the accepted boxes (level coordinates) as a kD tree
 /// of cuts. `accept(tree, box)` makes the node of an accepted box.
@@ -288,9 +333,10 @@ impl<'t> Clusterer<'t> {
 
     /// Clusters the tags of `b` (level coordinates inside the grid's region).
     pub fn cluster(&mut self, b: CellBox) -> Option<Cluster> {
+        let sig = self.grid.signatures(&b);
         match self.opts.cost {
-            Some(w) => self.cluster_cost(b, &w).map(|(c, _)| c),
-            None => self.cluster_efficiency(b),
+            Some(w) => self.cluster_cost(b, sig, &w).map(|(c, _)| c),
+            None => self.cluster_efficiency(b, sig),
         }
     }
 
@@ -303,9 +349,10 @@ impl<'t> Clusterer<'t> {
         })
     }
 
-    /// The shrunk box of `b`'s tags, its trimmed signatures and its tag count.
-    fn shrink(&self, b: &CellBox) -> Option<(CellBox, [Vec<u32>; 3], u64)> {
-        let mut sig = self.grid.signatures(b);
+    /// The shrunk box of `b`'s tags (`sig`: `b`'s signatures), its signatures and its
+    /// tag count. Empty planes at the ends go; the other axes' signatures are unchanged
+    /// by removing planes without tags.
+    fn shrink(b: &CellBox, mut sig: Signatures) -> Option<(CellBox, Signatures, u64)> {
         let mut lo = b.lo;
         let mut hi = b.hi;
         for a in 0..3 {
@@ -321,9 +368,10 @@ impl<'t> Clusterer<'t> {
     }
 
     /// Cost-model clustering: the cheaper of the shrunk box as one brick and the best
-    /// subdivision under the sparsevol-1 cut; returns the cluster and its cost.
-    fn cluster_cost(&mut self, b: CellBox, w: &BoxCost) -> Option<(Cluster, f64)> {
-        let (bx, sig, tagged) = self.shrink(&b)?;
+    /// subdivision under the sparsevol-1 cut; returns the cluster and its cost. `sig`:
+    /// the signatures of `b`.
+    fn cluster_cost(&mut self, b: CellBox, sig: Signatures, w: &BoxCost) -> Option<(Cluster, f64)> {
+        let (bx, sig, tagged) = Self::shrink(&b, sig)?;
         let fsize = self.finest_size(&bx);
         let accept = w.of_size(fsize);
         let cell = self.scale.iter().map(|&f| f as f64).product::<f64>();
@@ -342,9 +390,11 @@ impl<'t> Clusterer<'t> {
         let (mut low, mut high) = (bx, bx);
         low.hi[axis] = pos;
         high.lo[axis] = pos;
+        let [ls, hs] = self.grid.halves(&bx, &sig, axis, pos);
+        drop(sig);
         let saved = self.counters;
-        let l = self.cluster_cost(low, w);
-        let h = self.cluster_cost(high, w);
+        let l = self.cluster_cost(low, ls, w);
+        let h = self.cluster_cost(high, hs, w);
         let split = l.as_ref().map_or(0.0, |x| x.1) + h.as_ref().map_or(0.0, |x| x.1);
         if split >= accept {
             // The subdivision does not pay: its cut counters go too.
@@ -370,23 +420,11 @@ impl<'t> Clusterer<'t> {
         Some((c, split))
     }
 
-    /// The seed's rule: accept at efficiency η or when no admissible cut exists.
-    fn cluster_efficiency(&mut self, b: CellBox) -> Option<Cluster> {
-        let sig = self.grid.signatures(&b);
-        // Shrink to the bounding box of the tags: empty planes at the ends go, and the
-        // other axes' signatures are unchanged by removing empty planes.
-        let mut lo = b.lo;
-        let mut hi = b.hi;
-        let mut trimmed: [&[u32]; 3] = [&[], &[], &[]];
-        for a in 0..3 {
-            let first = sig[a].iter().position(|&n| n > 0)?;
-            let last = sig[a].iter().rposition(|&n| n > 0)?;
-            lo[a] = b.lo[a] + first as u32;
-            hi[a] = b.lo[a] + last as u32 + 1;
-            trimmed[a] = &sig[a][first..=last];
-        }
-        let bx = CellBox::new(lo, hi);
-        let tagged: u64 = trimmed[0].iter().map(|&n| n as u64).sum();
+    /// The seed's rule: accept at efficiency η or when no admissible cut exists. `sig`:
+    /// the signatures of `b`.
+    fn cluster_efficiency(&mut self, b: CellBox, sig: Signatures) -> Option<Cluster> {
+        let (bx, sig, tagged) = Self::shrink(&b, sig)?;
+        let trimmed: [&[u32]; 3] = [&sig[0], &sig[1], &sig[2]];
         let m = self.opts.min_extent.max(1);
         let size = bx.size();
         let efficient = tagged as f64 >= self.opts.efficiency as f64 * bx.volume() as f64;
@@ -405,7 +443,12 @@ impl<'t> Clusterer<'t> {
         let (mut low, mut high) = (bx, bx);
         low.hi[axis] = pos;
         high.lo[axis] = pos;
-        match (self.cluster_efficiency(low), self.cluster_efficiency(high)) {
+        let [ls, hs] = self.grid.halves(&bx, &sig, axis, pos);
+        drop(sig);
+        match (
+            self.cluster_efficiency(low, ls),
+            self.cluster_efficiency(high, hs),
+        ) {
             (Some(l), Some(h)) => Some(Cluster::Cut {
                 axis: axis as u8,
                 pos,
@@ -1072,6 +1115,17 @@ mod tests {
                 }
                 assert_eq!(sig, want, "{b:?} in {dims:?}");
                 assert_eq!(g.count(&b), n);
+                // Halves from the parent's signatures equal the halves scanned whole.
+                for axis in 0..3 {
+                    for pos in b.lo[axis] + 1..b.hi[axis] {
+                        let (mut low, mut high) = (b, b);
+                        low.hi[axis] = pos;
+                        high.lo[axis] = pos;
+                        let got = g.halves(&b, &sig, axis, pos);
+                        assert_eq!(got[0], g.signatures(&low), "{b:?} {axis} {pos}");
+                        assert_eq!(got[1], g.signatures(&high), "{b:?} {axis} {pos}");
+                    }
+                }
             }
         }
     }

@@ -5,8 +5,10 @@
 //! ones) are read from the samples; for integer data every sample is first mapped to
 //! its label ([`Relevance::sample_labels`]), and a cell is irrelevant iff all samples of
 //! its window carry one label other than [`SAMPLE_RELEVANT`] — equality compares on
-//! 16-bit lanes, with no per-cell range lookup. Float data (whose codes are ranges)
-//! takes the `[min, max]` path through [`Pyramid::cells`].
+//! 16-bit lanes, with no per-cell range lookup. The window test is separable: labels
+//! are merged along z, then y, then x with [`merge`] (equal labels stay, different ones
+//! become the marker), each pass a loop over a row that the compiler vectorises. Float
+//! data (whose codes are ranges) takes the `[min, max]` path through [`Pyramid::cells`].
 
 use crate::core::brick::CellBox;
 use crate::core::pyramid::Pyramid;
@@ -24,10 +26,33 @@ pub fn words(n: usize) -> usize {
 pub fn pack(bits: &[u8], out: &mut [u64]) {
     for (w, chunk) in out.iter_mut().zip(bits.chunks(64)) {
         let mut word = 0u64;
-        for (b, &x) in chunk.iter().enumerate() {
-            word |= (x as u64) << b;
+        let mut eights = chunk.chunks_exact(8);
+        for (b, c) in eights.by_ref().enumerate() {
+            // Eight 0/1 bytes to eight bits in one multiply: byte `i` lands on bit
+            // 56 + i, and no two partial products meet.
+            let x = u64::from_le_bytes(c.try_into().unwrap());
+            word |= (x.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * b);
+        }
+        let done = chunk.len() / 8 * 8;
+        for (b, &x) in eights.remainder().iter().enumerate() {
+            word |= (x as u64) << (done + b);
         }
         *w = word;
+    }
+}
+
+/// The label of a window from two of its parts: equal labels stay, different ones (or
+/// the marker) make the marker, which then never goes away.
+#[inline]
+fn merge(a: u16, b: u16) -> u16 {
+    if a == b { a } else { SAMPLE_RELEVANT }
+}
+
+/// `acc[i] = merge(acc[i], other[i])`.
+#[inline]
+fn merge_into(acc: &mut [u16], other: &[u16]) {
+    for (a, &b) in acc.iter_mut().zip(other) {
+        *a = merge(*a, b);
     }
 }
 
@@ -41,6 +66,12 @@ pub struct Tagger<'a> {
     region: CellBox,
     /// Labelled sample layers (z, labels of the region's sample rectangle) still needed.
     cache: Vec<(usize, Vec<u16>)>,
+    /// Layer buffers no longer needed, for reuse.
+    spare: Vec<Vec<u16>>,
+    /// The sample rectangle's labels merged over the layers of a window (z).
+    across_z: Vec<u16>,
+    /// One row of those merged over the rows of a window (y).
+    across_y: Vec<u16>,
     bytes: Vec<u8>,
 }
 
@@ -67,6 +98,9 @@ impl<'a> Tagger<'a> {
             l,
             region,
             cache: Vec::new(),
+            spare: Vec::new(),
+            across_z: Vec::new(),
+            across_y: Vec::new(),
             bytes: Vec::new(),
         }
     }
@@ -102,64 +136,69 @@ impl<'a> Tagger<'a> {
         };
         let s = level.scale.map(|v| v as usize);
         let dims = self.volume.dims();
+        // The sample rectangle of the region's windows (a window spans s + 1 samples
+        // per axis, clamped at the volume's last sample).
         let x0 = r.lo[0] as usize * s[0];
         let x1 = (r.hi[0] as usize * s[0]).min(dims[0] - 1);
         let width = x1 - x0 + 1;
         let y0 = r.lo[1] as usize * s[1];
         let y1 = (r.hi[1] as usize * s[1]).min(dims[1] - 1);
+        let height = y1 - y0 + 1;
         let z0 = k as usize * s[2];
         let z1 = ((k as usize + 1) * s[2]).min(dims[2] - 1);
         // Label the sample layers of this window (the first is usually the previous
-        // window's last).
-        self.cache.retain(|(z, _)| (z0..=z1).contains(z));
+        // window's last); buffers of layers left behind are reused.
+        let mut i = 0;
+        while i < self.cache.len() {
+            if (z0..=z1).contains(&self.cache[i].0) {
+                i += 1;
+            } else {
+                let (_, buf) = self.cache.swap_remove(i);
+                self.spare.push(buf);
+            }
+        }
         for z in z0..=z1 {
             if self.cache.iter().any(|(c, _)| *c == z) {
                 continue;
             }
-            let mut lab = vec![0u16; width * (y1 - y0 + 1)];
+            let mut lab = self.spare.pop().unwrap_or_default();
+            lab.resize(width * height, 0);
             for (yy, row) in lab.chunks_mut(width).enumerate() {
                 let start = self.volume.index(x0, y0 + yy, z);
                 label_row(self.volume.data(), labels, start, row);
             }
             self.cache.push((z, lab));
         }
-        self.cache.sort_by_key(|(z, _)| *z);
-        let mut v = vec![0u16; width];
-        let mut ok = vec![0u8; width];
+        // Merge along z: one label per sample column of the window.
+        let mut layers = self.cache.iter().map(|(_, l)| l);
+        let first = layers.next().expect("a window has at least one layer");
+        self.across_z.clear();
+        self.across_z.extend_from_slice(first);
+        for lab in layers {
+            merge_into(&mut self.across_z, lab);
+        }
+        self.across_y.resize(width, 0);
         for jj in 0..sy {
+            // Merge along y: the rows of this cell row's windows.
             let j = r.lo[1] as usize + jj;
-            let (ya, yb) = (j * s[1], ((j + 1) * s[1]).min(dims[1] - 1));
-            let mut first = true;
-            for (_, lab) in &self.cache {
-                for y in ya..=yb {
-                    let row = &lab[(y - y0) * width..(y - y0 + 1) * width];
-                    if first {
-                        v.copy_from_slice(row);
-                        for (o, &x) in ok.iter_mut().zip(row) {
-                            *o = (x != SAMPLE_RELEVANT) as u8;
-                        }
-                        first = false;
-                    } else {
-                        for ((o, &x), &w) in ok.iter_mut().zip(row).zip(&v) {
-                            *o &= (x == w) as u8;
-                        }
-                    }
-                }
+            let (ya, yb) = (j * s[1] - y0, ((j + 1) * s[1]).min(dims[1] - 1) - y0);
+            let row = |y: usize| &self.across_z[y * width..(y + 1) * width];
+            self.across_y.copy_from_slice(row(ya));
+            for y in ya + 1..=yb {
+                merge_into(&mut self.across_y, row(y));
             }
-            // A cell is untagged iff every column of its window is uniform with the
-            // same label.
+            // Merge along x: a cell is tagged iff its window's label is the marker.
+            let m = &self.across_y;
             if s[0] == 1 {
-                let pairs = ok.windows(2).zip(v.windows(2));
-                for (t, (o, w)) in self.bytes.iter_mut().zip(pairs) {
-                    *t = 1 - (o[0] & o[1] & (w[0] == w[1]) as u8);
+                for (t, w) in self.bytes.iter_mut().zip(m.windows(2)) {
+                    *t = (merge(w[0], w[1]) == SAMPLE_RELEVANT) as u8;
                 }
             } else {
                 for (ii, t) in self.bytes.iter_mut().enumerate() {
                     let a = ii * s[0];
                     let b = ((ii + 1) * s[0]).min(width - 1);
-                    let uniform = ok[a..=b].iter().all(|&o| o == 1)
-                        && v[a + 1..=b].iter().all(|&w| w == v[a]);
-                    *t = !uniform as u8;
+                    let label = m[a + 1..=b].iter().fold(m[a], |acc, &x| merge(acc, x));
+                    *t = (label == SAMPLE_RELEVANT) as u8;
                 }
             }
             pack(&self.bytes, &mut out[jj * wx..(jj + 1) * wx]);
@@ -245,6 +284,27 @@ mod tests {
         for (r, &row) in a.iter().enumerate() {
             for (c, &col) in t.iter().enumerate() {
                 assert_eq!(row >> c & 1, col >> r & 1, "{r} {c}");
+            }
+        }
+    }
+
+    #[test]
+    fn pack_equals_bit_by_bit() {
+        let mut st = 5u64;
+        for n in [0usize, 1, 7, 8, 9, 63, 64, 65, 130, 200] {
+            let bits: Vec<u8> = (0..n)
+                .map(|_| {
+                    st = st
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    (st >> 62 & 1) as u8
+                })
+                .collect();
+            let mut out = vec![!0u64; words(n)];
+            pack(&bits, &mut out);
+            for i in 0..words(n) * 64 {
+                let want = bits.get(i).copied().unwrap_or(0) as u64;
+                assert_eq!(out[i / 64] >> (i % 64) & 1, want, "n {n} bit {i}");
             }
         }
     }
