@@ -677,7 +677,7 @@ pub fn build_cached(
                 ..Default::default()
             },
         ),
-        _ => refine(&ctx, 0, domain),
+        _ => refine(&ctx, 0, domain, None),
     };
     let mut tree = BrickTree {
         levels: pyramid.levels.len() as u32,
@@ -814,20 +814,49 @@ fn flatten(s: &Sub, tree: &mut BrickTree) -> u32 {
 }
 
 /// Clusters `region` at level `l` and refines every accepted box at the finer levels.
-fn refine(ctx: &Ctx, l: usize, region: CellBox) -> (Option<Arc<Sub>>, AmrCounters) {
+/// `given`: tags at level `l` over a box containing `region`, when the level above
+/// computed them (see [`tagging::Layers`]).
+fn refine(
+    ctx: &Ctx,
+    l: usize,
+    region: CellBox,
+    given: Option<&tagging::Layers>,
+) -> (Option<Arc<Sub>>, AmrCounters) {
     let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let t = Instant::now();
-    let mut tagger = tagging::Tagger::new(
-        pyramid,
-        ctx.volume,
-        ctx.relevance,
-        ctx.labels.as_deref(),
-        l,
-        region,
-    );
-    let grid = TagGrid::from_layers(region, |k, out| tagger.layer(k, out));
-    drop(tagger);
+    let tagger = |l: usize, region: CellBox| {
+        tagging::Tagger::new(
+            pyramid,
+            ctx.volume,
+            ctx.relevance,
+            ctx.labels.as_deref(),
+            l,
+            region,
+        )
+    };
+    // A level read from the samples tags its region at the next level instead, which
+    // reads the same samples once for both levels.
+    let finer = (!level.is_stored() && l + 1 < pyramid.levels.len()).then(|| {
+        let next = &pyramid.levels[l + 1];
+        let child = map_to_finer(level, next, &region);
+        let mut t = tagger(l + 1, child);
+        let layers = tagging::Layers::new(child, |k, out| t.layer(k, out));
+        let f: [u32; 3] = [0, 1, 2].map(|a| level.scale[a] / next.scale[a]);
+        (layers, f)
+    });
+    let grid = match (&finer, given) {
+        (Some((layers, f)), _) => {
+            TagGrid::from_layers(region, |k, out| layers.reduce(&region, *f, k, out))
+        }
+        (None, Some(layers)) => {
+            TagGrid::from_layers(region, |k, out| layers.extract(&region, k, out))
+        }
+        (None, None) => {
+            let mut t = tagger(l, region);
+            TagGrid::from_layers(region, |k, out| t.layer(k, out))
+        }
+    };
     let t1 = Instant::now();
     // Cost mode: coarse levels only narrow down where to look (the seed's rule, which
     // cuts eagerly and so inspects few cells); the finest level clusters by cost and the
@@ -850,14 +879,21 @@ fn refine(ctx: &Ctx, l: usize, region: CellBox) -> (Option<Arc<Sub>>, AmrCounter
     let Some(cluster) = cluster else {
         return (None, counters);
     };
-    let (sub, more) = descend(ctx, l, &cluster);
+    let finer = finer.map(|(layers, _)| layers);
+    let (sub, more) = descend(ctx, l, &cluster, finer.as_ref());
     counters += more;
     (sub, counters)
 }
 
 /// Turns a level's clustering into hierarchy nodes; the two sides of a cut, and so all
 /// accepted boxes, are refined in parallel.
-fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCounters) {
+/// `finer`: the tags at level `l + 1` over the refined region, when computed.
+fn descend(
+    ctx: &Ctx,
+    l: usize,
+    cluster: &Cluster,
+    finer: Option<&tagging::Layers>,
+) -> (Option<Arc<Sub>>, AmrCounters) {
     let pyramid = ctx.pyramid;
     let level = &pyramid.levels[l];
     let finest = pyramid.finest();
@@ -877,7 +913,7 @@ fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCoun
                         ..Default::default()
                     },
                 ),
-                None => refine(ctx, l + 1, key),
+                None => refine(ctx, l + 1, key, finer),
             };
             let nest = child.map(|child| {
                 Arc::new(Sub::Nest {
@@ -898,8 +934,10 @@ fn descend(ctx: &Ctx, l: usize, cluster: &Cluster) -> (Option<Arc<Sub>>, AmrCoun
         } => {
             let a = *axis as usize;
             let fpos = (pos * level.scale[a]).min(finest.dims[a]);
-            let ((lo, mut counters), (hi, c2)) =
-                rayon::join(|| descend(ctx, l, low), || descend(ctx, l, high));
+            let ((lo, mut counters), (hi, c2)) = rayon::join(
+                || descend(ctx, l, low, finer),
+                || descend(ctx, l, high, finer),
+            );
             counters += c2;
             let sub = match (lo, hi) {
                 (Some(low), Some(high)) => Some(Arc::new(Sub::Cut {

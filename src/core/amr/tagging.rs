@@ -206,6 +206,123 @@ impl<'a> Tagger<'a> {
     }
 }
 
+/// Tags of a region at one level, bit-packed along x: [`words`]`(sx)` words per row, rows
+/// y fastest, then layers. A virtual level's region is tagged at the next finer level
+/// once; its own tags are reduced from those ([`Layers::reduce`]: a cell is tagged iff
+/// one of its finer cells is, because its window is the union of theirs and they
+/// overlap), and the finer level's regions, which lie inside, are cut out of them
+/// ([`Layers::extract`]) instead of reading the samples again.
+pub struct Layers {
+    pub region: CellBox,
+    wx: usize,
+    rows: Vec<u64>,
+}
+
+impl Layers {
+    /// The tags of `region` (level coordinates); `fill(k, words)` writes layer `k`.
+    pub fn new(region: CellBox, mut fill: impl FnMut(u32, &mut [u64])) -> Self {
+        let [sx, sy, sz] = region.size().map(|n| n as usize);
+        let wx = words(sx);
+        let mut rows = vec![0u64; wx * sy * sz];
+        if wx > 0 {
+            for (kk, layer) in rows.chunks_mut(wx * sy).enumerate() {
+                fill(region.lo[2] + kk as u32, layer);
+            }
+        }
+        Layers { region, wx, rows }
+    }
+
+    /// Row (j, k) in level coordinates.
+    #[inline]
+    fn row(&self, j: u32, k: u32) -> &[u64] {
+        let sy = (self.region.hi[1] - self.region.lo[1]) as usize;
+        let at =
+            ((j - self.region.lo[1]) as usize + sy * (k - self.region.lo[2]) as usize) * self.wx;
+        &self.rows[at..at + self.wx]
+    }
+
+    /// Writes layer `k` of `sub` (inside the region) as rows of [`words`]`(sub's sx)`.
+    pub fn extract(&self, sub: &CellBox, k: u32, out: &mut [u64]) {
+        let n = (sub.hi[0] - sub.lo[0]) as usize;
+        let w = words(n);
+        let a = (sub.lo[0] - self.region.lo[0]) as usize;
+        for (jj, o) in out.chunks_mut(w).enumerate() {
+            bits_from(self.row(sub.lo[1] + jj as u32, k), a, n, o);
+        }
+    }
+
+    /// Writes layer `k` of `coarse`, a region of the level `f` times coarser per axis
+    /// whose cells map onto this region (clamped at its upper end): a coarse cell is
+    /// tagged iff one of its cells here is.
+    pub fn reduce(&self, coarse: &CellBox, f: [u32; 3], k: u32, out: &mut [u64]) {
+        let r = &self.region;
+        let n = (coarse.hi[0] - coarse.lo[0]) as usize;
+        let w = words(n);
+        let mut acc = vec![0u64; self.wx];
+        let (z0, z1) = (k * f[2], ((k + 1) * f[2]).min(r.hi[2]));
+        for (jj, o) in out.chunks_mut(w).enumerate() {
+            let j = coarse.lo[1] + jj as u32;
+            let (y0, y1) = (j * f[1], ((j + 1) * f[1]).min(r.hi[1]));
+            acc.fill(0);
+            for z in z0..z1 {
+                for y in y0..y1 {
+                    for (a, &b) in acc.iter_mut().zip(self.row(y, z)) {
+                        *a |= b;
+                    }
+                }
+            }
+            let fine = (r.hi[0] - r.lo[0]) as usize;
+            match f[0] {
+                1 => o.copy_from_slice(&acc[..w]),
+                2 => {
+                    for (i, ow) in o.iter_mut().enumerate() {
+                        let lo = compact_pairs(acc[2 * i]);
+                        let hi = acc.get(2 * i + 1).map_or(0, |&x| compact_pairs(x));
+                        *ow = lo | hi << 32;
+                    }
+                }
+                fx => {
+                    let fx = fx as usize;
+                    o.fill(0);
+                    for i in 0..n {
+                        if ones(&acc, i * fx, ((i + 1) * fx).min(fine)) > 0 {
+                            o[i / 64] |= 1 << (i % 64);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Bits `a .. a + n` of `row` into `out` from bit 0 (the tail bits cleared).
+#[inline]
+fn bits_from(row: &[u64], a: usize, n: usize, out: &mut [u64]) {
+    let (q, s) = (a / 64, a % 64);
+    for (i, o) in out.iter_mut().enumerate() {
+        let lo = row.get(q + i).copied().unwrap_or(0);
+        *o = if s == 0 {
+            lo
+        } else {
+            lo >> s | row.get(q + i + 1).copied().unwrap_or(0) << (64 - s)
+        };
+    }
+    if let Some(last) = out.last_mut().filter(|_| !n.is_multiple_of(64)) {
+        *last &= (1u64 << (n % 64)) - 1;
+    }
+}
+
+/// The OR of each bit pair of `x` (bits 2i, 2i + 1), packed into the low 32 bits.
+#[inline]
+fn compact_pairs(x: u64) -> u64 {
+    let mut x = (x | x >> 1) & 0x5555_5555_5555_5555;
+    x = (x | x >> 1) & 0x3333_3333_3333_3333;
+    x = (x | x >> 2) & 0x0F0F_0F0F_0F0F_0F0F;
+    x = (x | x >> 4) & 0x00FF_00FF_00FF_00FF;
+    x = (x | x >> 8) & 0x0000_FFFF_0000_FFFF;
+    (x | x >> 16) & 0x0000_0000_FFFF_FFFF
+}
+
 /// Labels of `row.len()` samples from `start`.
 #[inline]
 fn label_row(data: &VoxelData, labels: &[u16], start: usize, row: &mut [u16]) {
@@ -377,6 +494,74 @@ mod tests {
                         }
                     }
                 }
+            }
+        }
+
+        /// A region's tags reduced from its tags one level finer, and boxes cut out of
+        /// those, equal the range test at both levels.
+        #[test]
+        fn finer_layers_reduce_and_extract_to_the_range_test(
+            dims in (3usize..24, 3usize..24, 3usize..12),
+            seed in 0u64..1_000_000,
+            nearest in proptest::bool::ANY,
+        ) {
+            let mut st = seed;
+            let mut rnd = move || {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (st >> 33) as f32 / (1u64 << 31) as f32
+            };
+            let n = dims.0 * dims.1 * dims.2;
+            let data = VoxelData::U8((0..n).map(|i| ((i % 5) as f32 * 60.0 * rnd()) as u8).collect());
+            let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
+            let p = Pyramid::build(&v, PyramidOptions { min_extent: 1, ..Default::default() }, &|_, _| {}).unwrap();
+            let table: Vec<[f32; 4]> = (0..32)
+                .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.6 { 0.0 } else { rnd() * 0.3 }])
+                .collect();
+            let (lo, hi) = v.range();
+            let interp = if nearest { Interpolation::Nearest } else { Interpolation::Linear };
+            let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, interp);
+            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let labels = rel.sample_labels();
+            let pick = |d: [u32; 3], rnd: &mut dyn FnMut() -> f32| {
+                let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
+                let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
+                (lo, hi)
+            };
+            for l in 0..p.levels.len() - 1 {
+                let (level, next) = (&p.levels[l], &p.levels[l + 1]);
+                let f: [u32; 3] = [0, 1, 2].map(|a| level.scale[a] / next.scale[a]);
+                let (lo, hi) = pick(level.dims, &mut rnd);
+                let region = CellBox::new(lo, hi);
+                let child = CellBox::new(
+                    [0, 1, 2].map(|a| lo[a] * f[a]),
+                    [0, 1, 2].map(|a| (hi[a] * f[a]).min(next.dims[a])),
+                );
+                let mut t = Tagger::new(&p, &v, &rel, labels.as_deref(), l + 1, child);
+                let layers = Layers::new(child, |k, out| t.layer(k, out));
+                let check = |b: &CellBox, l: usize, fill: &dyn Fn(u32, &mut [u64])| -> Result<(), proptest::test_runner::TestCaseError> {
+                    let [sx, sy, _] = b.size().map(|n| n as usize);
+                    let mut out = vec![!0u64; sy * words(sx)];
+                    for k in b.lo[2]..b.hi[2] {
+                        fill(k, &mut out);
+                        let want = rel.tags(&p, &v, l, &CellBox::new([b.lo[0], b.lo[1], k], [b.hi[0], b.hi[1], k + 1]));
+                        for jj in 0..sy {
+                            for ii in 0..words(sx) * 64 {
+                                let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                                let w = ii < sx && want[jj * sx + ii];
+                                proptest::prop_assert_eq!(got, w, "level {} cell {} {} {}", l, ii, jj, k);
+                            }
+                        }
+                    }
+                    Ok(())
+                };
+                check(&region, l, &|k, out| layers.reduce(&region, f, k, out))?;
+                let cd = child.size();
+                let (slo, shi) = pick(cd, &mut rnd);
+                let sub = CellBox::new(
+                    [0, 1, 2].map(|a| child.lo[a] + slo[a]),
+                    [0, 1, 2].map(|a| child.lo[a] + shi[a]),
+                );
+                check(&sub, l + 1, &|k, out| layers.extract(&sub, k, out))?;
             }
         }
     }
