@@ -163,8 +163,15 @@ impl<'a> Tagger<'a> {
             }
             let mut lab = self.spare.pop().unwrap_or_default();
             lab.resize(width * height, 0);
+            let plane = dims[0] * dims[1];
+            let ahead = z + 1 < dims[2] && z + 1 <= r.hi[2] as usize * s[2];
             for (yy, row) in lab.chunks_mut(width).enumerate() {
                 let start = self.volume.index(x0, y0 + yy, z);
+                // The rows of a small region are short and a plane apart, which the
+                // hardware prefetchers miss: ask for the next layer's row now.
+                if ahead {
+                    prefetch(self.volume.data(), start + plane, width);
+                }
                 label_row(self.volume.data(), labels, start, row);
             }
             self.cache.push((z, lab));
@@ -321,6 +328,31 @@ fn compact_pairs(x: u64) -> u64 {
     x = (x | x >> 4) & 0x00FF_00FF_00FF_00FF;
     x = (x | x >> 8) & 0x0000_FFFF_0000_FFFF;
     (x | x >> 16) & 0x0000_0000_FFFF_FFFF
+}
+
+/// Hints the cache lines of samples `start .. start + n` into the cache (a no-op off
+/// x86-64).
+#[inline]
+fn prefetch(data: &VoxelData, start: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let (ptr, len, size) = match data {
+            VoxelData::U8(d) => (d.as_ptr() as *const i8, d.len(), 1),
+            VoxelData::U16(d) => (d.as_ptr() as *const i8, d.len() * 2, 2),
+            VoxelData::F32(d) => (d.as_ptr() as *const i8, d.len() * 4, 4),
+        };
+        let (a, b) = (start * size, ((start + n) * size).min(len));
+        let mut at = a;
+        while at < b {
+            // SAFETY: `at` lies inside the samples' allocation, and a prefetch only
+            // hints the cache (SSE is part of the x86-64 baseline).
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.add(at)) };
+            at = (at | 63) + 1;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, start, n);
 }
 
 /// Labels of `row.len()` samples from `start`.
