@@ -164,7 +164,7 @@ impl<'a> Tagger<'a> {
             let mut lab = self.spare.pop().unwrap_or_default();
             lab.resize(width * height, 0);
             let plane = dims[0] * dims[1];
-            let ahead = z + 1 < dims[2] && z + 1 <= r.hi[2] as usize * s[2];
+            let ahead = z + 1 < dims[2] && z < r.hi[2] as usize * s[2];
             for (yy, row) in lab.chunks_mut(width).enumerate() {
                 let start = self.volume.index(x0, y0 + yy, z);
                 // The rows of a small region are short and a plane apart, which the
