@@ -574,6 +574,8 @@ enum Sub {
 #[derive(Default)]
 pub struct AmrCache {
     state: Option<CacheState>,
+    /// Keep nothing (a one-off build: the hierarchy's index is not built).
+    one_shot: bool,
 }
 
 struct CacheState {
@@ -595,6 +597,15 @@ impl AmrCache {
     /// An empty cache (the first build clusters everything).
     pub fn new() -> Self {
         AmrCache::default()
+    }
+
+    /// A cache that keeps nothing, for a build that no colormap change follows: the
+    /// index of reusable subtrees is neither built nor held (time and memory saved).
+    pub fn one_shot() -> Self {
+        AmrCache {
+            state: None,
+            one_shot: true,
+        }
     }
 
     /// Forgets the previous hierarchy.
@@ -639,7 +650,7 @@ pub fn build(
     relevance: &Relevance,
     opts: AmrOptions,
 ) -> AmrResult {
-    build_cached(pyramid, volume, relevance, opts, &mut AmrCache::new())
+    build_cached(pyramid, volume, relevance, opts, &mut AmrCache::one_shot())
 }
 
 /// [`build`] reusing the subtrees of `cache` (the previous colormap's hierarchy) that
@@ -684,7 +695,7 @@ pub fn build_cached(
         ..Default::default()
     };
     let mut entries = HashMap::new();
-    if let Some(s) = &sub {
+    if let Some(s) = sub.as_ref().filter(|_| !cache.one_shot) {
         collect_entries(s, &mut entries);
     }
     tree.root = sub.as_ref().map(|s| match &opts.cost {
@@ -695,6 +706,9 @@ pub fn build_cached(
         }
         None => flatten(s, &mut tree),
     });
+    if cache.one_shot {
+        return AmrResult { tree, counters };
+    }
     cache.state = Some(CacheState {
         relevance: relevance.clone(),
         opts,

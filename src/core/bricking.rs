@@ -105,7 +105,7 @@ pub fn prepare(
     tf: &TransferFunction,
     opts: &BrickingOptions,
 ) -> Result<Prepared> {
-    prepare_cached(volume, pyramid, tf, opts, &mut AmrCache::new())
+    prepare_cached(volume, pyramid, tf, opts, &mut AmrCache::one_shot())
 }
 
 /// [`prepare`] for a colormap change after another: the AMR hierarchy reuses the

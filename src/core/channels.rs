@@ -381,7 +381,7 @@ pub fn prepare(
         &tag_pyramid,
         &Relevance::marks(),
         opts,
-        &mut super::amr::AmrCache::new(),
+        &mut super::amr::AmrCache::one_shot(),
     )
 }
 
