@@ -339,11 +339,12 @@ impl Lattice {
         (i, f * f * (3.0 - 2.0 * f))
     }
 
-    /// Adds `amp ×` the noise at every sample of z-slice `k` of `grid` to `out`
-    /// (`nx·ny` values). Separable: the lattice is collapsed along z once per slice and
-    /// along y once per row, so a sample costs one lerp instead of a trilinear lookup.
-    fn add_slice(&self, grid: &Grid, k: usize, amp: f32, out: &mut [f32]) {
-        let [nx, ny, nz] = grid.dims;
+    /// The lattice collapsed along z at z-slice `k` of `grid`, from which the rows of
+    /// that slice are interpolated ([`LatticeSlice::add_row`]). Separable: the lattice
+    /// is collapsed along z once per slice and along y once per row, so a sample costs
+    /// one lerp instead of a trilinear lookup, and a slice needs no full-size plane.
+    fn slice(&self, grid: &Grid, k: usize) -> LatticeSlice<'_> {
+        let [nx, _, nz] = grid.dims;
         let [lx, ly, _] = self.n;
         let (kz, wz) = self.locate(2, k as f32 / (nz - 1) as f32);
         let plane: Vec<f32> = (0..lx * ly)
@@ -355,17 +356,38 @@ impl Lattice {
         let xs: Vec<(usize, f32)> = (0..nx)
             .map(|i| self.locate(0, i as f32 / (nx - 1) as f32))
             .collect();
-        let mut row = vec![0f32; lx];
-        for j in 0..ny {
-            let (jy, wy) = self.locate(1, j as f32 / (ny - 1) as f32);
-            for (x, r) in row.iter_mut().enumerate() {
-                let a = plane[x + lx * jy];
-                *r = a + wy * (plane[x + lx * (jy + 1)] - a);
-            }
-            for (o, &(ix, wx)) in out[j * nx..(j + 1) * nx].iter_mut().zip(&xs) {
-                let a = row[ix];
-                *o += amp * (a + wx * (row[ix + 1] - a));
-            }
+        LatticeSlice {
+            lattice: self,
+            plane,
+            xs,
+            row: vec![0f32; lx],
+        }
+    }
+}
+
+/// One z-slice of a [`Lattice`]: the lattice plane at that z, the x weights and a row
+/// of scratch.
+struct LatticeSlice<'a> {
+    lattice: &'a Lattice,
+    plane: Vec<f32>,
+    xs: Vec<(usize, f32)>,
+    row: Vec<f32>,
+}
+
+impl LatticeSlice<'_> {
+    /// Adds `amp ×` the noise at every sample of row `j` of this slice to `out` (`nx`
+    /// values).
+    fn add_row(&mut self, grid: &Grid, j: usize, amp: f32, out: &mut [f32]) {
+        let ny = grid.dims[1];
+        let lx = self.lattice.n[0];
+        let (jy, wy) = self.lattice.locate(1, j as f32 / (ny - 1) as f32);
+        for (x, r) in self.row.iter_mut().enumerate() {
+            let a = self.plane[x + lx * jy];
+            *r = a + wy * (self.plane[x + lx * (jy + 1)] - a);
+        }
+        for (o, &(ix, wx)) in out.iter_mut().zip(&self.xs) {
+            let a = self.row[ix];
+            *o += amp * (a + wx * (self.row[ix + 1] - a));
         }
     }
 }
@@ -380,11 +402,21 @@ impl Fbm {
             .map(|o| Lattice::new(rng, full, wavelength / (1 << o) as f32))
             .collect())
     }
-    /// Adds the fBm of z-slice `k` to `out` (see [`Lattice::add_slice`]).
-    fn add_slice(&self, grid: &Grid, k: usize, out: &mut [f32]) {
+    /// The octaves collapsed at z-slice `k` (see [`Lattice::slice`]).
+    fn slice(&self, grid: &Grid, k: usize) -> FbmSlice<'_> {
+        FbmSlice(self.0.iter().map(|l| l.slice(grid, k)).collect())
+    }
+}
+
+/// One z-slice of an [`Fbm`].
+struct FbmSlice<'a>(Vec<LatticeSlice<'a>>);
+
+impl FbmSlice<'_> {
+    /// Adds the fBm of row `j` of this slice to `out` (`nx` values), octave by octave.
+    fn add_row(&mut self, grid: &Grid, j: usize, out: &mut [f32]) {
         let norm: f32 = (0..self.0.len()).map(|o| 0.5f32.powi(o as i32)).sum();
-        for (o, l) in self.0.iter().enumerate() {
-            l.add_slice(grid, k, 1.6 * 0.5f32.powi(o as i32) / norm, out);
+        for (o, l) in self.0.iter_mut().enumerate() {
+            l.add_row(grid, j, 1.6 * 0.5f32.powi(o as i32) / norm, out);
         }
     }
 }
@@ -644,11 +676,16 @@ fn noise_floor(
     let key = rng.key();
     let [nx, ny, _] = grid.dims;
     fill(grid, prog, |k, slice: &mut [u8]| {
-        let mut smooth = vec![base; nx * ny];
-        lattice.add_slice(grid, k, glow, &mut smooth);
-        let first = (nx * ny * k) as u64;
-        for (n, (o, s)) in slice.iter_mut().zip(&smooth).enumerate() {
-            *o = (s + white * hash01(key, first + n as u64)).clamp(0.0, 255.0) as u8;
+        // Row by row: a full-size f32 plane per worker would add to the peak memory.
+        let mut lk = lattice.slice(grid, k);
+        let mut smooth = vec![base; nx];
+        for (j, out) in slice.chunks_exact_mut(nx).enumerate().take(ny) {
+            smooth.fill(base);
+            lk.add_row(grid, j, glow, &mut smooth);
+            let first = (nx * ny * k + nx * j) as u64;
+            for (i, (o, s)) in out.iter_mut().zip(&smooth).enumerate() {
+                *o = (s + white * hash01(key, first + i as u64)).clamp(0.0, 255.0) as u8;
+            }
         }
     })
 }
@@ -895,21 +932,26 @@ fn brain(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> Vec<u8
     let prog = Progress::new(progress, grid.dims[2] as u64);
     let [nx, ny, nz] = grid.dims;
     fill(grid, &prog, |k, slice: &mut [u8]| {
-        let plane = || vec![0f32; nx * ny];
-        let mut warped = [plane(), plane(), plane()];
-        for (buf, l) in warped.iter_mut().zip(&warp) {
-            l.add_slice(grid, k, 0.05, buf);
-        }
-        let mut t = plane();
-        tissue.add_slice(grid, k, &mut t);
+        // Row by row: full-size f32 planes per worker would add to the peak memory.
+        let mut warp_k = warp.each_ref().map(|l| l.slice(grid, k));
+        let mut tissue_k = tissue.slice(grid, k);
+        let row = || vec![0f32; nx];
+        let mut warped = [row(), row(), row()];
+        let mut tissue_row = row();
         let first = (nx * ny * k) as u64;
         let w = k as f32 / (nz - 1) as f32;
         for j in 0..ny {
+            for (buf, l) in warped.iter_mut().zip(&mut warp_k) {
+                buf.fill(0.0);
+                l.add_row(grid, j, 0.05, buf);
+            }
+            tissue_row.fill(0.0);
+            tissue_k.add_row(grid, j, &mut tissue_row);
             let v_ = j as f32 / (ny - 1) as f32;
             for i in 0..nx {
                 let n = i + nx * j;
                 let u = Vec3::new(i as f32 / (nx - 1) as f32, v_, w);
-                let q = u + Vec3::new(warped[0][n], warped[1][n], warped[2][n]);
+                let q = u + Vec3::new(warped[0][i], warped[1][i], warped[2][i]);
                 // Ellipsoid "radius" m < 1 inside; the union is the min.
                 let m = lobes
                     .iter()
@@ -919,7 +961,7 @@ fn brain(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> Vec<u8
                 let mut v = 6.0 + 10.0 * hash01(key, first + n as u64);
                 if m < 1.02 {
                     let edge = ((1.02 - m) / 0.06).clamp(0.0, 1.0);
-                    let t = t[n];
+                    let t = tissue_row[i];
                     // Folds: layers parallel to the surface, bent by the tissue noise.
                     let folds = 0.5 + 0.5 * (TAU * (m * 5.0 + 0.7 * t)).sin();
                     let level = (0.55 * (0.5 + 0.5 * t) + 0.45 * folds).clamp(0.0, 1.0);
