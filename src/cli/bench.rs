@@ -242,7 +242,7 @@ fn bench_rows(
                 "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks) },
                 "pyramid_bytes": pyramid.bytes(),
                 "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "incremental": incremental_ms, "slice": slice_ms },
-                "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len() },
+                "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices },
                 "predicted_frame_ms": predicted, "frame_ms": frame_ms, "peak_rss_mib": rss,
                 "amr": p.amr_counters,
                 "repeat": args.repeat,

@@ -11,10 +11,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method, Prepared};
 use sparsevol::core::cost::{self, CostModel, FrameShape};
-use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
+use sparsevol::core::frame::{FrameScene, Slicing, count_frame};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
-use sparsevol::core::{Camera, PackOptions, SliceGeometry, TransferFunction, Volume};
+use sparsevol::core::slice::SliceCounts;
+use sparsevol::core::{Camera, PackOptions, TransferFunction, Volume};
 
 use super::args;
 use super::source::Loaded;
@@ -261,15 +262,17 @@ pub fn median_prepare(
     Ok(runs.swap_remove(runs.len() / 2))
 }
 
-/// Orders and slices `prepared` for `cam` `repeat` times (at least once); the geometry
-/// and the median ms of order + slicing.
+/// Orders and slices `prepared` for `cam` `repeat` times (at least once); the counts of
+/// the geometry and the median ms of order + slicing. Each brick's triangles are made
+/// and dropped ([`count_frame`]): the frame's geometry is never held, so statistics do
+/// not add it to the peak memory.
 pub fn timed_slicing(
     prepared: &Prepared,
     volume: &Volume,
     cam: &Camera,
     delta: f32,
     repeat: u32,
-) -> (SliceGeometry, f64) {
+) -> (SliceCounts, f64) {
     let scene = FrameScene {
         tree: &prepared.tree,
         layout: &prepared.layout,
@@ -278,15 +281,13 @@ pub fn timed_slicing(
         drawable: None,
     };
     let mut times = Vec::new();
-    let mut geo = SliceGeometry::default();
+    let mut counts = SliceCounts::default();
     for _ in 0..repeat.max(1) {
-        // The previous geometry goes first: two at once would double the peak memory.
-        drop(std::mem::take(&mut geo));
         let t = Instant::now();
-        geo = slice_frame(&scene, cam, Slicing::Spacing(delta));
+        counts = count_frame(&scene, cam, Slicing::Spacing(delta));
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    (geo, median(&mut times))
+    (counts, median(&mut times))
 }
 
 /// Median of a non-empty sample (sorted in place).

@@ -121,7 +121,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
             "repeat": args.repeat,
             "slice": slice_ms,
         },
-        "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len(), "spacing": delta },
+        "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices, "spacing": delta },
     });
     if let Some(c) = &chunks {
         out["chunks"] = c.0.clone();
@@ -189,9 +189,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
     );
     println!(
         "slicing             {slice_ms:.2} ms: {} slices, {} polygons, {} vertices",
-        geo.slices,
-        geo.polygons,
-        geo.vertices.len()
+        geo.slices, geo.polygons, geo.vertices
     );
     Ok(())
 }

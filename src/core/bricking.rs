@@ -176,7 +176,7 @@ pub fn prepare_with(
 }
 
 /// Coverage of the relevant cells by a tree's bricks.
-#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Coverage {
     pub cells: u64,
     pub relevant_cells: u64,
@@ -189,47 +189,66 @@ pub struct Coverage {
 }
 
 /// Whole-volume coverage statistics (a separate pass, outside the colormap-change path),
-/// one z-layer of finest cells at a time so that it needs memory for a layer, not the
-/// volume.
+/// one band of rows of a z-layer of finest cells at a time, so that it needs memory for
+/// a band (about [`COVERAGE_BAND_CELLS`] cells per worker), not a layer or the volume.
 pub fn coverage(
     pyramid: &Pyramid,
     volume: &Volume,
     relevance: &Relevance,
     tree: &BrickTree,
 ) -> Coverage {
+    coverage_in_bands(pyramid, volume, relevance, tree, COVERAGE_BAND_CELLS)
+}
+
+/// Finest cells per band of [`coverage`]: small beside any volume worth measuring, large
+/// enough that a band's per-call overhead is negligible.
+pub const COVERAGE_BAND_CELLS: usize = 1 << 16;
+
+fn coverage_in_bands(
+    pyramid: &Pyramid,
+    volume: &Volume,
+    relevance: &Relevance,
+    tree: &BrickTree,
+    band_cells: usize,
+) -> Coverage {
     use rayon::prelude::*;
     let finest = pyramid.finest();
     let [nx, ny, nz] = finest.dims;
     let last = pyramid.levels.len() - 1;
+    let rows = (band_cells / nx.max(1) as usize).max(1) as u32;
     let per_layer: Vec<Coverage> = (0..nz)
         .into_par_iter()
         .map(|k| {
-            let layer = CellBox::new([0, 0, k], [nx, ny, k + 1]);
-            let tags = relevance.tags(pyramid, volume, last, &layer);
-            let mut count = vec![0u8; tags.len()];
-            for b in tree
+            let in_layer: Vec<&CellBox> = tree
                 .bricks
                 .iter()
-                .filter(|b| b.cells.lo[2] <= k && k < b.cells.hi[2])
-            {
-                let c = &b.cells;
-                for j in c.lo[1]..c.hi[1] {
-                    let row = (c.lo[0] + nx * j) as usize;
-                    for x in &mut count[row..row + c.size()[0] as usize] {
-                        *x = x.saturating_add(1);
+                .map(|b| &b.cells)
+                .filter(|c| c.lo[2] <= k && k < c.hi[2])
+                .collect();
+            let mut cov = Coverage::default();
+            let mut count = Vec::new();
+            for j0 in (0..ny).step_by(rows as usize) {
+                let j1 = (j0 + rows).min(ny);
+                let band = CellBox::new([0, j0, k], [nx, j1, k + 1]);
+                let tags = relevance.tags(pyramid, volume, last, &band);
+                count.clear();
+                count.resize(tags.len(), 0u8);
+                for c in in_layer.iter().filter(|c| c.lo[1] < j1 && j0 < c.hi[1]) {
+                    for j in c.lo[1].max(j0)..c.hi[1].min(j1) {
+                        let row = (c.lo[0] + nx * (j - j0)) as usize;
+                        for x in &mut count[row..row + c.size()[0] as usize] {
+                            *x = x.saturating_add(1);
+                        }
                     }
                 }
-            }
-            let mut cov = Coverage {
-                cells: tags.len() as u64,
-                ..Default::default()
-            };
-            for (&t, &n) in tags.iter().zip(&count) {
-                cov.relevant_cells += t as u64;
-                cov.covered_cells += (n > 0) as u64;
-                cov.uncovered_relevant_cells += (t && n == 0) as u64;
-                cov.irrelevant_covered_cells += (!t && n > 0) as u64;
-                cov.overlapping_cells += (n > 1) as u64;
+                cov.cells += tags.len() as u64;
+                for (&t, &n) in tags.iter().zip(&count) {
+                    cov.relevant_cells += t as u64;
+                    cov.covered_cells += (n > 0) as u64;
+                    cov.uncovered_relevant_cells += (t && n == 0) as u64;
+                    cov.irrelevant_covered_cells += (!t && n > 0) as u64;
+                    cov.overlapping_cells += (n > 1) as u64;
+                }
             }
             cov
         })
@@ -245,4 +264,45 @@ pub fn coverage(
     }
     cov.covered_fraction = cov.covered_cells as f64 / cov.cells.max(1) as f64;
     cov
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::datasets;
+    use crate::core::pyramid::PyramidOptions;
+
+    /// Banding is only a memory bound: bands of one row, of a few rows and of whole
+    /// layers count the same cells (overlapping octree bricks included).
+    #[test]
+    fn coverage_does_not_depend_on_the_band() {
+        let v = datasets::generate("neurons", 0.12, 3, &|_, _| {}).unwrap();
+        let pyr = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
+        let tf = datasets::default_colormap("neurons", &v).unwrap();
+        for method in [Method::Amr, Method::Octree, Method::Full] {
+            let opts = BrickingOptions {
+                method,
+                ..Default::default()
+            };
+            let p = prepare(&v, &pyr, &tf, &opts).unwrap();
+            let rel = Relevance::new(&tf, &pyr, v.spacing(), opts.alpha_thres);
+            let whole = coverage_in_bands(&pyr, &v, &rel, &p.tree, usize::MAX);
+            assert!(
+                whole.relevant_cells > 0 && whole.covered_cells > 0,
+                "{whole:?}"
+            );
+            assert_eq!(
+                whole.cells,
+                pyr.finest().dims.iter().map(|&n| n as u64).product::<u64>()
+            );
+            for band in [
+                1,
+                3 * pyr.finest().dims[0] as usize + 5,
+                COVERAGE_BAND_CELLS,
+            ] {
+                let banded = coverage_in_bands(&pyr, &v, &rel, &p.tree, band);
+                assert_eq!(banded, whole, "{method:?}, band {band}");
+            }
+        }
+    }
 }

@@ -16,7 +16,9 @@ use glam::DMat4;
 use super::brick::BrickTree;
 use super::camera::Camera;
 use super::pack::AtlasLayout;
-use super::slice::{SliceGeometry, slice_bricks, spacing_for_slices};
+use super::slice::{
+    SliceCounts, SliceGeometry, count_slice_bricks, slice_bricks, spacing_for_slices,
+};
 
 /// How far apart the slices of a frame lie.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -71,12 +73,7 @@ impl<'a> FrameScene<'a> {
 /// Slice polygons of one frame: the bricks back to front as seen from `camera`, each
 /// cut by the global planes `slicing` gives (see [`slice_bricks`]).
 pub fn slice_frame(scene: &FrameScene<'_>, camera: &Camera, slicing: Slicing) -> SliceGeometry {
-    let eye_cells = super::world::voxel_point(&scene.world_from_voxel, camera.eye);
-    let mut order = scene.tree.back_to_front(eye_cells.to_array());
-    if let Some(d) = scene.drawable {
-        order.retain(|&b| d.get(b as usize).copied().unwrap_or(false));
-    }
-    let delta = slicing.spacing(scene.bounds, camera);
+    let (order, delta) = frame_order(scene, camera, slicing);
     slice_bricks(
         &scene.tree.bricks,
         &order,
@@ -85,6 +82,31 @@ pub fn slice_frame(scene: &FrameScene<'_>, camera: &Camera, slicing: Slicing) ->
         camera,
         delta,
     )
+}
+
+/// The counts of [`slice_frame`]'s geometry (`slice_frame(..).counts()`), from the same
+/// ordering and per-brick slicing, without holding the geometry
+/// ([`count_slice_bricks`]): for statistics and for timing the CPU's frame work.
+pub fn count_frame(scene: &FrameScene<'_>, camera: &Camera, slicing: Slicing) -> SliceCounts {
+    let (order, delta) = frame_order(scene, camera, slicing);
+    count_slice_bricks(
+        &scene.tree.bricks,
+        &order,
+        scene.layout,
+        &scene.world_from_voxel,
+        camera,
+        delta,
+    )
+}
+
+/// The drawable bricks back to front from `camera`, and the slice spacing.
+fn frame_order(scene: &FrameScene<'_>, camera: &Camera, slicing: Slicing) -> (Vec<u32>, f32) {
+    let eye_cells = super::world::voxel_point(&scene.world_from_voxel, camera.eye);
+    let mut order = scene.tree.back_to_front(eye_cells.to_array());
+    if let Some(d) = scene.drawable {
+        order.retain(|&b| d.get(b as usize).copied().unwrap_or(false));
+    }
+    (order, slicing.spacing(scene.bounds, camera))
 }
 
 #[cfg(test)]
@@ -132,5 +154,53 @@ mod tests {
                 .vertices
                 .is_empty()
         );
+    }
+
+    /// The counting pass reports exactly the counts of the geometry it does not keep:
+    /// real bricks, several views (near-plane clipping included), a mirroring
+    /// anisotropic affine and a partial drawable mask.
+    #[test]
+    fn count_frame_matches_the_geometry() {
+        use crate::core::bricking::{BrickingOptions, prepare};
+        use crate::core::datasets;
+        use crate::core::pyramid::{Pyramid, PyramidOptions};
+        let v = datasets::generate("brain", 0.15, 2, &|_, _| {}).unwrap();
+        let pyr = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
+        let tf = datasets::default_colormap("brain", &v).unwrap();
+        let p = prepare(&v, &pyr, &tf, &BrickingOptions::default()).unwrap();
+        assert!(p.tree.bricks.len() > 10, "{} bricks", p.tree.bricks.len());
+        let mirrored = DMat4::from_cols_array(&[
+            -0.7, 0.0, 0.0, 0.0, 0.0, 1.3, 0.2, 0.0, 0.0, 0.0, 0.9, 0.0, 3.0, -1.0, 2.0, 1.0,
+        ]);
+        let mask: Vec<bool> = (0..p.tree.bricks.len()).map(|i| i % 3 != 1).collect();
+        let mut checked = 0;
+        let mut w = v.clone();
+        w.set_world_from_voxel(mirrored).unwrap();
+        for volume in [&v, &w] {
+            for drawable in [None, Some(mask.as_slice())] {
+                let mut scene = FrameScene::new(volume, &p.tree, &p.layout);
+                scene.drawable = drawable;
+                for (i, distance) in [1.6, 0.4, 3.0].into_iter().enumerate() {
+                    let orbit = Orbit {
+                        azimuth_deg: 40.0 + 77.0 * i as f32,
+                        elevation_deg: -30.0 + 25.0 * i as f32,
+                        distance,
+                    };
+                    let cam = Camera::orbit(scene.bounds, orbit, 1.0);
+                    assert_eq!(volume.world_from_voxel(), scene.world_from_voxel);
+                    for slicing in [Slicing::Count(300), Slicing::Spacing(0.9)] {
+                        let geo = slice_frame(&scene, &cam, slicing);
+                        assert!(geo.polygons > 0, "{orbit:?} {slicing:?}: nothing sliced");
+                        assert_eq!(
+                            count_frame(&scene, &cam, slicing),
+                            geo.counts(),
+                            "{orbit:?} {slicing:?}"
+                        );
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(checked, 24);
     }
 }

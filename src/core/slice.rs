@@ -182,8 +182,35 @@ fn polygon_from_distances(d: &[f32; 8], t: f32) -> impl Iterator<Item = (u8, f32
         })
 }
 
-/// One brick's triangles, polygon count and slice-index range (if any).
-type BrickSlices = (Vec<SliceVertex>, u32, Option<(i64, i64)>);
+/// What one brick's slicing gives besides its triangles: polygon count and
+/// slice-index range (if any).
+type BrickCut = (u32, Option<(i64, i64)>);
+
+/// The counts of a frame's slice geometry without the geometry
+/// ([`count_slice_bricks`]): what statistics and benchmarks report.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SliceCounts {
+    /// Distinct slice planes that produced at least one polygon.
+    pub slices: u32,
+    /// Polygons (each 3–6 vertices before triangulation).
+    pub polygons: u32,
+    /// Triangle-list vertices ([`SliceGeometry::vertices`]'s length).
+    pub vertices: u64,
+    /// Draw ranges ([`SliceGeometry::draws`]'s length).
+    pub draws: u32,
+}
+
+impl SliceGeometry {
+    /// The counts of this geometry.
+    pub fn counts(&self) -> SliceCounts {
+        SliceCounts {
+            slices: self.slices,
+            polygons: self.polygons,
+            vertices: self.vertices.len() as u64,
+            draws: self.draws.len() as u32,
+        }
+    }
+}
 
 /// Slice spacing (world units) that cuts the bounds into `slices` slabs along `dir`.
 pub fn spacing_for_slices(bounds: ([f32; 3], [f32; 3]), dir: Vec3, slices: u32) -> f32 {
@@ -191,6 +218,87 @@ pub fn spacing_for_slices(bounds: ([f32; 3], [f32; 3]), dir: Vec3, slices: u32) 
     let ext = (hi - lo).abs();
     let depth = ext.x * dir.x.abs() + ext.y * dir.y.abs() + ext.z * dir.z.abs();
     (depth / slices.max(1) as f32).max(f32::MIN_POSITIVE)
+}
+
+/// The per-frame constants of slicing one brick at a time ([`Slicer::cut`]).
+struct Slicer<'a> {
+    bricks: &'a [Brick],
+    layout: &'a AtlasLayout,
+    m: &'a DMat4,
+    n: Vec3,
+    a: f32,
+    t_near: f32,
+    delta: f32,
+    mirrored: bool,
+}
+
+impl<'a> Slicer<'a> {
+    fn new(
+        bricks: &'a [Brick],
+        layout: &'a AtlasLayout,
+        m: &'a DMat4,
+        camera: &Camera,
+        delta: f32,
+    ) -> Self {
+        let n = camera.view_dir();
+        Slicer {
+            bricks,
+            layout,
+            m,
+            n,
+            a: n.dot(camera.target),
+            t_near: n.dot(camera.eye) + camera.near,
+            delta,
+            mirrored: !super::world::preserves_orientation(m),
+        }
+    }
+
+    /// Appends brick `b`'s triangles, slices back to front, to `verts`.
+    fn cut(&self, b: u32, verts: &mut Vec<SliceVertex>) -> BrickCut {
+        let (n, a, delta, m) = (self.n, self.a, self.delta, self.m);
+        let brick = &self.bricks[b as usize];
+        let place = self.layout.placements[b as usize];
+        let dims = Vec3::from(self.layout.atlases[place.atlas as usize].map(|x| x as f32));
+        let lo_c = Vec3::from(brick.cells.lo.map(|x| x as f32));
+        let size = Vec3::from(brick.cells.size().map(|x| x as f32));
+        let world = |c: usize| super::world::world_point(m, lo_c + size * Vec3::from(corner(c)));
+        let d: [f32; 8] = std::array::from_fn(|c| n.dot(world(c)));
+        let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
+        let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let i_lo = ((dmin - a) / delta)
+            .ceil()
+            .max(((self.t_near - a) / delta).ceil()) as i64;
+        let i_hi = ((dmax - a) / delta).ceil() as i64 - 1;
+        // The brick's first sample sits `margin` ghost texels inside its box.
+        let origin = Vec3::from(place.offset.map(|x| (x + self.layout.margin) as f32)) + 0.5;
+        let mut polys = 0;
+        let mut poly = [SliceVertex::default(); 6];
+        for i in (i_lo..=i_hi).rev() {
+            let t = a + i as f32 * delta;
+            let mut len = 0;
+            for (e, lambda) in polygon_from_distances(&d, t) {
+                let (c0, c1) = EDGES[e as usize];
+                let local = size
+                    * Vec3::from(corner(c0 as usize)).lerp(Vec3::from(corner(c1 as usize)), lambda);
+                poly[len] = SliceVertex {
+                    position: super::world::world_point(m, lo_c + local).into(),
+                    texcoord: ((origin + local) / dims).into(),
+                };
+                len += 1;
+            }
+            if len >= 3 {
+                polys += 1;
+                for k in 1..len - 1 {
+                    if self.mirrored {
+                        verts.extend_from_slice(&[poly[0], poly[k + 1], poly[k]]);
+                    } else {
+                        verts.extend_from_slice(&[poly[0], poly[k], poly[k + 1]]);
+                    }
+                }
+            }
+        }
+        (polys, (i_lo <= i_hi).then_some((i_lo, i_hi)))
+    }
 }
 
 /// Slice polygons of all bricks for `camera`, bricks in `order` (back to front) and
@@ -212,85 +320,85 @@ pub fn slice_bricks(
     camera: &Camera,
     delta: f32,
 ) -> SliceGeometry {
-    let n = camera.view_dir();
-    let a = n.dot(camera.target);
-    let t_near = n.dot(camera.eye) + camera.near;
-    let m = world_from_voxel;
-    let mirrored = !super::world::preserves_orientation(m);
-    let per_brick: Vec<BrickSlices> = order
+    let slicer = Slicer::new(bricks, layout, world_from_voxel, camera, delta);
+    let per_brick: Vec<(Vec<SliceVertex>, BrickCut)> = order
         .par_iter()
         .map(|&b| {
-            let brick = &bricks[b as usize];
-            let place = layout.placements[b as usize];
-            let dims = Vec3::from(layout.atlases[place.atlas as usize].map(|x| x as f32));
-            let lo_c = Vec3::from(brick.cells.lo.map(|x| x as f32));
-            let size = Vec3::from(brick.cells.size().map(|x| x as f32));
-            let world =
-                |c: usize| super::world::world_point(m, lo_c + size * Vec3::from(corner(c)));
-            let d: [f32; 8] = std::array::from_fn(|c| n.dot(world(c)));
-            let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
-            let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let i_lo = ((dmin - a) / delta)
-                .ceil()
-                .max(((t_near - a) / delta).ceil()) as i64;
-            let i_hi = ((dmax - a) / delta).ceil() as i64 - 1;
-            // The brick's first sample sits `margin` ghost texels inside its box.
-            let origin = Vec3::from(place.offset.map(|x| (x + layout.margin) as f32)) + 0.5;
             let mut verts = Vec::new();
-            let mut polys = 0;
-            let mut poly = Vec::with_capacity(6);
-            for i in (i_lo..=i_hi).rev() {
-                let t = a + i as f32 * delta;
-                poly.clear();
-                for (e, lambda) in polygon_from_distances(&d, t) {
-                    let (c0, c1) = EDGES[e as usize];
-                    let local = size
-                        * Vec3::from(corner(c0 as usize))
-                            .lerp(Vec3::from(corner(c1 as usize)), lambda);
-                    poly.push(SliceVertex {
-                        position: super::world::world_point(m, lo_c + local).into(),
-                        texcoord: ((origin + local) / dims).into(),
-                    });
-                }
-                if poly.len() >= 3 {
-                    polys += 1;
-                    for k in 1..poly.len() - 1 {
-                        if mirrored {
-                            verts.extend_from_slice(&[poly[0], poly[k + 1], poly[k]]);
-                        } else {
-                            verts.extend_from_slice(&[poly[0], poly[k], poly[k + 1]]);
-                        }
-                    }
-                }
-            }
-            let range = (i_lo <= i_hi).then_some((i_lo, i_hi));
-            (verts, polys, range)
+            let cut = slicer.cut(b, &mut verts);
+            (verts, cut)
         })
         .collect();
     let mut geo = SliceGeometry {
         spacing: delta,
         ..Default::default()
     };
+    // Exactly the room needed, and each brick's triangles freed once copied: growing
+    // by doubling would hold up to twice the geometry at the peak.
+    geo.vertices
+        .reserve_exact(per_brick.iter().map(|(v, _)| v.len()).sum());
     let mut ranges = Vec::new();
-    for (&b, (verts, polys, range)) in order.iter().zip(per_brick) {
+    for (&b, (verts, (polys, range))) in order.iter().zip(per_brick) {
         let atlas = layout.placements[b as usize].atlas;
         let first = geo.vertices.len() as u32;
         geo.vertices.extend_from_slice(&verts);
         geo.polygons += polys;
         ranges.extend(range);
-        let count = verts.len() as u32;
-        match geo.draws.last_mut() {
-            Some(last) if last.atlas == atlas => last.vertex_count += count,
-            _ if count > 0 => geo.draws.push(DrawRange {
-                atlas,
-                first_vertex: first,
-                vertex_count: count,
-            }),
-            _ => {}
-        }
+        push_draw(&mut geo.draws, atlas, first, verts.len() as u32);
     }
     geo.slices = union_len(&mut ranges) as u32;
     geo
+}
+
+/// The counts [`slice_bricks`] would give (`slice_bricks(..).counts()`), doing the same
+/// per-brick slicing, but each brick's triangles are dropped once counted: what timing
+/// and counting slicing needs, without holding the frame's geometry.
+pub fn count_slice_bricks(
+    bricks: &[Brick],
+    order: &[u32],
+    layout: &AtlasLayout,
+    world_from_voxel: &DMat4,
+    camera: &Camera,
+    delta: f32,
+) -> SliceCounts {
+    let slicer = Slicer::new(bricks, layout, world_from_voxel, camera, delta);
+    let per_brick: Vec<(u32, BrickCut)> = order
+        .par_iter()
+        .map_init(Vec::new, |verts, &b| {
+            verts.clear();
+            let cut = slicer.cut(b, verts);
+            // The triangles are made, not used: keep the optimiser from skipping them.
+            std::hint::black_box(verts.as_slice());
+            (verts.len() as u32, cut)
+        })
+        .collect();
+    let mut draws = Vec::new();
+    let mut counts = SliceCounts::default();
+    let mut ranges = Vec::new();
+    for (&b, (count, (polys, range))) in order.iter().zip(per_brick) {
+        let atlas = layout.placements[b as usize].atlas;
+        push_draw(&mut draws, atlas, counts.vertices as u32, count);
+        counts.vertices += count as u64;
+        counts.polygons += polys;
+        ranges.extend(range);
+    }
+    counts.draws = draws.len() as u32;
+    counts.slices = union_len(&mut ranges) as u32;
+    counts
+}
+
+/// Appends `count` vertices from `first` sampling `atlas` to `draws`, extending the
+/// last range when it samples the same atlas.
+fn push_draw(draws: &mut Vec<DrawRange>, atlas: u32, first: u32, count: u32) {
+    match draws.last_mut() {
+        Some(last) if last.atlas == atlas => last.vertex_count += count,
+        _ if count > 0 => draws.push(DrawRange {
+            atlas,
+            first_vertex: first,
+            vertex_count: count,
+        }),
+        _ => {}
+    }
 }
 
 /// Number of integers in a union of closed ranges.
