@@ -171,7 +171,7 @@ pub fn plane_box_polygon(lo: Vec3, hi: Vec3, n: Vec3, t: f32) -> Vec<(u8, f32)> 
 /// per slice.
 #[inline]
 fn polygon_from_distances(d: &[f32; 8], t: f32) -> impl Iterator<Item = (u8, f32)> + '_ {
-    let mask = (0..8).fold(0usize, |m, c| m | (((d[c] > t) as usize) << c));
+    let mask = corner_mask(d, t);
     let table = &*EDGE_TABLE;
     table.edges[mask][..table.len[mask] as usize]
         .iter()
@@ -180,6 +180,12 @@ fn polygon_from_distances(d: &[f32; 8], t: f32) -> impl Iterator<Item = (u8, f32
             let (da, db) = (d[a as usize], d[b as usize]);
             (e, if db != da { (t - da) / (db - da) } else { 0.0 })
         })
+}
+
+/// Bit `c` set: corner `c` lies beyond the plane at `t` ([`EdgeTable`]).
+#[inline]
+fn corner_mask(d: &[f32; 8], t: f32) -> usize {
+    (0..8).fold(0usize, |m, c| m | (((d[c] > t) as usize) << c))
 }
 
 /// What one brick's slicing gives besides its triangles: polygon count and
@@ -253,14 +259,13 @@ impl<'a> Slicer<'a> {
         }
     }
 
-    /// Appends brick `b`'s triangles, slices back to front, to `verts`.
-    fn cut(&self, b: u32, verts: &mut Vec<SliceVertex>) -> BrickCut {
+    /// Where brick `b`'s planes lie: its corner distances along the view direction and
+    /// the range of global plane indices it owns.
+    fn planes(&self, b: u32) -> ([f32; 8], i64, i64) {
         let (n, a, delta, m) = (self.n, self.a, self.delta, self.m);
-        let brick = &self.bricks[b as usize];
-        let place = self.layout.placements[b as usize];
-        let dims = Vec3::from(self.layout.atlases[place.atlas as usize].map(|x| x as f32));
-        let lo_c = Vec3::from(brick.cells.lo.map(|x| x as f32));
-        let size = Vec3::from(brick.cells.size().map(|x| x as f32));
+        let cells = &self.bricks[b as usize].cells;
+        let lo_c = Vec3::from(cells.lo.map(|x| x as f32));
+        let size = Vec3::from(cells.size().map(|x| x as f32));
         let world = |c: usize| super::world::world_point(m, lo_c + size * Vec3::from(corner(c)));
         let d: [f32; 8] = std::array::from_fn(|c| n.dot(world(c)));
         let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
@@ -269,6 +274,31 @@ impl<'a> Slicer<'a> {
             .ceil()
             .max(((self.t_near - a) / delta).ceil()) as i64;
         let i_hi = ((dmax - a) / delta).ceil() as i64 - 1;
+        (d, i_lo, i_hi)
+    }
+
+    /// The vertices [`Slicer::cut`] emits for brick `b` (the same planes and corner
+    /// masks, no vertex made): sizes the frame's buffer before it is filled.
+    fn vertex_count(&self, b: u32) -> u32 {
+        let (d, i_lo, i_hi) = self.planes(b);
+        let table = &*EDGE_TABLE;
+        (i_lo..=i_hi)
+            .map(|i| {
+                let len = table.len[corner_mask(&d, self.a + i as f32 * self.delta)] as u32;
+                if len >= 3 { 3 * (len - 2) } else { 0 }
+            })
+            .sum()
+    }
+
+    /// Emits brick `b`'s triangles, slices back to front, one triangle at a time.
+    fn cut(&self, b: u32, mut emit: impl FnMut(&[SliceVertex; 3])) -> BrickCut {
+        let (a, delta, m) = (self.a, self.delta, self.m);
+        let (d, i_lo, i_hi) = self.planes(b);
+        let brick = &self.bricks[b as usize];
+        let place = self.layout.placements[b as usize];
+        let dims = Vec3::from(self.layout.atlases[place.atlas as usize].map(|x| x as f32));
+        let lo_c = Vec3::from(brick.cells.lo.map(|x| x as f32));
+        let size = Vec3::from(brick.cells.size().map(|x| x as f32));
         // The brick's first sample sits `margin` ghost texels inside its box.
         let origin = Vec3::from(place.offset.map(|x| (x + self.layout.margin) as f32)) + 0.5;
         let mut polys = 0;
@@ -290,9 +320,9 @@ impl<'a> Slicer<'a> {
                 polys += 1;
                 for k in 1..len - 1 {
                     if self.mirrored {
-                        verts.extend_from_slice(&[poly[0], poly[k + 1], poly[k]]);
+                        emit(&[poly[0], poly[k + 1], poly[k]]);
                     } else {
-                        verts.extend_from_slice(&[poly[0], poly[k], poly[k + 1]]);
+                        emit(&[poly[0], poly[k], poly[k + 1]]);
                     }
                 }
             }
@@ -321,30 +351,45 @@ pub fn slice_bricks(
     delta: f32,
 ) -> SliceGeometry {
     let slicer = Slicer::new(bricks, layout, world_from_voxel, camera, delta);
-    let per_brick: Vec<(Vec<SliceVertex>, BrickCut)> = order
+    // Two passes: count each brick's vertices, then fill each brick's part of one
+    // exactly sized buffer in parallel, so the frame's geometry is held once (per-brick
+    // buffers concatenated afterwards would hold it twice at the peak).
+    let counts: Vec<u32> = order.par_iter().map(|&b| slicer.vertex_count(b)).collect();
+    let total: usize = counts.iter().map(|&c| c as usize).sum();
+    let mut vertices = vec![SliceVertex::default(); total];
+    let mut parts = Vec::with_capacity(order.len());
+    let mut rest = vertices.as_mut_slice();
+    for &c in &counts {
+        let (part, tail) = rest.split_at_mut(c as usize);
+        parts.push(part);
+        rest = tail;
+    }
+    let cuts: Vec<BrickCut> = order
         .par_iter()
-        .map(|&b| {
-            let mut verts = Vec::new();
-            let cut = slicer.cut(b, &mut verts);
-            (verts, cut)
+        .zip(parts)
+        .map(|(&b, part)| {
+            let mut at = 0;
+            let cut = slicer.cut(b, |tri| {
+                part[at..at + 3].copy_from_slice(tri);
+                at += 3;
+            });
+            debug_assert_eq!(at, part.len(), "brick {b}: vertex count and cut disagree");
+            cut
         })
         .collect();
     let mut geo = SliceGeometry {
+        vertices,
         spacing: delta,
         ..Default::default()
     };
-    // Exactly the room needed, and each brick's triangles freed once copied: growing
-    // by doubling would hold up to twice the geometry at the peak.
-    geo.vertices
-        .reserve_exact(per_brick.iter().map(|(v, _)| v.len()).sum());
     let mut ranges = Vec::new();
-    for (&b, (verts, (polys, range))) in order.iter().zip(per_brick) {
+    let mut first = 0;
+    for ((&b, &count), (polys, range)) in order.iter().zip(&counts).zip(cuts) {
         let atlas = layout.placements[b as usize].atlas;
-        let first = geo.vertices.len() as u32;
-        geo.vertices.extend_from_slice(&verts);
         geo.polygons += polys;
         ranges.extend(range);
-        push_draw(&mut geo.draws, atlas, first, verts.len() as u32);
+        push_draw(&mut geo.draws, atlas, first, count);
+        first += count;
     }
     geo.slices = union_len(&mut ranges) as u32;
     geo
@@ -364,9 +409,9 @@ pub fn count_slice_bricks(
     let slicer = Slicer::new(bricks, layout, world_from_voxel, camera, delta);
     let per_brick: Vec<(u32, BrickCut)> = order
         .par_iter()
-        .map_init(Vec::new, |verts, &b| {
+        .map_init(Vec::new, |verts: &mut Vec<SliceVertex>, &b| {
             verts.clear();
-            let cut = slicer.cut(b, verts);
+            let cut = slicer.cut(b, |tri| verts.extend_from_slice(tri));
             // The triangles are made, not used: keep the optimiser from skipping them.
             std::hint::black_box(verts.as_slice());
             (verts.len() as u32, cut)
@@ -420,4 +465,81 @@ fn union_len(ranges: &mut [(i64, i64)]) -> i64 {
         total += ch - cl + 1;
     }
     total
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::brick::CellBox;
+    use crate::core::pack::{PackOptions, pack};
+    use crate::core::{Orbit, world};
+
+    /// The two-pass fill of [`slice_bricks`] gives exactly the triangles, draws and
+    /// counts of appending each brick's triangles in order (the one-pass algorithm),
+    /// for bricks of many sizes, several views and a mirroring affine.
+    #[test]
+    fn two_pass_fill_equals_appending_brick_by_brick() {
+        let mut bricks = Vec::new();
+        for k in 0..3u32 {
+            for j in 0..4u32 {
+                for i in 0..5u32 {
+                    let lo = [i * 7, j * 5, k * 9];
+                    let size = [1 + (i + j) % 7, 1 + (j * 3 + k) % 5, 2 + (i * k) % 9];
+                    bricks.push(Brick {
+                        cells: CellBox::new(lo, [0, 1, 2].map(|a| lo[a] + size[a])),
+                    });
+                }
+            }
+        }
+        let opts = PackOptions {
+            max_extent: 12,
+            ..Default::default()
+        };
+        let layout = pack(&bricks, opts).unwrap();
+        assert!(layout.atlases.len() > 1, "want draws over several atlases");
+        let order: Vec<u32> = (0..bricks.len() as u32).rev().collect();
+        let mirrored = DMat4::from_cols_array(&[
+            -0.8, 0.0, 0.0, 0.0, 0.1, 1.2, 0.0, 0.0, 0.0, 0.0, 0.7, 0.0, 5.0, 0.0, 1.0, 1.0,
+        ]);
+        let dims = [36, 21, 28];
+        for m in [world::spacing_diagonal([1.0, 0.8, 1.3]), mirrored] {
+            let (lo, hi) = world::bounds(&m, dims);
+            let bounds = (lo.map(|x| x as f32), hi.map(|x| x as f32));
+            for i in 0..6 {
+                let orbit = Orbit {
+                    azimuth_deg: 23.0 + 61.0 * i as f32,
+                    elevation_deg: -50.0 + 19.0 * i as f32,
+                    distance: if i == 3 { 0.3 } else { 1.7 },
+                };
+                let cam = Camera::orbit(bounds, orbit, 1.0);
+                let delta = spacing_for_slices(bounds, cam.view_dir(), 97);
+                let geo = slice_bricks(&bricks, &order, &layout, &m, &cam, delta);
+                let slicer = Slicer::new(&bricks, &layout, &m, &cam, delta);
+                let mut want = SliceGeometry {
+                    spacing: delta,
+                    ..Default::default()
+                };
+                let mut ranges = Vec::new();
+                for &b in &order {
+                    let first = want.vertices.len() as u32;
+                    let (polys, range) = slicer.cut(b, |t| want.vertices.extend_from_slice(t));
+                    let count = want.vertices.len() as u32 - first;
+                    push_draw(
+                        &mut want.draws,
+                        layout.placements[b as usize].atlas,
+                        first,
+                        count,
+                    );
+                    want.polygons += polys;
+                    ranges.extend(range);
+                }
+                want.slices = union_len(&mut ranges) as u32;
+                assert!(want.polygons > 20, "{orbit:?}: {} polygons", want.polygons);
+                assert_eq!(geo.vertices, want.vertices, "{orbit:?}");
+                assert_eq!(geo.draws, want.draws, "{orbit:?}");
+                assert_eq!(geo.counts(), want.counts(), "{orbit:?}");
+                assert!(geo.draws.len() > 1, "{orbit:?}");
+            }
+        }
+    }
 }
