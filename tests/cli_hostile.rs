@@ -292,6 +292,33 @@ fn family3_memory_gate_counts_the_pyramid_and_header_claims_are_checked_first() 
 }
 
 #[test]
+fn family3_memory_gate_counts_generation_and_preparation_of_built_in_data() {
+    // brain at scale 0.5 is 375x248x50 u8: 4.65 MB of samples (5 MiB rounded up) and
+    // 374·247·49 cells, whose tags the gate counts at 4 bytes (18 MiB), with the
+    // generator's working memory (16 MiB), the pyramid and the workers' scratch. Under
+    // 30 MB `stats` is refused before generating, naming every part; `info` (which
+    // prepares nothing) generates the same volume under the same limit.
+    let limit = [("SPARSEVOL_MAX_BYTES", "30000000")];
+    let args = ["--dataset", "brain", "--scale", "0.5"];
+    run_env(&with(&["stats"], &args), &limit, Duration::from_secs(60))
+        .one_error()
+        .expect(1)
+        .says(&[
+            "generating brain (375x248x50 u8) needs about",
+            "samples 5 MiB",
+            "generator 16 MiB",
+            "pyramid ",
+            "tags 18 MiB",
+            "scratch ",
+            "more than the 29 MiB available (SPARSEVOL_MAX_BYTES)",
+            "refusing before allocating",
+        ]);
+    let r = run_env(&with(&["info"], &args), &limit, Duration::from_secs(60));
+    r.expect(0);
+    assert!(r.stdout.contains("[375, 248, 50]"), "{r:#?}");
+}
+
+#[test]
 fn family4_unbounded_loops_and_sizes_are_refused() {
     let t = Duration::from_secs(30);
     let stats = with(&["stats"], &PEAK);

@@ -310,13 +310,30 @@ pub fn peak_rss_mib() -> f64 {
 
 /// Refuses a slice count (given, or implied by a slice spacing in voxels) above the
 /// volume's cap ([`sparsevol::core::budget::slice_cap`]) or whose geometry does not
-/// fit in memory, before slicing.
+/// fit in memory, before slicing: for commands that hold a frame's geometry.
 pub fn check_slices(
     volume: &Volume,
     prepared: &Prepared,
     slices: u32,
     spacing_voxels: Option<f32>,
 ) -> Result<()> {
+    use sparsevol::core::budget;
+    let (n, delta) = check_slice_cap(volume, slices, spacing_voxels)?;
+    let bricks = &prepared.tree.bricks;
+    let polygons = budget::slice_polygon_bound(bricks, volume.spacing(), delta);
+    budget::slice_geometry(polygons, bricks.len() as u64).check(&format!("slicing {n} slices"))?;
+    Ok(())
+}
+
+/// Refuses a slice count above the volume's cap
+/// ([`sparsevol::core::budget::slice_cap`]); the slices through the diagonal and the
+/// slice distance in world units. Enough for commands that only count slices
+/// ([`timed_slicing`] holds no geometry).
+pub fn check_slice_cap(
+    volume: &Volume,
+    slices: u32,
+    spacing_voxels: Option<f32>,
+) -> Result<(u64, f64)> {
     use sparsevol::core::budget;
     let dims = volume.dims();
     let cap = budget::slice_cap(dims);
@@ -342,14 +359,5 @@ pub fn check_slices(
         dims[2],
         budget::SLICES_PER_VOXEL
     );
-    // A brick is cut by at most ⌈its diagonal / delta⌉ + 1 slices.
-    let polygons = prepared.tree.bricks.iter().fold(0u64, |acc, b| {
-        let d = (0..3)
-            .map(|a| ((b.cells.hi[a] - b.cells.lo[a]) as f64 * s[a] as f64).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        acc.saturating_add((d / delta).ceil() as u64 + 1)
-    });
-    budget::slice_geometry(polygons).check(&format!("slicing {n} slices"))?;
-    Ok(())
+    Ok((n, delta))
 }

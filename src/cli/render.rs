@@ -216,7 +216,7 @@ fn render_with(
             if !args.channels.channel.is_empty() {
                 bail!("--channel needs a multi-channel --input file");
             }
-            args.source.load_for_bricking(&args.bricking)?
+            args.source.load_for_upload(&args.bricking)?
         }
     };
     let tf = args.tf.resolve(&loaded)?;

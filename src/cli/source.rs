@@ -76,6 +76,22 @@ impl SourceArgs {
         )
     }
 
+    /// [`SourceArgs::load_for_bricking`] for a command that uploads an atlas: the gate
+    /// also counts the host side of the upload (the staging ring).
+    pub fn load_for_upload(&self, bricking: &super::prepare::BrickingArgs) -> Result<Loaded> {
+        use sparsevol::core::budget;
+        use sparsevol::gpu::stream::StreamDesc;
+        let pyr = bricking.pyramid_options();
+        let ring = StreamDesc::default();
+        budget::with_plan(
+            move |dims| {
+                budget::preparation(dims, &pyr)
+                    .and(budget::atlas_staging(ring.chunk_bytes, ring.chunk_count))
+            },
+            || self.load(),
+        )
+    }
+
     /// The chunked source these flags name, with its index open, for the lazy path
     /// (only the chunks a colormap needs are read); `None` for in-memory sources.
     pub fn chunked(&self) -> Result<Option<super::lazy::Chunked>> {

@@ -58,7 +58,8 @@ pub fn run(args: StatsArgs) -> Result<()> {
     };
     let v = &loaded.volume;
     let p = &scene.prepared;
-    super::prepare::check_slices(v, p, args.slices, None)?;
+    // Slicing is only counted here (no frame's geometry is held): the cap alone.
+    super::prepare::check_slice_cap(v, args.slices, None)?;
 
     let pb = spinner("coverage statistics");
     let rel = Relevance::new(

@@ -156,7 +156,7 @@ pub fn render(
     use sparsevol::core::blend::relevance_colormap;
     let frames = args.turntable.unwrap_or(1);
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
-    let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let loaded = args.source.load_for_upload(&args.bricking)?;
     let view = super::args::view_frame(
         args.view.as_deref(),
         args.view_up.as_deref(),

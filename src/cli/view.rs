@@ -92,7 +92,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
         .map(viewer::load_script)
         .transpose()?;
     viewer::check_display()?;
-    let loaded = args.source.load_for_bricking(&args.bricking)?;
+    let loaded = args.source.load_for_upload(&args.bricking)?;
     let frame = super::args::view_frame(
         args.view.as_deref(),
         args.view_up.as_deref(),

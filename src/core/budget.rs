@@ -4,6 +4,7 @@
 //! the address-space limit (`RLIMIT_AS`). Large buffers are allocated fallibly
 //! ([`try_vec`]) so that running out is a clear error, never an abort.
 
+use super::brick::Brick;
 use super::error::{Error, Result};
 use super::pyramid::{Pyramid, PyramidOptions};
 
@@ -208,28 +209,84 @@ fn mib(b: u64) -> String {
 }
 
 /// What preparing a volume of `dims` samples allocates besides the samples: the
-/// pyramid ([`Pyramid::estimated_bytes`], exact for its layout) and the relevance tags,
-/// which AMR clustering keeps as summed-area tables (4 bytes per cell of each region it
-/// clusters; we bound the regions by the finest level). The atlas is not counted: it is
-/// planned here but filled straight from the samples into device memory through the
-/// renderer's staging ring, whose device-side limits the GPU layer checks.
+/// pyramid ([`Pyramid::estimated_bytes`], exact for its stored levels), the relevance
+/// tags and clustering, and the workers' scratch ([`scratch`]).
+///
+/// Tags: [`TAG_BYTES_PER_CELL`] per finest cell bounds what AMR clustering holds at
+/// once — its bit-packed tag grids (2 bits a cell of the regions being clustered, which
+/// are disjoint), the tagging and signature scratch, and the box hierarchy with its
+/// reuse cache (a node per box, at worst a few per cell). Measured far below the bound
+/// on real data (`tests/budget_alloc.rs` prints it); the hierarchy's worst case is why
+/// the bound stays.
+///
+/// Not counted here, because they are only known once bricks exist: the slice geometry
+/// ([`slice_geometry`], checked before slicing) and the atlas, which the CPU never holds
+/// whole — statistics only plan it, and renderers fill device memory from the samples
+/// through the staging ring ([`atlas_staging`], counted before loading by commands that
+/// upload), whose device-side limits the GPU layer checks.
 pub fn preparation(dims: [usize; 3], pyr: &PyramidOptions) -> Estimate {
     let cells: u64 = dims.iter().map(|&n| n.saturating_sub(1) as u64).product();
     Estimate::default()
         .with("pyramid", Pyramid::estimated_bytes(dims, pyr))
-        .with("tags", cells.saturating_mul(4))
+        .with("tags", cells.saturating_mul(TAG_BYTES_PER_CELL))
+        .and(scratch())
+}
+
+/// Bytes per finest cell that [`preparation`] counts for relevance tags and clustering.
+pub const TAG_BYTES_PER_CELL: u64 = 4;
+
+/// Working buffers of one worker thread: rows and layers of the generators and the
+/// pyramid, a band of [`crate::core::bricking::coverage`], one brick's triangles while
+/// counting slices. Each is bounded well below this.
+pub const SCRATCH_PER_THREAD: u64 = 1 << 20;
+
+/// [`SCRATCH_PER_THREAD`] for every worker of the thread pool.
+pub fn scratch() -> Estimate {
+    Estimate::default().with(
+        "scratch",
+        (rayon::current_num_threads() as u64).saturating_mul(SCRATCH_PER_THREAD),
+    )
+}
+
+/// Host memory of the atlas upload: the staging ring of a renderer, `chunk_count`
+/// chunks of `chunk_bytes` at most (the atlas itself lives in device memory).
+pub fn atlas_staging(chunk_bytes: u64, chunk_count: u32) -> Estimate {
+    Estimate::default().with(
+        "atlas staging",
+        chunk_bytes.saturating_mul(chunk_count as u64),
+    )
 }
 
 /// Bytes of one slice vertex on the host (position and atlas coordinate, f32 each).
 pub const SLICE_VERTEX_BYTES: u64 = 24;
 
-/// The slice geometry of `polygons` brick cuts: a plane cuts a box in at most a
-/// hexagon, drawn as 4 triangles (12 vertices).
-pub fn slice_geometry(polygons: u64) -> Estimate {
+/// Host bytes per brick while slicing a frame: its order, vertex count, buffer part and
+/// plane range ([`crate::core::slice::slice_bricks`]).
+pub const SLICE_BYTES_PER_BRICK: u64 = 64;
+
+/// The slice geometry of at most `polygons` brick cuts over `bricks` bricks: a plane
+/// cuts a box in at most a hexagon, drawn as 4 triangles (12 vertices), held once in
+/// one exactly sized buffer.
+pub fn slice_geometry(polygons: u64, bricks: u64) -> Estimate {
     Estimate::default().with(
         "slice geometry",
-        polygons.saturating_mul(12 * SLICE_VERTEX_BYTES),
+        polygons
+            .saturating_mul(12 * SLICE_VERTEX_BYTES)
+            .saturating_add(bricks.saturating_mul(SLICE_BYTES_PER_BRICK)),
     )
+}
+
+/// Most polygons a frame cuts from `bricks` with slices `delta` apart (world units)
+/// under a spacing diagonal `spacing`: a brick is cut by at most ⌈its diagonal / delta⌉
+/// + 1 planes.
+pub fn slice_polygon_bound(bricks: &[Brick], spacing: [f32; 3], delta: f64) -> u64 {
+    bricks.iter().fold(0u64, |acc, b| {
+        let d = (0..3)
+            .map(|a| ((b.cells.hi[a] - b.cells.lo[a]) as f64 * spacing[a] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        acc.saturating_add((d / delta).ceil() as u64 + 1)
+    })
 }
 
 /// An RGBA8 image of `w`×`h` plus `f32` working copies (`floats` per pixel).
@@ -341,7 +398,7 @@ mod tests {
             |d| preparation(d, &PyramidOptions::default()),
             || planned([10, 10, 10]),
         );
-        assert_eq!(inside.parts.len(), 2);
+        assert_eq!(inside.parts.len(), 3);
         assert!(planned([10, 10, 10]).parts.is_empty());
     }
 

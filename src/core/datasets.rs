@@ -80,6 +80,21 @@ pub fn generate(
 ) -> Result<Volume> {
     let dims = dims_at(name, scale)?;
     let grid = Grid::new(dims, full_dims(name)?);
+    // The memory gate, as the readers do it: the samples and what the caller plans for
+    // them (`budget::with_plan`), before anything is generated.
+    let float = matches!(name, "peak" | "blackholes");
+    let count = dims.iter().map(|&n| n as u64).product::<u64>();
+    super::budget::Estimate::default()
+        .with("samples", count * if float { 4 } else { 1 })
+        .with("generator", GENERATOR_BYTES)
+        .and(super::budget::planned(dims))
+        .check(&format!(
+            "generating {name} ({}x{}x{} {})",
+            dims[0],
+            dims[1],
+            dims[2],
+            if float { "f32" } else { "u8" }
+        ))?;
     let data = match name {
         "neurons" => VoxelData::U8(neurons(&grid, seed, progress)),
         "vessels" => VoxelData::U8(vessels(&grid, seed, progress)),
@@ -91,6 +106,11 @@ pub fn generate(
     };
     Volume::new(dims, [1.0; 3], data)
 }
+
+/// Working memory of a generator besides the samples and its workers' rows: the
+/// shape lists of neurons and vessels (full-frame geometry, the same at every scale)
+/// and their per-block index. A bound, checked by `tests/budget_alloc.rs`.
+pub const GENERATOR_BYTES: u64 = 16 << 20;
 
 /// The colormap data set `name` is meant to be viewed with. For the u8 data sets it is
 /// fixed in data units (tuned so that the relevant-cell fraction at `α_thres = 0.03`
@@ -566,24 +586,41 @@ impl Shape {
 /// parallel over z-slices (each slice visits the shapes whose box meets it).
 fn rasterize(data: &mut [u8], grid: &Grid, shapes: &[Shape], w: f32, prog: &Progress) {
     let [nx, ny, nz] = grid.dims;
-    let mut buckets: Vec<Vec<(u32, [usize; 4])>> = vec![Vec::new(); nz];
-    for (n, s) in shapes.iter().enumerate() {
-        let (lo, hi) = s.bounds(w);
-        if let Some([(i0, i1), (j0, j1), (k0, k1)]) = grid.index_box(lo, hi) {
-            for bucket in &mut buckets[k0..=k1] {
-                bucket.push((n as u32, [i0, i1, j0, j1]));
+    // Each shape's sample box once, and per block of `BLOCK` z-slices the shapes that
+    // reach it: a list per slice of boxes would take 40 bytes per shape and slice (4×
+    // the samples for vessels at scale 0.25).
+    const BLOCK: usize = 16;
+    let boxes: Vec<Option<[(u32, u32); 3]>> = shapes
+        .iter()
+        .map(|s| {
+            let (lo, hi) = s.bounds(w);
+            grid.index_box(lo, hi)
+                .map(|b| b.map(|(a, z)| (a as u32, z as u32)))
+        })
+        .collect();
+    let mut blocks: Vec<Vec<u32>> = vec![Vec::new(); nz.div_ceil(BLOCK)];
+    for (n, b) in boxes.iter().enumerate() {
+        if let Some([_, _, (k0, k1)]) = b {
+            for block in &mut blocks[*k0 as usize / BLOCK..=*k1 as usize / BLOCK] {
+                block.push(n as u32);
             }
         }
     }
     let step = grid.step;
     data.par_chunks_mut(nx * ny)
-        .zip(buckets.par_iter())
         .enumerate()
-        .for_each(|(k, (slice, bucket))| {
+        .for_each(|(k, slice)| {
             let z = k as f32 * step.z;
-            for &(n, [i0, i1, j0, j1]) in bucket {
+            for &n in &blocks[k / BLOCK] {
+                let Some([(i0, i1), (j0, j1), (k0, k1)]) = boxes[n as usize] else {
+                    continue;
+                };
+                if (k as u32) < k0 || (k as u32) > k1 {
+                    continue;
+                }
+                let (i0, i1) = (i0 as usize, i1 as usize);
                 let s = &shapes[n as usize];
-                for j in j0..=j1 {
+                for j in j0 as usize..=j1 as usize {
                     let y = j as f32 * step.y;
                     let row = &mut slice[j * nx..(j + 1) * nx];
                     for (i, out) in row.iter_mut().enumerate().take(i1 + 1).skip(i0) {

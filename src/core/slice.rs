@@ -395,6 +395,9 @@ pub fn slice_bricks(
     geo
 }
 
+/// Vertices of scratch per worker of [`count_slice_bricks`] (72 KiB).
+const COUNT_SCRATCH_VERTICES: usize = 3 << 10;
+
 /// The counts [`slice_bricks`] would give (`slice_bricks(..).counts()`), doing the same
 /// per-brick slicing, but each brick's triangles are dropped once counted: what timing
 /// and counting slicing needs, without holding the frame's geometry.
@@ -409,13 +412,25 @@ pub fn count_slice_bricks(
     let slicer = Slicer::new(bricks, layout, world_from_voxel, camera, delta);
     let per_brick: Vec<(u32, BrickCut)> = order
         .par_iter()
-        .map_init(Vec::new, |verts: &mut Vec<SliceVertex>, &b| {
-            verts.clear();
-            let cut = slicer.cut(b, |tri| verts.extend_from_slice(tri));
-            // The triangles are made, not used: keep the optimiser from skipping them.
-            std::hint::black_box(verts.as_slice());
-            (verts.len() as u32, cut)
-        })
+        .map_init(
+            || Vec::with_capacity(COUNT_SCRATCH_VERTICES),
+            |verts: &mut Vec<SliceVertex>, &b| {
+                let mut count = 0u32;
+                let cut = slicer.cut(b, |tri| {
+                    // The triangles are made, not used: keep the optimiser from skipping
+                    // them, and the scratch at a fixed size however large the brick.
+                    if verts.len() + 3 > COUNT_SCRATCH_VERTICES {
+                        std::hint::black_box(verts.as_slice());
+                        verts.clear();
+                    }
+                    verts.extend_from_slice(tri);
+                    count += 3;
+                });
+                std::hint::black_box(verts.as_slice());
+                verts.clear();
+                (count, cut)
+            },
+        )
         .collect();
     let mut draws = Vec::new();
     let mut counts = SliceCounts::default();
