@@ -356,7 +356,8 @@ pub fn slice_bricks(
     // buffers concatenated afterwards would hold it twice at the peak).
     let counts: Vec<u32> = order.par_iter().map(|&b| slicer.vertex_count(b)).collect();
     let total: usize = counts.iter().map(|&c| c as usize).sum();
-    let mut vertices = vec![SliceVertex::default(); total];
+    // Zeroed pages from the allocator: no pass writing defaults before the fill.
+    let mut vertices: Vec<SliceVertex> = bytemuck::zeroed_vec(total);
     let mut parts = Vec::with_capacity(order.len());
     let mut rest = vertices.as_mut_slice();
     for &c in &counts {
