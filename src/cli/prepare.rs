@@ -11,10 +11,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method, Prepared};
 use sparsevol::core::cost::{self, CostModel, FrameShape};
-use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
+use sparsevol::core::frame::{FrameScene, Slicing, count_frame};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
-use sparsevol::core::{Camera, PackOptions, SliceGeometry, TransferFunction, Volume};
+use sparsevol::core::slice::SliceCounts;
+use sparsevol::core::{Camera, PackOptions, TransferFunction, Volume};
 
 use super::args;
 use super::source::Loaded;
@@ -261,15 +262,17 @@ pub fn median_prepare(
     Ok(runs.swap_remove(runs.len() / 2))
 }
 
-/// Orders and slices `prepared` for `cam` `repeat` times (at least once); the geometry
-/// and the median ms of order + slicing.
+/// Orders and slices `prepared` for `cam` `repeat` times (at least once); the counts of
+/// the geometry and the median ms of order + slicing. Each brick's triangles are made
+/// and dropped ([`count_frame`]): the frame's geometry is never held, so statistics do
+/// not add it to the peak memory.
 pub fn timed_slicing(
     prepared: &Prepared,
     volume: &Volume,
     cam: &Camera,
     delta: f32,
     repeat: u32,
-) -> (SliceGeometry, f64) {
+) -> (SliceCounts, f64) {
     let scene = FrameScene {
         tree: &prepared.tree,
         layout: &prepared.layout,
@@ -278,15 +281,13 @@ pub fn timed_slicing(
         drawable: None,
     };
     let mut times = Vec::new();
-    let mut geo = SliceGeometry::default();
+    let mut counts = SliceCounts::default();
     for _ in 0..repeat.max(1) {
-        // The previous geometry goes first: two at once would double the peak memory.
-        drop(std::mem::take(&mut geo));
         let t = Instant::now();
-        geo = slice_frame(&scene, cam, Slicing::Spacing(delta));
+        counts = count_frame(&scene, cam, Slicing::Spacing(delta));
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    (geo, median(&mut times))
+    (counts, median(&mut times))
 }
 
 /// Median of a non-empty sample (sorted in place).
@@ -309,13 +310,30 @@ pub fn peak_rss_mib() -> f64 {
 
 /// Refuses a slice count (given, or implied by a slice spacing in voxels) above the
 /// volume's cap ([`sparsevol::core::budget::slice_cap`]) or whose geometry does not
-/// fit in memory, before slicing.
+/// fit in memory, before slicing: for commands that hold a frame's geometry.
 pub fn check_slices(
     volume: &Volume,
     prepared: &Prepared,
     slices: u32,
     spacing_voxels: Option<f32>,
 ) -> Result<()> {
+    use sparsevol::core::budget;
+    let (n, delta) = check_slice_cap(volume, slices, spacing_voxels)?;
+    let bricks = &prepared.tree.bricks;
+    let polygons = budget::slice_polygon_bound(bricks, volume.spacing(), delta);
+    budget::slice_geometry(polygons, bricks.len() as u64).check(&format!("slicing {n} slices"))?;
+    Ok(())
+}
+
+/// Refuses a slice count above the volume's cap
+/// ([`sparsevol::core::budget::slice_cap`]); the slices through the diagonal and the
+/// slice distance in world units. Enough for commands that only count slices
+/// ([`timed_slicing`] holds no geometry).
+pub fn check_slice_cap(
+    volume: &Volume,
+    slices: u32,
+    spacing_voxels: Option<f32>,
+) -> Result<(u64, f64)> {
     use sparsevol::core::budget;
     let dims = volume.dims();
     let cap = budget::slice_cap(dims);
@@ -341,14 +359,5 @@ pub fn check_slices(
         dims[2],
         budget::SLICES_PER_VOXEL
     );
-    // A brick is cut by at most ⌈its diagonal / delta⌉ + 1 slices.
-    let polygons = prepared.tree.bricks.iter().fold(0u64, |acc, b| {
-        let d = (0..3)
-            .map(|a| ((b.cells.hi[a] - b.cells.lo[a]) as f64 * s[a] as f64).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        acc.saturating_add((d / delta).ceil() as u64 + 1)
-    });
-    budget::slice_geometry(polygons).check(&format!("slicing {n} slices"))?;
-    Ok(())
+    Ok((n, delta))
 }

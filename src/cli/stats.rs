@@ -58,7 +58,8 @@ pub fn run(args: StatsArgs) -> Result<()> {
     };
     let v = &loaded.volume;
     let p = &scene.prepared;
-    super::prepare::check_slices(v, p, args.slices, None)?;
+    // Slicing is only counted here (no frame's geometry is held): the cap alone.
+    super::prepare::check_slice_cap(v, args.slices, None)?;
 
     let pb = spinner("coverage statistics");
     let rel = Relevance::new(
@@ -121,7 +122,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
             "repeat": args.repeat,
             "slice": slice_ms,
         },
-        "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices.len(), "spacing": delta },
+        "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices, "spacing": delta },
     });
     if let Some(c) = &chunks {
         out["chunks"] = c.0.clone();
@@ -189,9 +190,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
     );
     println!(
         "slicing             {slice_ms:.2} ms: {} slices, {} polygons, {} vertices",
-        geo.slices,
-        geo.polygons,
-        geo.vertices.len()
+        geo.slices, geo.polygons, geo.vertices
     );
     Ok(())
 }

@@ -80,6 +80,21 @@ pub fn generate(
 ) -> Result<Volume> {
     let dims = dims_at(name, scale)?;
     let grid = Grid::new(dims, full_dims(name)?);
+    // The memory gate, as the readers do it: the samples and what the caller plans for
+    // them (`budget::with_plan`), before anything is generated.
+    let float = matches!(name, "peak" | "blackholes");
+    let count = dims.iter().map(|&n| n as u64).product::<u64>();
+    super::budget::Estimate::default()
+        .with("samples", count * if float { 4 } else { 1 })
+        .with("generator", GENERATOR_BYTES)
+        .and(super::budget::planned(dims))
+        .check(&format!(
+            "generating {name} ({}x{}x{} {})",
+            dims[0],
+            dims[1],
+            dims[2],
+            if float { "f32" } else { "u8" }
+        ))?;
     let data = match name {
         "neurons" => VoxelData::U8(neurons(&grid, seed, progress)),
         "vessels" => VoxelData::U8(vessels(&grid, seed, progress)),
@@ -91,6 +106,11 @@ pub fn generate(
     };
     Volume::new(dims, [1.0; 3], data)
 }
+
+/// Working memory of a generator besides the samples and its workers' rows: the
+/// shape lists of neurons and vessels (full-frame geometry, the same at every scale)
+/// and their per-block index. A bound, checked by `tests/budget_alloc.rs`.
+pub const GENERATOR_BYTES: u64 = 16 << 20;
 
 /// The colormap data set `name` is meant to be viewed with. For the u8 data sets it is
 /// fixed in data units (tuned so that the relevant-cell fraction at `α_thres = 0.03`
@@ -339,11 +359,12 @@ impl Lattice {
         (i, f * f * (3.0 - 2.0 * f))
     }
 
-    /// Adds `amp ×` the noise at every sample of z-slice `k` of `grid` to `out`
-    /// (`nx·ny` values). Separable: the lattice is collapsed along z once per slice and
-    /// along y once per row, so a sample costs one lerp instead of a trilinear lookup.
-    fn add_slice(&self, grid: &Grid, k: usize, amp: f32, out: &mut [f32]) {
-        let [nx, ny, nz] = grid.dims;
+    /// The lattice collapsed along z at z-slice `k` of `grid`, from which the rows of
+    /// that slice are interpolated ([`LatticeSlice::add_row`]). Separable: the lattice
+    /// is collapsed along z once per slice and along y once per row, so a sample costs
+    /// one lerp instead of a trilinear lookup, and a slice needs no full-size plane.
+    fn slice(&self, grid: &Grid, k: usize) -> LatticeSlice<'_> {
+        let [nx, _, nz] = grid.dims;
         let [lx, ly, _] = self.n;
         let (kz, wz) = self.locate(2, k as f32 / (nz - 1) as f32);
         let plane: Vec<f32> = (0..lx * ly)
@@ -355,17 +376,38 @@ impl Lattice {
         let xs: Vec<(usize, f32)> = (0..nx)
             .map(|i| self.locate(0, i as f32 / (nx - 1) as f32))
             .collect();
-        let mut row = vec![0f32; lx];
-        for j in 0..ny {
-            let (jy, wy) = self.locate(1, j as f32 / (ny - 1) as f32);
-            for (x, r) in row.iter_mut().enumerate() {
-                let a = plane[x + lx * jy];
-                *r = a + wy * (plane[x + lx * (jy + 1)] - a);
-            }
-            for (o, &(ix, wx)) in out[j * nx..(j + 1) * nx].iter_mut().zip(&xs) {
-                let a = row[ix];
-                *o += amp * (a + wx * (row[ix + 1] - a));
-            }
+        LatticeSlice {
+            lattice: self,
+            plane,
+            xs,
+            row: vec![0f32; lx],
+        }
+    }
+}
+
+/// One z-slice of a [`Lattice`]: the lattice plane at that z, the x weights and a row
+/// of scratch.
+struct LatticeSlice<'a> {
+    lattice: &'a Lattice,
+    plane: Vec<f32>,
+    xs: Vec<(usize, f32)>,
+    row: Vec<f32>,
+}
+
+impl LatticeSlice<'_> {
+    /// Adds `amp ×` the noise at every sample of row `j` of this slice to `out` (`nx`
+    /// values).
+    fn add_row(&mut self, grid: &Grid, j: usize, amp: f32, out: &mut [f32]) {
+        let ny = grid.dims[1];
+        let lx = self.lattice.n[0];
+        let (jy, wy) = self.lattice.locate(1, j as f32 / (ny - 1) as f32);
+        for (x, r) in self.row.iter_mut().enumerate() {
+            let a = self.plane[x + lx * jy];
+            *r = a + wy * (self.plane[x + lx * (jy + 1)] - a);
+        }
+        for (o, &(ix, wx)) in out.iter_mut().zip(&self.xs) {
+            let a = self.row[ix];
+            *o += amp * (a + wx * (self.row[ix + 1] - a));
         }
     }
 }
@@ -380,11 +422,21 @@ impl Fbm {
             .map(|o| Lattice::new(rng, full, wavelength / (1 << o) as f32))
             .collect())
     }
-    /// Adds the fBm of z-slice `k` to `out` (see [`Lattice::add_slice`]).
-    fn add_slice(&self, grid: &Grid, k: usize, out: &mut [f32]) {
+    /// The octaves collapsed at z-slice `k` (see [`Lattice::slice`]).
+    fn slice(&self, grid: &Grid, k: usize) -> FbmSlice<'_> {
+        FbmSlice(self.0.iter().map(|l| l.slice(grid, k)).collect())
+    }
+}
+
+/// One z-slice of an [`Fbm`].
+struct FbmSlice<'a>(Vec<LatticeSlice<'a>>);
+
+impl FbmSlice<'_> {
+    /// Adds the fBm of row `j` of this slice to `out` (`nx` values), octave by octave.
+    fn add_row(&mut self, grid: &Grid, j: usize, out: &mut [f32]) {
         let norm: f32 = (0..self.0.len()).map(|o| 0.5f32.powi(o as i32)).sum();
-        for (o, l) in self.0.iter().enumerate() {
-            l.add_slice(grid, k, 1.6 * 0.5f32.powi(o as i32) / norm, out);
+        for (o, l) in self.0.iter_mut().enumerate() {
+            l.add_row(grid, j, 1.6 * 0.5f32.powi(o as i32) / norm, out);
         }
     }
 }
@@ -534,24 +586,41 @@ impl Shape {
 /// parallel over z-slices (each slice visits the shapes whose box meets it).
 fn rasterize(data: &mut [u8], grid: &Grid, shapes: &[Shape], w: f32, prog: &Progress) {
     let [nx, ny, nz] = grid.dims;
-    let mut buckets: Vec<Vec<(u32, [usize; 4])>> = vec![Vec::new(); nz];
-    for (n, s) in shapes.iter().enumerate() {
-        let (lo, hi) = s.bounds(w);
-        if let Some([(i0, i1), (j0, j1), (k0, k1)]) = grid.index_box(lo, hi) {
-            for bucket in &mut buckets[k0..=k1] {
-                bucket.push((n as u32, [i0, i1, j0, j1]));
+    // Each shape's sample box once, and per block of `BLOCK` z-slices the shapes that
+    // reach it: a list per slice of boxes would take 40 bytes per shape and slice (4×
+    // the samples for vessels at scale 0.25).
+    const BLOCK: usize = 16;
+    let boxes: Vec<Option<[(u32, u32); 3]>> = shapes
+        .iter()
+        .map(|s| {
+            let (lo, hi) = s.bounds(w);
+            grid.index_box(lo, hi)
+                .map(|b| b.map(|(a, z)| (a as u32, z as u32)))
+        })
+        .collect();
+    let mut blocks: Vec<Vec<u32>> = vec![Vec::new(); nz.div_ceil(BLOCK)];
+    for (n, b) in boxes.iter().enumerate() {
+        if let Some([_, _, (k0, k1)]) = b {
+            for block in &mut blocks[*k0 as usize / BLOCK..=*k1 as usize / BLOCK] {
+                block.push(n as u32);
             }
         }
     }
     let step = grid.step;
     data.par_chunks_mut(nx * ny)
-        .zip(buckets.par_iter())
         .enumerate()
-        .for_each(|(k, (slice, bucket))| {
+        .for_each(|(k, slice)| {
             let z = k as f32 * step.z;
-            for &(n, [i0, i1, j0, j1]) in bucket {
+            for &n in &blocks[k / BLOCK] {
+                let Some([(i0, i1), (j0, j1), (k0, k1)]) = boxes[n as usize] else {
+                    continue;
+                };
+                if (k as u32) < k0 || (k as u32) > k1 {
+                    continue;
+                }
+                let (i0, i1) = (i0 as usize, i1 as usize);
                 let s = &shapes[n as usize];
-                for j in j0..=j1 {
+                for j in j0 as usize..=j1 as usize {
                     let y = j as f32 * step.y;
                     let row = &mut slice[j * nx..(j + 1) * nx];
                     for (i, out) in row.iter_mut().enumerate().take(i1 + 1).skip(i0) {
@@ -644,11 +713,16 @@ fn noise_floor(
     let key = rng.key();
     let [nx, ny, _] = grid.dims;
     fill(grid, prog, |k, slice: &mut [u8]| {
-        let mut smooth = vec![base; nx * ny];
-        lattice.add_slice(grid, k, glow, &mut smooth);
-        let first = (nx * ny * k) as u64;
-        for (n, (o, s)) in slice.iter_mut().zip(&smooth).enumerate() {
-            *o = (s + white * hash01(key, first + n as u64)).clamp(0.0, 255.0) as u8;
+        // Row by row: a full-size f32 plane per worker would add to the peak memory.
+        let mut lk = lattice.slice(grid, k);
+        let mut smooth = vec![base; nx];
+        for (j, out) in slice.chunks_exact_mut(nx).enumerate().take(ny) {
+            smooth.fill(base);
+            lk.add_row(grid, j, glow, &mut smooth);
+            let first = (nx * ny * k + nx * j) as u64;
+            for (i, (o, s)) in out.iter_mut().zip(&smooth).enumerate() {
+                *o = (s + white * hash01(key, first + i as u64)).clamp(0.0, 255.0) as u8;
+            }
         }
     })
 }
@@ -895,21 +969,26 @@ fn brain(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> Vec<u8
     let prog = Progress::new(progress, grid.dims[2] as u64);
     let [nx, ny, nz] = grid.dims;
     fill(grid, &prog, |k, slice: &mut [u8]| {
-        let plane = || vec![0f32; nx * ny];
-        let mut warped = [plane(), plane(), plane()];
-        for (buf, l) in warped.iter_mut().zip(&warp) {
-            l.add_slice(grid, k, 0.05, buf);
-        }
-        let mut t = plane();
-        tissue.add_slice(grid, k, &mut t);
+        // Row by row: full-size f32 planes per worker would add to the peak memory.
+        let mut warp_k = warp.each_ref().map(|l| l.slice(grid, k));
+        let mut tissue_k = tissue.slice(grid, k);
+        let row = || vec![0f32; nx];
+        let mut warped = [row(), row(), row()];
+        let mut tissue_row = row();
         let first = (nx * ny * k) as u64;
         let w = k as f32 / (nz - 1) as f32;
         for j in 0..ny {
+            for (buf, l) in warped.iter_mut().zip(&mut warp_k) {
+                buf.fill(0.0);
+                l.add_row(grid, j, 0.05, buf);
+            }
+            tissue_row.fill(0.0);
+            tissue_k.add_row(grid, j, &mut tissue_row);
             let v_ = j as f32 / (ny - 1) as f32;
             for i in 0..nx {
                 let n = i + nx * j;
                 let u = Vec3::new(i as f32 / (nx - 1) as f32, v_, w);
-                let q = u + Vec3::new(warped[0][n], warped[1][n], warped[2][n]);
+                let q = u + Vec3::new(warped[0][i], warped[1][i], warped[2][i]);
                 // Ellipsoid "radius" m < 1 inside; the union is the min.
                 let m = lobes
                     .iter()
@@ -919,7 +998,7 @@ fn brain(grid: &Grid, seed: u64, progress: &(dyn Fn(u64, u64) + Sync)) -> Vec<u8
                 let mut v = 6.0 + 10.0 * hash01(key, first + n as u64);
                 if m < 1.02 {
                     let edge = ((1.02 - m) / 0.06).clamp(0.0, 1.0);
-                    let t = t[n];
+                    let t = tissue_row[i];
                     // Folds: layers parallel to the surface, bent by the tissue noise.
                     let folds = 0.5 + 0.5 * (TAU * (m * 5.0 + 0.7 * t)).sin();
                     let level = (0.55 * (0.5 + 0.5 * t) + 0.45 * folds).clamp(0.0, 1.0);
