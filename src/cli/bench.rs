@@ -182,7 +182,7 @@ fn bench_rows(
 ) -> Result<Vec<Value>> {
     let mut rows: Vec<Value> = Vec::new();
     println!(
-        "| data set | strategy | levels | bricks | volume % | texture MiB | occupancy % | pyramid ms | colormap change ms (scratch / incremental) | slices | slicing ms | polygons | predicted frame ms | frame ms | peak RSS MiB | uncovered | irrelevant/brick |"
+        "| data set | strategy | levels | bricks | volume % | texture MiB | occupancy % | pyramid ms | colormap change ms (scratch / opacity edit / threshold edit) | slices | slicing ms | polygons | predicted frame ms | frame ms | peak RSS MiB | uncovered | irrelevant/brick |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for name in args.datasets.split(',') {
@@ -201,6 +201,7 @@ fn bench_rows(
         let (w, h) = FRAME_SIZE;
         let shape = FrameShape::new(cells, volume.spacing(), slices, w, h);
         let edits = colormap_edits(&tf, args.edits.max(1) as usize, 7);
+        let thresholds = threshold_edits(&tf, args.edits.max(1) as usize, 7);
         for (label, opts) in methods {
             let pb = spinner(&format!("{name}: {label}"));
             let mut o = *opts;
@@ -218,6 +219,7 @@ fn bench_rows(
             }
             let p = median_prepare(&volume, &pyramid, &tf, &o, args.repeat)?;
             let incremental_ms = incremental_change(&volume, &pyramid, &tf, &edits, &o)?;
+            let threshold_ms = incremental_change(&volume, &pyramid, &tf, &thresholds, &o)?;
             let (geo, slice_ms) = timed_slicing(&p, &volume, &cam, delta, args.repeat);
             let rel = Relevance::new(&tf, &pyramid, volume.spacing(), o.alpha_thres);
             let cov = bricking::coverage(&pyramid, &volume, &rel, &p.tree);
@@ -241,14 +243,14 @@ fn bench_rows(
                 "irrelevant_covered_cells": cov.irrelevant_covered_cells,
                 "atlas": { "count": p.layout.atlases.len(), "dims": p.layout.atlases, "bytes": p.layout.bytes(), "occupancy": p.layout.occupancy(&p.tree.bricks) },
                 "pyramid_bytes": pyramid.bytes(),
-                "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "incremental": incremental_ms, "slice": slice_ms },
+                "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "incremental": incremental_ms, "incremental_threshold": threshold_ms, "slice": slice_ms },
                 "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices },
                 "predicted_frame_ms": predicted, "frame_ms": frame_ms, "peak_rss_mib": rss,
                 "amr": p.amr_counters,
                 "repeat": args.repeat,
             });
             println!(
-                "| {name} | {label} | {} | {bricks} | {:.2} | {:.1} | {:.1} | {pyramid_ms:.0} | {:.1} / {incremental_ms:.1} | {slices} | {:.1} | {} | {predicted:.0} | {} | {rss:.0} | {} | {:.0} |",
+                "| {name} | {label} | {} | {bricks} | {:.2} | {:.1} | {:.1} | {pyramid_ms:.0} | {:.1} / {incremental_ms:.1} / {threshold_ms:.1} | {slices} | {:.1} | {} | {predicted:.0} | {} | {rss:.0} | {} | {:.0} |",
                 p.tree.levels,
                 100.0 * cov.covered_fraction,
                 p.layout.bytes() as f64 / (1 << 20) as f64,
@@ -319,6 +321,40 @@ pub fn colormap_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<Transfe
         ));
     }
     out
+}
+
+/// `n` colormaps as a user dragging where the colormap starts to show makes them: each
+/// moves the first visible entry of `tf` by up to 1/20 of the table either way (entries
+/// below it hidden, those it uncovers given its opacity), so that visibility changes in
+/// a band of values at the structures' edges, which every box there contains.
+pub fn threshold_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<TransferFunction> {
+    let mut s = seed;
+    let mut rnd = move || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 33) as f64 / (1u64 << 31) as f64
+    };
+    let base = tf.table();
+    let Some(first) = base.iter().position(|e| e[3] > 0.0) else {
+        return colormap_edits(tf, n, seed);
+    };
+    let width = (base.len() / 20).max(1) as f64;
+    (0..n)
+        .map(|_| {
+            let shift = ((2.0 * rnd() - 1.0) * width).round() as isize;
+            let start = (first as isize + shift).clamp(0, base.len() as isize - 1) as usize;
+            let mut table = base.to_vec();
+            for (i, e) in table.iter_mut().enumerate() {
+                if i < start {
+                    e[3] = 0.0;
+                } else if i < first {
+                    e[3] = base[first][3];
+                }
+            }
+            TransferFunction::from_table(tf.domain(), table, tf.interpolation())
+        })
+        .collect()
 }
 
 /// File name, title, unit, and the value of a row.
