@@ -324,9 +324,10 @@ pub fn colormap_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<Transfe
 }
 
 /// `n` colormaps as a user dragging where the colormap starts to show makes them: each
-/// moves the first visible entry of `tf` by up to 1/20 of the table either way (entries
-/// below it hidden, those it uncovers given its opacity), so that visibility changes in
-/// a band of values at the structures' edges, which every box there contains.
+/// moves the start of `tf`'s opacity ramp (its first entry with a tenth of the largest
+/// opacity) by up to 1/20 of the table either way (entries below it hidden, those it
+/// uncovers given its opacity), so that relevance changes in a band of values at the
+/// structures' edges, which every box there contains.
 pub fn threshold_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<TransferFunction> {
     let mut s = seed;
     let mut rnd = move || {
@@ -336,7 +337,8 @@ pub fn threshold_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<Transf
         (s >> 33) as f64 / (1u64 << 31) as f64
     };
     let base = tf.table();
-    let Some(first) = base.iter().position(|e| e[3] > 0.0) else {
+    let top = base.iter().map(|e| e[3]).fold(0.0f32, f32::max);
+    let Some(first) = base.iter().position(|e| top > 0.0 && e[3] >= 0.1 * top) else {
         return colormap_edits(tf, n, seed);
     };
     let width = (base.len() / 20).max(1) as f64;
