@@ -288,17 +288,22 @@ fn incremental_change(
     Ok(median(&mut times))
 }
 
-/// `n` colormaps as a user dragging one opacity control makes them: each scales the
-/// opacity of a window of 1/20 of the table (placed where the colormap is visible) by a
-/// factor in 0.6..1.6, starting from the one before.
-pub fn colormap_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<TransferFunction> {
+/// A deterministic stream of numbers in `[0, 1)` (an LCG), so that every run edits alike.
+fn uniform(seed: u64) -> impl FnMut() -> f64 {
     let mut s = seed;
-    let mut rnd = move || {
+    move || {
         s = s
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
         (s >> 33) as f64 / (1u64 << 31) as f64
-    };
+    }
+}
+
+/// `n` colormaps as a user dragging one opacity control makes them: each scales the
+/// opacity of a window of 1/20 of the table (placed where the colormap is visible) by a
+/// factor in 0.6..1.6, starting from the one before.
+pub fn colormap_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<TransferFunction> {
+    let mut rnd = uniform(seed);
     let mut table = tf.table().to_vec();
     let visible: Vec<usize> = (0..table.len()).filter(|&i| table[i][3] > 0.0).collect();
     let width = (table.len() / 20).max(1);
@@ -329,13 +334,7 @@ pub fn colormap_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<Transfe
 /// uncovers given its opacity), so that relevance changes in a band of values at the
 /// structures' edges, which every box there contains.
 pub fn threshold_edits(tf: &TransferFunction, n: usize, seed: u64) -> Vec<TransferFunction> {
-    let mut s = seed;
-    let mut rnd = move || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (s >> 33) as f64 / (1u64 << 31) as f64
-    };
+    let mut rnd = uniform(seed);
     let base = tf.table();
     let top = base.iter().map(|e| e[3]).fold(0.0f32, f32::max);
     let Some(first) = base.iter().position(|e| top > 0.0 && e[3] >= 0.1 * top) else {

@@ -469,6 +469,55 @@ mod tests {
         }
     }
 
+    /// A random smooth-ish volume (so that uniform windows occur), u16 when `wide`, its
+    /// pyramid, a random colormap's relevance, and the random stream that made them.
+    fn random_case(
+        dims: (usize, usize, usize),
+        seed: u64,
+        wide: bool,
+        nearest: bool,
+    ) -> (Volume, Pyramid, Relevance, impl FnMut() -> f32) {
+        let mut st = seed;
+        let mut rnd = move || {
+            st = st
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (st >> 33) as f32 / (1u64 << 31) as f32
+        };
+        let n = dims.0 * dims.1 * dims.2;
+        let data = if wide {
+            VoxelData::U16(
+                (0..n)
+                    .map(|i| ((i % 7) as f32 * 300.0 * rnd()) as u16)
+                    .collect(),
+            )
+        } else {
+            VoxelData::U8(
+                (0..n)
+                    .map(|i| ((i % 5) as f32 * 60.0 * rnd()) as u8)
+                    .collect(),
+            )
+        };
+        let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
+        let options = PyramidOptions {
+            min_extent: 1,
+            ..Default::default()
+        };
+        let p = Pyramid::build(&v, options, &|_, _| {}).unwrap();
+        let table: Vec<[f32; 4]> = (0..32)
+            .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.6 { 0.0 } else { rnd() * 0.3 }])
+            .collect();
+        let (lo, hi) = v.range();
+        let interp = if nearest {
+            Interpolation::Nearest
+        } else {
+            Interpolation::Linear
+        };
+        let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, interp);
+        let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+        (v, p, rel, rnd)
+    }
+
     proptest::proptest! {
         /// Label tagging equals the range test at every level, stored or not, for any
         /// region and colormap, on u8 and u16 data.
@@ -479,27 +528,7 @@ mod tests {
             wide in proptest::bool::ANY,
             nearest in proptest::bool::ANY,
         ) {
-            let mut st = seed;
-            let mut rnd = move || {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (st >> 33) as f32 / (1u64 << 31) as f32
-            };
-            let n = dims.0 * dims.1 * dims.2;
-            // Smooth-ish data so that uniform windows occur.
-            let data = if wide {
-                VoxelData::U16((0..n).map(|i| ((i % 7) as f32 * 300.0 * rnd()) as u16).collect())
-            } else {
-                VoxelData::U8((0..n).map(|i| ((i % 5) as f32 * 60.0 * rnd()) as u8).collect())
-            };
-            let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
-            let p = Pyramid::build(&v, PyramidOptions { min_extent: 1, ..Default::default() }, &|_, _| {}).unwrap();
-            let table: Vec<[f32; 4]> = (0..32)
-                .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.6 { 0.0 } else { rnd() * 0.3 }])
-                .collect();
-            let (lo, hi) = v.range();
-            let interp = if nearest { Interpolation::Nearest } else { Interpolation::Linear };
-            let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, interp);
-            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let (v, p, rel, mut rnd) = random_case(dims, seed, wide, nearest);
             let labels = rel.sample_labels();
             proptest::prop_assert!(labels.is_some());
             for l in 0..p.levels.len() {
@@ -537,22 +566,7 @@ mod tests {
             seed in 0u64..1_000_000,
             nearest in proptest::bool::ANY,
         ) {
-            let mut st = seed;
-            let mut rnd = move || {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (st >> 33) as f32 / (1u64 << 31) as f32
-            };
-            let n = dims.0 * dims.1 * dims.2;
-            let data = VoxelData::U8((0..n).map(|i| ((i % 5) as f32 * 60.0 * rnd()) as u8).collect());
-            let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
-            let p = Pyramid::build(&v, PyramidOptions { min_extent: 1, ..Default::default() }, &|_, _| {}).unwrap();
-            let table: Vec<[f32; 4]> = (0..32)
-                .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.6 { 0.0 } else { rnd() * 0.3 }])
-                .collect();
-            let (lo, hi) = v.range();
-            let interp = if nearest { Interpolation::Nearest } else { Interpolation::Linear };
-            let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, interp);
-            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let (v, p, rel, mut rnd) = random_case(dims, seed, false, nearest);
             let labels = rel.sample_labels();
             let pick = |d: [u32; 3], rnd: &mut dyn FnMut() -> f32| {
                 let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
