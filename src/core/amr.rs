@@ -335,9 +335,19 @@ impl<'t> Clusterer<'t> {
     pub fn cluster(&mut self, b: CellBox) -> Option<Cluster> {
         let sig = self.grid.signatures(&b);
         match self.opts.cost {
-            Some(w) => self.cluster_cost(b, sig, &w).map(|(c, _)| c),
+            Some(w) => self
+                .cluster_cost(b, sig, &w, Some(f64::INFINITY))
+                .map(|(c, _)| c),
             None => self.cluster_efficiency(b, sig),
         }
+    }
+
+    /// Cost-model clustering without pruning (the exhaustive search branch and bound
+    /// must equal).
+    #[cfg(test)]
+    fn cluster_exhaustive(&mut self, b: CellBox, w: &BoxCost) -> Option<(Cluster, f64)> {
+        let sig = self.grid.signatures(&b);
+        self.cluster_cost(b, sig, w, None)
     }
 
     /// Size of a level box in finest cells.
@@ -370,16 +380,35 @@ impl<'t> Clusterer<'t> {
     /// Cost-model clustering: the cheaper of the shrunk box as one brick and the best
     /// subdivision under the sparsevol-1 cut; returns the cluster and its cost. `sig`:
     /// the signatures of `b`.
-    fn cluster_cost(&mut self, b: CellBox, sig: Signatures, w: &BoxCost) -> Option<(Cluster, f64)> {
+    ///
+    /// Branch and bound: with `limit`, the caller needs the exact answer only when it
+    /// costs less than `limit` (any answer costing at least `limit` makes the caller
+    /// keep its own box), so a subdivision is abandoned as soon as its lower bound
+    /// reaches `min(accept, limit)`. Every answer below the limit is the exhaustive
+    /// search's (`None`), and so is the result at the top, whose limit is infinite.
+    fn cluster_cost(
+        &mut self,
+        b: CellBox,
+        sig: Signatures,
+        w: &BoxCost,
+        limit: Option<f64>,
+    ) -> Option<(Cluster, f64)> {
         let (bx, sig, tagged) = Self::shrink(&b, sig)?;
         let fsize = self.finest_size(&bx);
         let accept = w.of_size(fsize);
         let cell = self.scale.iter().map(|&f| f as f64).product::<f64>();
-        // No subdivision can beat two bricks that cover exactly the tagged cells.
-        let bound = 2.0 * w.per_brick + w.per_cell * tagged as f64 * cell;
+        // No brick set covering `t` tagged cells costs less than one brick of exactly
+        // those cells, and no subdivision less than two.
+        let least = |t: u64| match t {
+            0 => 0.0,
+            t => w.per_brick + w.per_cell * t as f64 * cell,
+        };
+        let bound = least(tagged) + w.per_brick;
         let m = self.opts.min_extent.max(1);
         let size = bx.size();
-        if bound >= accept || size.iter().all(|&n| n < 2 * m) {
+        let cap = limit.map_or(accept, |l| accept.min(l));
+        let hopeless = limit.is_some() && bound >= cap;
+        if bound >= accept || hopeless || size.iter().all(|&n| n < 2 * m) {
             return Some((Cluster::Box(bx), accept));
         }
         let trimmed: [&[u32]; 3] = [&sig[0], &sig[1], &sig[2]];
@@ -392,10 +421,17 @@ impl<'t> Clusterer<'t> {
         high.lo[axis] = pos;
         let [ls, hs] = self.grid.halves(&bx, &sig, axis, pos);
         drop(sig);
+        let high_least = least(hs[axis].iter().map(|&n| n as u64).sum());
         let saved = self.counters;
-        let l = self.cluster_cost(low, ls, w);
-        let h = self.cluster_cost(high, hs, w);
-        let split = l.as_ref().map_or(0.0, |x| x.1) + h.as_ref().map_or(0.0, |x| x.1);
+        let l = self.cluster_cost(low, ls, w, limit.map(|_| cap - high_least));
+        let lc = l.as_ref().map_or(0.0, |x| x.1);
+        if limit.is_some() && lc + high_least >= cap {
+            // The high half cannot make the subdivision pay: not searched.
+            self.counters = saved;
+            return Some((Cluster::Box(bx), accept));
+        }
+        let h = self.cluster_cost(high, hs, w, limit.map(|_| cap - lc));
+        let split = lc + h.as_ref().map_or(0.0, |x| x.1);
         if split >= accept {
             // The subdivision does not pay: its cut counters go too.
             self.counters = saved;
@@ -1185,6 +1221,44 @@ mod tests {
     proptest::proptest! {
         /// Any tag pattern: the accepted boxes are disjoint, cover every tag, hold no
         /// empty plane at their ends (they were shrunk), and every cut respects m.
+        /// Branch and bound finds exactly the exhaustive search's clusters (and counts
+        /// the same cuts) for any tags and weights.
+        #[test]
+        fn branch_and_bound_equals_exhaustive_search(
+            dims in (1u32..24, 1u32..24, 1u32..12),
+            density in 0.0f64..0.9,
+            blobs in proptest::bool::ANY,
+            seed in 0u64..1_000_000,
+            m in 1u32..5,
+            weights in (0.0f64..50.0, 0.0f64..5.0, 0.01f64..2.0),
+        ) {
+            let mut st = seed;
+            let mut rnd = move || {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (st >> 33) as f64 / (1u64 << 31) as f64
+            };
+            // Blobs: tags around a few centres, as structures give; else noise.
+            let centres: Vec<[f64; 4]> = (0..3)
+                .map(|_| [rnd() * dims.0 as f64, rnd() * dims.1 as f64, rnd() * dims.2 as f64, 1.0 + rnd() * 6.0])
+                .collect();
+            let g = grid([dims.0, dims.1, dims.2], |i, j, k| {
+                let near = centres.iter().any(|c| {
+                    let d = [i as f64 - c[0], j as f64 - c[1], k as f64 - c[2]];
+                    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() < c[3]
+                });
+                if blobs { near && rnd() < 0.5 + density / 2.0 } else { rnd() < density }
+            });
+            let w = BoxCost { per_brick: weights.0, per_width: weights.1, per_cell: weights.2 };
+            let opts = AmrOptions::cost_model(w, m);
+            let mut pruned = Clusterer::new(opts, &g, [1; 3], [dims.0, dims.1, dims.2]);
+            let got = pruned.cluster(g.region);
+            let mut full = Clusterer::new(opts, &g, [1; 3], [dims.0, dims.1, dims.2]);
+            let want = full.cluster_exhaustive(g.region, &w).map(|(c, _)| c);
+            proptest::prop_assert_eq!(got, want);
+            let count = |c: &AmrCounters| (c.holes, c.inflections, c.bisections);
+            proptest::prop_assert_eq!(count(&pruned.counters), count(&full.counters));
+        }
+
         #[test]
         fn clustering_covers_every_tag_once(
             dims in (1u32..24, 1u32..24, 1u32..12),
