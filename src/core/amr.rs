@@ -145,7 +145,23 @@ impl TagGrid {
         for k in 0..sz {
             let layer = &mut rows[k * sy * wx..(k + 1) * sy * wx];
             fill(region.lo[2] + k as u32, layer);
-            // Columns: 64 × 64 blocks of the layer, transposed.
+            let cols_k = &mut cols[sx * k * wy..sx * (k + 1) * wy];
+            // Columns: a sparse layer scatters its set bits; a fuller one transposes
+            // 64 × 64 blocks (~600 operations each, ~4 per set bit when scattering).
+            let ones: u32 = layer.iter().map(|w| w.count_ones()).sum();
+            if (ones as usize) < 128 * wx * sy.div_ceil(64) {
+                for (j, row) in layer.chunks(wx).enumerate() {
+                    for (w, &word) in row.iter().enumerate() {
+                        let mut bits = word;
+                        while bits != 0 {
+                            let i = w * 64 + bits.trailing_zeros() as usize;
+                            cols_k[i * wy + j / 64] |= 1 << (j % 64);
+                            bits &= bits - 1;
+                        }
+                    }
+                }
+                continue;
+            }
             for jb in (0..sy).step_by(64) {
                 for w in 0..wx {
                     for (r, b) in block.iter_mut().enumerate() {
@@ -159,7 +175,7 @@ impl TagGrid {
                     for (c, &b) in block.iter().enumerate() {
                         let i = w * 64 + c;
                         if i < sx {
-                            cols[(i + sx * k) * wy + jb / 64] = b;
+                            cols_k[i * wy + jb / 64] = b;
                         }
                     }
                 }
