@@ -469,12 +469,14 @@ mod tests {
         }
     }
 
-    /// A random smooth-ish volume (so that uniform windows occur), u16 when `wide`, its
-    /// pyramid, a random colormap's relevance, and the random stream that made them.
+    /// A random smooth-ish volume (so that uniform windows occur): u8, u16 or f32 for
+    /// `kind` 0, 1, 2; its pyramid with `factor`; a random colormap's relevance, and the
+    /// random stream that made them.
     fn random_case(
         dims: (usize, usize, usize),
         seed: u64,
-        wide: bool,
+        kind: u8,
+        factor: [u32; 3],
         nearest: bool,
     ) -> (Volume, Pyramid, Relevance, impl FnMut() -> f32) {
         let mut st = seed;
@@ -485,22 +487,23 @@ mod tests {
             (st >> 33) as f32 / (1u64 << 31) as f32
         };
         let n = dims.0 * dims.1 * dims.2;
-        let data = if wide {
-            VoxelData::U16(
-                (0..n)
-                    .map(|i| ((i % 7) as f32 * 300.0 * rnd()) as u16)
-                    .collect(),
-            )
-        } else {
-            VoxelData::U8(
+        let data = match kind {
+            0 => VoxelData::U8(
                 (0..n)
                     .map(|i| ((i % 5) as f32 * 60.0 * rnd()) as u8)
                     .collect(),
-            )
+            ),
+            1 => VoxelData::U16(
+                (0..n)
+                    .map(|i| ((i % 7) as f32 * 300.0 * rnd()) as u16)
+                    .collect(),
+            ),
+            _ => VoxelData::F32((0..n).map(|i| (i % 5) as f32 * 60.0 * rnd()).collect()),
         };
         let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
         let options = PyramidOptions {
             min_extent: 1,
+            factor,
             ..Default::default()
         };
         let p = Pyramid::build(&v, options, &|_, _| {}).unwrap();
@@ -528,7 +531,7 @@ mod tests {
             wide in proptest::bool::ANY,
             nearest in proptest::bool::ANY,
         ) {
-            let (v, p, rel, mut rnd) = random_case(dims, seed, wide, nearest);
+            let (v, p, rel, mut rnd) = random_case(dims, seed, wide as u8, [2; 3], nearest);
             let labels = rel.sample_labels();
             proptest::prop_assert!(labels.is_some());
             for l in 0..p.levels.len() {
@@ -564,9 +567,13 @@ mod tests {
         fn finer_layers_reduce_and_extract_to_the_range_test(
             dims in (3usize..24, 3usize..24, 3usize..12),
             seed in 0u64..1_000_000,
+            kind in 0u8..3,
+            factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 4]]),
             nearest in proptest::bool::ANY,
         ) {
-            let (v, p, rel, mut rnd) = random_case(dims, seed, false, nearest);
+            // u16 and f32 (the range path), and factors other than 2 (the generic
+            // x reduction).
+            let (v, p, rel, mut rnd) = random_case(dims, seed, kind, factor, nearest);
             let labels = rel.sample_labels();
             let pick = |d: [u32; 3], rnd: &mut dyn FnMut() -> f32| {
                 let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
