@@ -8,7 +8,7 @@
 mod gpu_common;
 
 use gpu_common::*;
-use sparsevol::core::bricking::{BrickingOptions, Method};
+use sparsevol::core::bricking::{BrickingOptions, Method, Prepared};
 use sparsevol::core::channels::{self, ChannelStyle, Channels};
 use sparsevol::core::metrics::psnr;
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
@@ -44,6 +44,27 @@ fn two_regions() -> Channels {
     .expect("stack")
 }
 
+/// The AMR bricks of the union of the channels' relevance
+/// (minimum extent 4), packed with `texel_bytes` per atlas texel.
+fn union_bricks(stack: &Channels, tfs: &[TransferFunction], texel_bytes: u32) -> Prepared {
+    let popts = PyramidOptions {
+        min_extent: 4,
+        ..Default::default()
+    };
+    let pyramids: Vec<Pyramid> = stack
+        .volumes()
+        .iter()
+        .map(|x| Pyramid::build(x, popts, &|_, _| {}).expect("pyramid"))
+        .collect();
+    let mut opts = BrickingOptions {
+        method: Method::Amr,
+        ..Default::default()
+    };
+    opts.amr.min_extent = 4;
+    opts.pack.texel_bytes = texel_bytes;
+    channels::prepare(stack, &pyramids, tfs, &opts).expect("bricks")
+}
+
 #[test]
 fn two_channels_match_the_ray_caster_on_union_bricks() {
     let ctx = context();
@@ -68,21 +89,7 @@ fn two_channels_match_the_ray_caster_on_union_bricks() {
         .iter()
         .map(|s| channels::channel_colormap(s, (0.0, 255.0), 256).expect("colormap"))
         .collect();
-    let popts = PyramidOptions {
-        min_extent: 4,
-        ..Default::default()
-    };
-    let pyramids: Vec<Pyramid> = v
-        .iter()
-        .map(|x| Pyramid::build(x, popts, &|_, _| {}).expect("pyramid"))
-        .collect();
-    let mut opts = BrickingOptions {
-        method: Method::Amr,
-        ..Default::default()
-    };
-    opts.amr.min_extent = 4;
-    opts.pack.texel_bytes = channels::atlas_components(2) as u32;
-    let p = channels::prepare(&stack, &pyramids, &tfs, &opts).expect("bricks");
+    let p = union_bricks(&stack, &tfs, channels::atlas_components(2) as u32);
     assert!(!p.tree.bricks.is_empty());
     let orbit = Orbit {
         azimuth_deg: 20.0,
@@ -176,21 +183,7 @@ fn three_u16_channels_match_the_ray_caster() {
             channels::channel_colormap(&s, (0.0, 51000.0), 1024).expect("colormap")
         })
         .collect();
-    let popts = PyramidOptions {
-        min_extent: 4,
-        ..Default::default()
-    };
-    let pyramids: Vec<Pyramid> = v
-        .iter()
-        .map(|x| Pyramid::build(x, popts, &|_, _| {}).expect("pyramid"))
-        .collect();
-    let mut opts = BrickingOptions {
-        method: Method::Amr,
-        ..Default::default()
-    };
-    opts.amr.min_extent = 4;
-    opts.pack.texel_bytes = 2 * channels::atlas_components(3) as u32;
-    let p = channels::prepare(&stack, &pyramids, &tfs, &opts).expect("bricks");
+    let p = union_bricks(&stack, &tfs, 2 * channels::atlas_components(3) as u32);
     let orbit = Orbit {
         azimuth_deg: 30.0,
         elevation_deg: 25.0,
