@@ -222,18 +222,7 @@ pub struct MultiField<'a, V: ?Sized> {
 impl<V: Voxels + ?Sized> Integrand for MultiField<'_, V> {
     #[inline]
     fn sample(&self, p: [f32; 3]) -> Sample {
-        let mut s = Sample {
-            q: [0.0; 3],
-            kappa: 0.0,
-        };
-        for f in &self.fields {
-            let c = f.sample(p);
-            for k in 0..3 {
-                s.q[k] += c.q[k];
-            }
-            s.kappa += c.kappa;
-        }
-        s
+        self.added(|f| f.sample(p))
     }
     /// Projections of several channels are refused before rendering
     /// ([`super::Scene::render`]); channel 0's value.
@@ -253,12 +242,20 @@ impl<V: Voxels + ?Sized> Integrand for MultiField<'_, V> {
         n: &NormalMatrix,
         light: [f32; 3],
     ) -> Sample {
+        self.added(|f| f.sample_shaded(p, shading, n, light))
+    }
+}
+
+impl<V: Voxels + ?Sized> MultiField<'_, V> {
+    /// The channels' samples `each` gives, added as densities.
+    #[inline]
+    fn added(&self, each: impl Fn(&Field<'_, V>) -> Sample) -> Sample {
         let mut s = Sample {
             q: [0.0; 3],
             kappa: 0.0,
         };
         for f in &self.fields {
-            let c = f.sample_shaded(p, shading, n, light);
+            let c = each(f);
             for k in 0..3 {
                 s.q[k] += c.q[k];
             }
