@@ -213,6 +213,45 @@ fn segment_hits_box(o: Vec3, d: Vec3, lo: Vec3, hi: Vec3) -> bool {
     t1 - t0 > 1e-4
 }
 
+/// For every ordered pair of bricks, up to 6 random points of brick `b` (`to_eye_space`
+/// maps a point of `boxes`' space to the eye's); when the segment from `eye` to one
+/// crosses brick `a` (`hits(segment, a)`), `a` occludes `b` and must come later in the
+/// back-to-front `order`. Returns the occluding pairs found.
+fn check_occlusion(
+    boxes: &[(Vec3, Vec3)],
+    order: &[u32],
+    eye: Vec3,
+    r: &mut Rng,
+    method: impl std::fmt::Debug,
+    to_eye_space: impl Fn(Vec3) -> Vec3,
+    hits: impl Fn(Vec3, (Vec3, Vec3)) -> bool,
+) -> usize {
+    let mut rank = vec![0; boxes.len()];
+    for (i, &b) in order.iter().enumerate() {
+        rank[b as usize] = i;
+    }
+    let mut checked = 0;
+    for (ia, &a) in boxes.iter().enumerate() {
+        for (ib, b) in boxes.iter().enumerate() {
+            if ia == ib {
+                continue;
+            }
+            for _ in 0..6 {
+                let pb = to_eye_space(b.0 + (b.1 - b.0) * Vec3::new(r.f(), r.f(), r.f()));
+                if hits(pb - eye, a) {
+                    checked += 1;
+                    assert!(
+                        rank[ib] < rank[ia],
+                        "{method:?}: brick {ia} occludes {ib} from {eye:?} but is drawn first"
+                    );
+                    break;
+                }
+            }
+        }
+    }
+    checked
+}
+
 #[test]
 fn back_to_front_matches_brute_force_occlusion() {
     let mut r = Rng(99);
@@ -245,29 +284,15 @@ fn back_to_front_matches_brute_force_occlusion() {
                     (Vec3::new(r.f(), r.f(), r.f()) * 3.0 - 1.0) * hi
                 };
                 let order = p.tree.back_to_front((eye / s).into());
-                let mut rank = vec![0; boxes.len()];
-                for (i, &b) in order.iter().enumerate() {
-                    rank[b as usize] = i;
-                }
-                for (ia, a) in boxes.iter().enumerate() {
-                    for (ib, b) in boxes.iter().enumerate() {
-                        if ia == ib {
-                            continue;
-                        }
-                        for _ in 0..6 {
-                            let pb = b.0 + (b.1 - b.0) * Vec3::new(r.f(), r.f(), r.f());
-                            if segment_hits_box(eye, pb - eye, a.0, a.1) {
-                                checked += 1;
-                                assert!(
-                                    rank[ib] < rank[ia],
-                                    "{:?}: brick {ia} occludes {ib} from {eye:?} but is drawn first",
-                                    opts.method
-                                );
-                                break;
-                            }
-                        }
-                    }
-                }
+                checked += check_occlusion(
+                    &boxes,
+                    &order,
+                    eye,
+                    &mut r,
+                    opts.method,
+                    |pb| pb,
+                    |d, a| segment_hits_box(eye, d, a.0, a.1),
+                );
             }
         }
     }
@@ -346,30 +371,15 @@ fn back_to_front_holds_in_world_space_under_an_affine() {
         for _ in 0..12 {
             let eye = lo + (Vec3::new(r.f(), r.f(), r.f()) * 3.0 - 1.0) * (hi - lo);
             let order = p.tree.back_to_front(world::voxel_point(&m, eye).to_array());
-            let mut rank = vec![0; boxes.len()];
-            for (i, &b) in order.iter().enumerate() {
-                rank[b as usize] = i;
-            }
-            for (ia, a) in boxes.iter().enumerate() {
-                for (ib, b) in boxes.iter().enumerate() {
-                    if ia == ib {
-                        continue;
-                    }
-                    for _ in 0..6 {
-                        let pb = b.0 + (b.1 - b.0) * Vec3::new(r.f(), r.f(), r.f());
-                        let pb = world::world_point(&m, pb);
-                        if segment_hits_parallelepiped(eye, pb - eye, &m, a.0, a.1) {
-                            checked += 1;
-                            assert!(
-                                rank[ib] < rank[ia],
-                                "{:?}: brick {ia} occludes {ib} from {eye:?} but is drawn first",
-                                opts.method
-                            );
-                            break;
-                        }
-                    }
-                }
-            }
+            checked += check_occlusion(
+                &boxes,
+                &order,
+                eye,
+                &mut r,
+                opts.method,
+                |pb| world::world_point(&m, pb),
+                |d, a| segment_hits_parallelepiped(eye, d, &m, a.0, a.1),
+            );
         }
     }
     assert!(
