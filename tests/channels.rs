@@ -7,7 +7,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{scratch, values};
+use common::{scratch, two_regions, values};
 use sparsevol::core::camera::{Camera, Orbit};
 use sparsevol::core::channels::{self, ChannelStyle, Channels};
 use sparsevol::core::io;
@@ -276,32 +276,6 @@ fn channels_add_as_densities() {
     let one = reference_image_channels(&[(&a, &ta)], &cam, (9, 9), [0.0; 3]).unwrap();
     let single = sparsevol::core::raycast::reference_image(&a, &ta, &cam, 9, 9, [0.0; 3]).unwrap();
     assert_eq!(one, single);
-}
-
-/// The two-channel test volume of the GPU comparison: channel 0 a ball on the left,
-/// channel 1 a box on the right, so that from the front they occupy different pixels.
-pub fn two_regions() -> Channels {
-    let d = [40usize, 24, 24];
-    let n = d[0] * d[1] * d[2];
-    let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
-    for k in 0..d[2] {
-        for j in 0..d[1] {
-            for i in 0..d[0] {
-                let idx = i + d[0] * (j + d[1] * k);
-                let (x, y, z) = (i as f32 - 10.0, j as f32 - 12.0, k as f32 - 12.0);
-                let r = (x * x + y * y + z * z).sqrt();
-                a[idx] = (255.0 * (1.0 - r / 8.0).clamp(0.0, 1.0)) as u8;
-                if (24..36).contains(&i) && (6..18).contains(&j) && (6..18).contains(&k) {
-                    b[idx] = 180 + (i as u8 % 4) * 20;
-                }
-            }
-        }
-    }
-    Channels::new(vec![
-        Volume::new(d, [1.0; 3], VoxelData::U8(a)).unwrap(),
-        Volume::new(d, [1.0; 3], VoxelData::U8(b)).unwrap(),
-    ])
-    .unwrap()
 }
 
 /// Where the channels occupy different pixels, adding densities per sample is

@@ -5,8 +5,10 @@
 //! reference over the bricks' cells (the threshold of `gpu_blend.rs`), and each
 //! channel's colour appears where its region is.
 
+mod common;
 mod gpu_common;
 
+use common::two_regions;
 use gpu_common::*;
 use sparsevol::core::bricking::{BrickingOptions, Method, Prepared};
 use sparsevol::core::channels::{self, ChannelStyle, Channels};
@@ -19,30 +21,6 @@ use sparsevol::gpu::Offscreen;
 
 const W: u32 = 120;
 const H: u32 = 80;
-
-fn two_regions() -> Channels {
-    let d = [40usize, 24, 24];
-    let n = d[0] * d[1] * d[2];
-    let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
-    for k in 0..d[2] {
-        for j in 0..d[1] {
-            for i in 0..d[0] {
-                let idx = i + d[0] * (j + d[1] * k);
-                let (x, y, z) = (i as f32 - 10.0, j as f32 - 12.0, k as f32 - 12.0);
-                let r = (x * x + y * y + z * z).sqrt();
-                a[idx] = (255.0 * (1.0 - r / 8.0).clamp(0.0, 1.0)) as u8;
-                if (24..36).contains(&i) && (6..18).contains(&j) && (6..18).contains(&k) {
-                    b[idx] = 180 + (i as u8 % 4) * 20;
-                }
-            }
-        }
-    }
-    Channels::new(vec![
-        Volume::new(d, [1.0; 3], VoxelData::U8(a)).expect("channel 0"),
-        Volume::new(d, [1.0; 3], VoxelData::U8(b)).expect("channel 1"),
-    ])
-    .expect("stack")
-}
 
 /// The AMR bricks of the union of the channels' relevance
 /// (minimum extent 4), packed with `texel_bytes` per atlas texel.

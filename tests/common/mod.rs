@@ -1,8 +1,9 @@
-//! Helpers shared by the I/O tests: scratch files and generated volumes.
+//! Helpers shared by the I/O and channel tests: scratch files and generated volumes.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
 
+use sparsevol::core::channels::Channels;
 use sparsevol::core::{Volume, VoxelData};
 
 /// A fresh scratch directory for one test.
@@ -94,4 +95,30 @@ pub fn values(v: &Volume) -> Vec<f32> {
         VoxelData::U16(x) => x.iter().map(|&s| s as f32).collect(),
         VoxelData::F32(x) => x.clone(),
     }
+}
+
+/// The two-channel test volume of the GPU comparison: channel 0 a ball on the left,
+/// channel 1 a box on the right, so that from the front they occupy different pixels.
+pub fn two_regions() -> Channels {
+    let d = [40usize, 24, 24];
+    let n = d[0] * d[1] * d[2];
+    let (mut a, mut b) = (vec![0u8; n], vec![0u8; n]);
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let idx = i + d[0] * (j + d[1] * k);
+                let (x, y, z) = (i as f32 - 10.0, j as f32 - 12.0, k as f32 - 12.0);
+                let r = (x * x + y * y + z * z).sqrt();
+                a[idx] = (255.0 * (1.0 - r / 8.0).clamp(0.0, 1.0)) as u8;
+                if (24..36).contains(&i) && (6..18).contains(&j) && (6..18).contains(&k) {
+                    b[idx] = 180 + (i as u8 % 4) * 20;
+                }
+            }
+        }
+    }
+    Channels::new(vec![
+        Volume::new(d, [1.0; 3], VoxelData::U8(a)).unwrap(),
+        Volume::new(d, [1.0; 3], VoxelData::U8(b)).unwrap(),
+    ])
+    .unwrap()
 }
