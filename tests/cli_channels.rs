@@ -2,15 +2,12 @@
 //! `convert` keeping every channel, and the errors on bad specs, on indices the file
 //! does not have, on `--tf` with several channels, on MIP, and on 5 channels.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn sparsevol(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
-        .args(args)
-        .output()
-        .expect("run sparsevol")
-}
+use common::sparsevol;
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
 fn dir(test: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!(

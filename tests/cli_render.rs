@@ -1,14 +1,9 @@
 //! `sparsevol render` and `stats` end to end on lavapipe: JSON keys, the PNG, and clear
 //! errors with a non-zero exit for bad input.
 
-use std::process::Command;
+mod common;
 
-fn sparsevol(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
-        .args(args)
-        .output()
-        .expect("the sparsevol binary runs")
-}
+use common::sparsevol;
 
 fn tmp(name: &str) -> std::path::PathBuf {
     std::env::temp_dir().join(format!("sparsevol-cli-{}-{name}", std::process::id()))

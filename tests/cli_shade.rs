@@ -2,14 +2,9 @@
 //! `raycast --shade`, differs from the unshaded picture and keeps a ghost margin in the
 //! atlas (more bytes); projections and out-of-range coefficients are refused clearly.
 
-use std::process::Command;
+mod common;
 
-fn sparsevol(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
-        .args(args)
-        .output()
-        .expect("the sparsevol binary runs")
-}
+use common::sparsevol;
 
 fn tmp(name: &str) -> std::path::PathBuf {
     std::env::temp_dir().join(format!("sparsevol-shade-{}-{name}", std::process::id()))

@@ -2,15 +2,11 @@
 //! cameras' sidecar, the GIF; frame 0 is `render`'s picture at the same camera, the
 //! frames differ, orbiting uploads nothing. Also `--blend` on both paths.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
-fn sparsevol(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
-        .args(args)
-        .output()
-        .expect("the sparsevol binary runs")
-}
+use common::sparsevol;
+
+use std::path::Path;
 
 fn tmp(name: &str) -> std::path::PathBuf {
     std::env::temp_dir().join(format!("sparsevol-tt-{}-{name}", std::process::id()))

@@ -7,15 +7,11 @@
 //! in the upper half. The ray caster (`raycast`), the GPU (`render`) and the turntable
 //! all go through the same camera. `--view` is refused for data in no named space.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn sparsevol(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
-        .args(args)
-        .output()
-        .expect("run sparsevol")
-}
+use common::sparsevol;
+
+use std::path::{Path, PathBuf};
 
 fn scratch() -> PathBuf {
     let d = std::env::temp_dir().join(format!("sparsevol-view-{}", std::process::id()));

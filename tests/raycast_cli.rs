@@ -1,14 +1,9 @@
 //! `sparsevol raycast` end to end on a small built-in data set: JSON keys, PNG output,
 //! the Table 4.1 row, and errors on bad flags.
 
-use std::process::Command;
+mod common;
 
-fn sparsevol(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_sparsevol"))
-        .args(args)
-        .output()
-        .expect("run sparsevol")
-}
+use common::sparsevol;
 
 const SMALL: [&str; 6] = ["--dataset", "peak", "--scale", "0.125", "--size", "40x30"];
 

@@ -1,10 +1,19 @@
-//! Helpers shared by the I/O and channel tests: scratch files and generated volumes.
+//! Helpers shared by the I/O, channel and CLI tests: scratch files, generated volumes,
+//! running the binary.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
 
 use sparsevol::core::channels::Channels;
 use sparsevol::core::{Volume, VoxelData};
+
+/// Runs the `sparsevol` binary with `args`, output captured.
+pub fn sparsevol(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_sparsevol"))
+        .args(args)
+        .output()
+        .expect("run sparsevol")
+}
 
 /// A fresh scratch directory for one test.
 pub fn scratch(test: &str) -> PathBuf {
