@@ -9,9 +9,8 @@ mod gpu_common;
 
 use gpu_common::*;
 use sparsevol::core::blend::relevance_colormap;
-use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
+use sparsevol::core::bricking::prepare;
 use sparsevol::core::metrics::psnr;
-use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::raycast::render::REFERENCE_STEP;
 use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Scene, reference_image_blend};
 use sparsevol::core::relevance::DEFAULT_ALPHA_THRES;
@@ -46,20 +45,7 @@ struct Drawn {
 
 /// AMR bricks for `blend`, the GPU image and the ray-cast reference.
 fn draw(ctx: &Context, volume: &Volume, tf: &TransferFunction, blend: Blend) -> Drawn {
-    let pyramid = Pyramid::build(
-        volume,
-        PyramidOptions {
-            min_extent: 4,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .expect("pyramid");
-    let mut opts = BrickingOptions {
-        method: Method::Amr,
-        ..Default::default()
-    };
-    opts.amr.min_extent = 4;
+    let (pyramid, mut opts) = amr_setup(volume);
     opts.alpha_thres = DEFAULT_ALPHA_THRES;
     let relevance_tf = relevance_colormap(tf, blend, opts.alpha_thres);
     let p = prepare(volume, &pyramid, &relevance_tf, &opts).expect("bricks");

@@ -5,9 +5,8 @@
 mod gpu_common;
 
 use gpu_common::*;
-use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
+use sparsevol::core::bricking::prepare;
 use sparsevol::core::metrics::psnr;
-use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::raycast::reference_image;
 use sparsevol::core::{Orbit, datasets};
 use sparsevol::gpu::Offscreen;
@@ -81,20 +80,7 @@ fn amr_bricks_of_a_built_in_data_set_match_the_reference() {
     let ctx = context();
     let volume = datasets::generate("molecule", 0.25, 1, &|_, _| {}).expect("molecule");
     let tf = datasets::default_colormap("molecule", &volume).expect("colormap");
-    let pyramid = Pyramid::build(
-        &volume,
-        PyramidOptions {
-            min_extent: 4,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .expect("pyramid");
-    let mut opts = BrickingOptions {
-        method: Method::Amr,
-        ..Default::default()
-    };
-    opts.amr.min_extent = 4;
+    let (pyramid, mut opts) = amr_setup(&volume);
     // Threshold 0: every cell with any opacity is in a brick, so the image is complete.
     opts.alpha_thres = 0.0;
     let p = prepare(&volume, &pyramid, &tf, &opts).expect("bricks");

@@ -7,9 +7,8 @@
 mod gpu_common;
 
 use gpu_common::*;
-use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
+use sparsevol::core::bricking::prepare;
 use sparsevol::core::metrics::psnr;
-use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::raycast::{Mode, RenderOptions, Scene};
 use sparsevol::core::shade::{NormalMatrix, Shading, normal_matrix_for_spacing};
 use sparsevol::core::{
@@ -239,20 +238,7 @@ fn shaded_amr_bricks_of_the_molecule_match_the_ray_caster() {
     let ctx = context();
     let volume = datasets::generate("molecule", 0.25, 1, &|_, _| {}).expect("molecule");
     let tf = datasets::default_colormap("molecule", &volume).expect("colormap");
-    let pyramid = Pyramid::build(
-        &volume,
-        PyramidOptions {
-            min_extent: 4,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .expect("pyramid");
-    let mut opts = BrickingOptions {
-        method: Method::Amr,
-        ..Default::default()
-    };
-    opts.amr.min_extent = 4;
+    let (pyramid, mut opts) = amr_setup(&volume);
     opts.alpha_thres = 0.0;
     opts.pack.margin = 1;
     let p = prepare(&volume, &pyramid, &tf, &opts).expect("bricks");

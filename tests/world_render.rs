@@ -236,8 +236,7 @@ fn an_oblique_anisotropic_affine_matches_the_ray_cast_reference() {
 /// spans are found in voxel space along the mapped ray), ≥ 40 dB.
 #[test]
 fn amr_bricks_and_empty_space_skipping_under_an_oblique_affine() {
-    use sparsevol::core::bricking::{BrickingOptions, Method, prepare};
-    use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
+    use sparsevol::core::bricking::prepare;
     use sparsevol::core::raycast::render::REFERENCE_STEP;
     use sparsevol::core::raycast::{Mode, Occupancy, RenderOptions, Scene};
     let ctx = context();
@@ -245,20 +244,7 @@ fn amr_bricks_and_empty_space_skipping_under_an_oblique_affine() {
     let bg = [0.0; 3];
     let mut v = lopsided([31, 27, 23], [0.9, 1.4, 0.7]);
     v.set_world_from_voxel(oblique(true)).unwrap();
-    let pyramid = Pyramid::build(
-        &v,
-        PyramidOptions {
-            min_extent: 4,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .unwrap();
-    let mut opts = BrickingOptions {
-        method: Method::Amr,
-        ..Default::default()
-    };
-    opts.amr.min_extent = 4;
+    let (pyramid, opts) = amr_setup(&v);
     let p = prepare(&v, &pyramid, &tf, &opts).unwrap();
     let covered = p.tree.covered_cells() as f64 / v.cell_count() as f64;
     assert!(

@@ -4,8 +4,10 @@
 
 use std::sync::Arc;
 
+use sparsevol::core::bricking::{BrickingOptions, Method};
 use sparsevol::core::frame::{FrameScene, Slicing, slice_frame};
 use sparsevol::core::pack::{PackOptions, pack};
+use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::{
     AtlasLayout, Brick, BrickTree, Camera, ControlPoint, Orbit, SliceGeometry, TransferFunction,
     Volume, VoxelData,
@@ -70,6 +72,22 @@ pub fn hashed_u16(n: [usize; 3]) -> Volume {
         .map(|x| (x as u32).wrapping_mul(2654435761).rotate_left(7) as u16)
         .collect();
     Volume::new(n, [1.0, 1.5, 2.0], VoxelData::U16(v)).expect("valid test volume")
+}
+
+/// The pyramid of `volume` and AMR bricking options stopping at 4 cells (a level's
+/// extent and a cut's), the small scale the GPU comparisons brick at.
+pub fn amr_setup(volume: &Volume) -> (Pyramid, BrickingOptions) {
+    let options = PyramidOptions {
+        min_extent: 4,
+        ..Default::default()
+    };
+    let pyramid = Pyramid::build(volume, options, &|_, _| {}).expect("pyramid");
+    let mut opts = BrickingOptions {
+        method: Method::Amr,
+        ..Default::default()
+    };
+    opts.amr.min_extent = 4;
+    (pyramid, opts)
 }
 
 /// A smooth colormap over 0..255: transparent below 30, then a warm ramp.
