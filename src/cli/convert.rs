@@ -115,18 +115,7 @@ fn write_zarr(args: &ConvertArgs) -> Result<()> {
     let input = args.source.input.as_deref().filter(|p| zarr::is_zarr(p));
     let written = if let Some(path) = input {
         // Streaming needs no whole-volume memory: `auto` means the finest level here.
-        let level = match args.source.level.unwrap_or_default() {
-            zarr::Level::Auto => zarr::Level::Index(0),
-            l => l,
-        };
-        let src = zarr::open(&path.to_string_lossy(), level)?;
-        for n in src.notes() {
-            eprintln!(
-                "note: {}: {}",
-                escape(&path.display().to_string()),
-                escape(n)
-            );
-        }
+        let src = args.source.open_zarr_lazily(path)?;
         zarr::write_ome_zarr(&src, &args.out, &opts)?
     } else if args.source.dataset.as_deref() == Some(sparsevol::core::sparsegen::NAME) {
         // The chunk-wise generator streams: nothing ever holds the whole array.

@@ -92,6 +92,25 @@ impl SourceArgs {
         )
     }
 
+    /// The OME-Zarr image at `path` for reading chunk by chunk, with its notes printed:
+    /// `--level auto` means the finest level here (nothing holds the whole level, so
+    /// there is no memory reason to pick a coarser one).
+    pub fn open_zarr_lazily(&self, path: &std::path::Path) -> Result<zarr::ZarrSource> {
+        let level = match self.level.unwrap_or_default() {
+            zarr::Level::Auto => zarr::Level::Index(0),
+            l => l,
+        };
+        let src = zarr::open(&path.to_string_lossy(), level)?;
+        for n in src.notes() {
+            eprintln!(
+                "note: {}: {}",
+                escape(&path.display().to_string()),
+                escape(n)
+            );
+        }
+        Ok(src)
+    }
+
     /// The chunked source these flags name, with its index open, for the lazy path
     /// (only the chunks a colormap needs are read); `None` for in-memory sources.
     pub fn chunked(&self) -> Result<Option<super::lazy::Chunked>> {
@@ -109,18 +128,7 @@ impl SourceArgs {
         // An OME-Zarr input reads only the chunks the colormap needs; `--level auto` is
         // the finest level here (the memory gate counts resident chunks, not the level).
         if let Some(path) = self.input.as_deref().filter(|p| zarr::is_zarr(p)) {
-            let level = match self.level.unwrap_or_default() {
-                zarr::Level::Auto => zarr::Level::Index(0),
-                l => l,
-            };
-            let src = zarr::open(&path.to_string_lossy(), level)?;
-            for n in src.notes() {
-                eprintln!(
-                    "note: {}: {}",
-                    escape(&path.display().to_string()),
-                    escape(n)
-                );
-            }
+            let src = self.open_zarr_lazily(path)?;
             let name = sparsevol::core::chunked::ChunkSource::describe(&src);
             return Ok(Some(super::lazy::Chunked::open(
                 Box::new(src),
