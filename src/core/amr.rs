@@ -117,70 +117,45 @@ pub struct TagGrid {
 impl TagGrid {
     /// The grid of `region` (level coordinates); `fill(j, k, row)` writes the tags of
     /// row `(j, k)` (level coordinates), x fastest.
-    pub fn from_rows(region: CellBox, mut fill: impl FnMut(u32, u32, &mut [bool])) -> Self {
+    pub fn from_rows(region: CellBox, fill: impl Fn(u32, u32, &mut [bool]) + Sync) -> Self {
         let [sx, sy, _] = region.size().map(|n| n as usize);
-        let mut row = vec![false; sx];
-        let mut bytes = vec![0u8; sx];
         let wx = tagging::words(sx);
-        TagGrid::from_layers(region, |k, out| {
-            for jj in 0..sy {
-                fill(region.lo[1] + jj as u32, k, &mut row);
-                for (b, &t) in bytes.iter_mut().zip(&row) {
-                    *b = t as u8;
+        TagGrid::from_layers(region, || {
+            let (mut row, mut bytes) = (vec![false; sx], vec![0u8; sx]);
+            let fill = &fill;
+            move |k, out: &mut [u64]| {
+                for jj in 0..sy {
+                    fill(region.lo[1] + jj as u32, k, &mut row);
+                    for (b, &t) in bytes.iter_mut().zip(&row) {
+                        *b = t as u8;
+                    }
+                    tagging::pack(&bytes, &mut out[jj * wx..(jj + 1) * wx]);
                 }
-                tagging::pack(&bytes, &mut out[jj * wx..(jj + 1) * wx]);
             }
         })
     }
 
-    /// The grid of `region` (level coordinates); `fill(k, words)` writes layer `k`
-    /// (level coordinates) as `sy` bit-packed rows of `⌈sx/64⌉` words (tail bits 0).
-    pub fn from_layers(region: CellBox, mut fill: impl FnMut(u32, &mut [u64])) -> Self {
+    /// The grid of `region` (level coordinates). Each run of consecutive layers
+    /// ([`tagging::for_layer_runs`]) gets its own `fill = make()`; `fill(k, words)` writes
+    /// layer `k` (level coordinates) as `sy` bit-packed rows of `⌈sx/64⌉` words (tail
+    /// bits 0).
+    pub fn from_layers<F: FnMut(u32, &mut [u64])>(
+        region: CellBox,
+        make: impl Fn() -> F + Sync,
+    ) -> Self {
         let size = region.size().map(|n| n as usize);
         let [sx, sy, sz] = size;
         let (wx, wy) = (tagging::words(sx), tagging::words(sy));
         let mut rows = vec![0u64; wx * sy * sz];
         let mut cols = vec![0u64; wy * sx * sz];
-        let mut block = [0u64; 64];
-        for k in 0..sz {
-            let layer = &mut rows[k * sy * wx..(k + 1) * sy * wx];
-            fill(region.lo[2] + k as u32, layer);
-            let cols_k = &mut cols[sx * k * wy..sx * (k + 1) * wy];
-            // Columns: a sparse layer scatters its set bits; a fuller one transposes
-            // 64 × 64 blocks (~600 operations each, ~4 per set bit when scattering).
-            let ones: u32 = layer.iter().map(|w| w.count_ones()).sum();
-            if (ones as usize) < 128 * wx * sy.div_ceil(64) {
-                for (j, row) in layer.chunks(wx).enumerate() {
-                    for (w, &word) in row.iter().enumerate() {
-                        let mut bits = word;
-                        while bits != 0 {
-                            let i = w * 64 + bits.trailing_zeros() as usize;
-                            cols_k[i * wy + j / 64] |= 1 << (j % 64);
-                            bits &= bits - 1;
-                        }
-                    }
-                }
-                continue;
+        tagging::for_layer_runs(&mut rows, wx * sy, &mut cols, wy * sx, sx * sy, || {
+            let mut fill = make();
+            let mut block = [0u64; 64];
+            move |kk: usize, layer: &mut [u64], cols_k: &mut [u64]| {
+                fill(region.lo[2] + kk as u32, layer);
+                columns(layer, cols_k, [sx, sy], &mut block);
             }
-            for jb in (0..sy).step_by(64) {
-                for w in 0..wx {
-                    for (r, b) in block.iter_mut().enumerate() {
-                        *b = if jb + r < sy {
-                            layer[(jb + r) * wx + w]
-                        } else {
-                            0
-                        };
-                    }
-                    tagging::transpose64(&mut block);
-                    for (c, &b) in block.iter().enumerate() {
-                        let i = w * 64 + c;
-                        if i < sx {
-                            cols_k[i * wy + jb / 64] = b;
-                        }
-                    }
-                }
-            }
-        }
+        });
         TagGrid {
             region,
             size,
@@ -285,6 +260,45 @@ impl TagGrid {
 
 /// Tags per plane of a box, per axis (x, y, z).
 type Signatures = [Vec<u32>; 3];
+
+/// The columns of one layer of bit-packed rows: bit `j` of column `i` is bit `i` of
+/// row `j`. A sparse layer scatters its set bits; a fuller one transposes 64 × 64 blocks
+/// (~600 operations each, ~4 per set bit when scattering).
+fn columns(layer: &[u64], cols_k: &mut [u64], [sx, sy]: [usize; 2], block: &mut [u64; 64]) {
+    let (wx, wy) = (tagging::words(sx), tagging::words(sy));
+    let ones: u32 = layer.iter().map(|w| w.count_ones()).sum();
+    if (ones as usize) < 128 * wx * sy.div_ceil(64) {
+        for (j, row) in layer.chunks(wx).enumerate() {
+            for (w, &word) in row.iter().enumerate() {
+                let mut bits = word;
+                while bits != 0 {
+                    let i = w * 64 + bits.trailing_zeros() as usize;
+                    cols_k[i * wy + j / 64] |= 1 << (j % 64);
+                    bits &= bits - 1;
+                }
+            }
+        }
+        return;
+    }
+    for jb in (0..sy).step_by(64) {
+        for w in 0..wx {
+            for (r, b) in block.iter_mut().enumerate() {
+                *b = if jb + r < sy {
+                    layer[(jb + r) * wx + w]
+                } else {
+                    0
+                };
+            }
+            tagging::transpose64(block);
+            for (c, &b) in block.iter().enumerate() {
+                let i = w * 64 + c;
+                if i < sx {
+                    cols_k[i * wy + jb / 64] = b;
+                }
+            }
+        }
+    }
+}
 
 /// Berger–Rigoutsos on one tag grid: the accepted boxes (level coordinates) as a kD tree
 /// of cuts. `accept(tree, box)` makes the node of an accepted box.
@@ -906,22 +920,24 @@ fn refine(
     let finer = (!level.is_stored() && l + 1 < pyramid.levels.len()).then(|| {
         let next = &pyramid.levels[l + 1];
         let child = map_to_finer(level, next, &region);
-        let mut t = tagger(l + 1, child);
-        let layers = tagging::Layers::new(child, |k, out| t.layer(k, out));
+        let layers = tagging::Layers::new(child, || {
+            let mut t = tagger(l + 1, child);
+            move |k, out: &mut [u64]| t.layer(k, out)
+        });
         let f: [u32; 3] = [0, 1, 2].map(|a| level.scale[a] / next.scale[a]);
         (layers, f)
     });
     let grid = match (&finer, given) {
-        (Some((layers, f)), _) => {
-            TagGrid::from_layers(region, |k, out| layers.reduce(&region, *f, k, out))
-        }
-        (None, Some(layers)) => {
-            TagGrid::from_layers(region, |k, out| layers.extract(&region, k, out))
-        }
-        (None, None) => {
+        (Some((layers, f)), _) => TagGrid::from_layers(region, || {
+            |k, out: &mut [u64]| layers.reduce(&region, *f, k, out)
+        }),
+        (None, Some(layers)) => TagGrid::from_layers(region, || {
+            |k, out: &mut [u64]| layers.extract(&region, k, out)
+        }),
+        (None, None) => TagGrid::from_layers(region, || {
             let mut t = tagger(l, region);
-            TagGrid::from_layers(region, |k, out| t.layer(k, out))
-        }
+            move |k, out: &mut [u64]| t.layer(k, out)
+        }),
     };
     let t1 = Instant::now();
     // Cost mode: coarse levels only narrow down where to look (the seed's rule, which

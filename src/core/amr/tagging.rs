@@ -226,16 +226,17 @@ pub struct Layers {
 }
 
 impl Layers {
-    /// The tags of `region` (level coordinates); `fill(k, words)` writes layer `k`.
-    pub fn new(region: CellBox, mut fill: impl FnMut(u32, &mut [u64])) -> Self {
+    /// The tags of `region` (level coordinates); each run of consecutive layers
+    /// ([`for_layer_runs`]) gets its own `fill = make()`, and `fill(k, words)` writes
+    /// layer `k`.
+    pub fn new<F: FnMut(u32, &mut [u64])>(region: CellBox, make: impl Fn() -> F + Sync) -> Self {
         let [sx, sy, sz] = region.size().map(|n| n as usize);
         let wx = words(sx);
         let mut rows = vec![0u64; wx * sy * sz];
-        if wx > 0 {
-            for (kk, layer) in rows.chunks_mut(wx * sy).enumerate() {
-                fill(region.lo[2] + kk as u32, layer);
-            }
-        }
+        for_layer_runs(&mut rows, wx * sy, &mut [], 0, sx * sy, || {
+            let mut fill = make();
+            move |kk: usize, layer: &mut [u64], _: &mut [u64]| fill(region.lo[2] + kk as u32, layer)
+        });
         Layers { region, wx, rows }
     }
 
@@ -299,6 +300,63 @@ impl Layers {
                 }
             }
         }
+    }
+}
+
+/// Cells of a run of layers that is worth a task of its own.
+const RUN_CELLS: usize = 1 << 21;
+
+/// Calls `fill(kk, a_layer, b_layer)` for every layer `kk` of `a` (`a_len` words a
+/// layer) and of `b` (`b_len` words a layer; `b` may be empty), in runs of consecutive
+/// layers of at least [`RUN_CELLS`] cells that run in parallel (a large region would
+/// otherwise be tagged on one thread). Each run gets its own `fill = make()`: a tagger
+/// reuses one layer's labelled samples for the next, so runs are consecutive layers.
+pub fn for_layer_runs<F: FnMut(usize, &mut [u64], &mut [u64])>(
+    a: &mut [u64],
+    a_len: usize,
+    b: &mut [u64],
+    b_len: usize,
+    cells_per_layer: usize,
+    make: impl Fn() -> F + Sync,
+) {
+    layer_runs(RUN_CELLS, a, a_len, b, b_len, cells_per_layer, make)
+}
+
+/// [`for_layer_runs`] with runs of at least `run_cells` cells.
+fn layer_runs<F: FnMut(usize, &mut [u64], &mut [u64])>(
+    run_cells: usize,
+    a: &mut [u64],
+    a_len: usize,
+    b: &mut [u64],
+    b_len: usize,
+    cells_per_layer: usize,
+    make: impl Fn() -> F + Sync,
+) {
+    use rayon::prelude::*;
+    let layers = a.len().checked_div(a_len).unwrap_or(0);
+    if layers == 0 {
+        return;
+    }
+    let per = (run_cells / cells_per_layer.max(1)).clamp(1, layers);
+    let run = |r: usize, a: &mut [u64], b: &mut [u64]| {
+        let mut fill = make();
+        let mut bs = b.chunks_mut(b_len.max(1));
+        for (i, layer) in a.chunks_mut(a_len).enumerate() {
+            fill(r * per + i, layer, bs.next().unwrap_or(&mut []));
+        }
+    };
+    if per >= layers {
+        return run(0, a, b);
+    }
+    if b.is_empty() {
+        a.par_chunks_mut(a_len * per)
+            .enumerate()
+            .for_each(|(r, a)| run(r, a, &mut []));
+    } else {
+        a.par_chunks_mut(a_len * per)
+            .zip(b.par_chunks_mut(b_len * per))
+            .enumerate()
+            .for_each(|(r, (a, b))| run(r, a, b));
     }
 }
 
@@ -521,7 +579,75 @@ mod tests {
         (v, p, rel, rnd)
     }
 
+    #[test]
+    fn layer_runs_visit_every_layer_once_with_its_pair() {
+        for (layers, run_cells, paired) in
+            [(1, 1, true), (7, 1, true), (7, 30, false), (9, 25, true)]
+        {
+            let (a_len, b_len) = (3, 2);
+            let mut a = vec![u64::MAX; layers * a_len];
+            let mut b = if paired {
+                vec![u64::MAX; layers * b_len]
+            } else {
+                Vec::new()
+            };
+            let runs = std::sync::atomic::AtomicUsize::new(0);
+            layer_runs(run_cells, &mut a, a_len, &mut b, b_len, 10, || {
+                runs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                |kk: usize, x: &mut [u64], y: &mut [u64]| {
+                    assert!(x.iter().all(|&w| w == u64::MAX), "layer {kk} visited twice");
+                    x.fill(kk as u64);
+                    y.fill(kk as u64 + 100);
+                }
+            });
+            for (kk, x) in a.chunks(a_len).enumerate() {
+                assert!(
+                    x.iter().all(|&w| w == kk as u64),
+                    "{layers} {run_cells}: {a:?}"
+                );
+            }
+            for (kk, y) in b.chunks(b_len).enumerate() {
+                assert!(
+                    y.iter().all(|&w| w == kk as u64 + 100),
+                    "{layers} {run_cells}: {b:?}"
+                );
+            }
+            let per = (run_cells / 10).clamp(1, layers);
+            assert_eq!(runs.into_inner(), layers.div_ceil(per));
+        }
+    }
+
     proptest::proptest! {
+        /// Tags made in runs of layers, each run by a tagger of its own that starts
+        /// inside the region, equal one tagger's layer by layer.
+        #[test]
+        fn runs_of_layers_equal_one_pass(
+            dims in (2usize..20, 2usize..20, 4usize..16),
+            seed in 0u64..1_000_000,
+            kind in 0u8..3,
+        ) {
+            let (v, p, rel, _) = random_case(dims, seed, kind, [2; 3], false);
+            let labels = rel.sample_labels();
+            let l = p.levels.len() - 1;
+            let region = CellBox::new([0; 3], p.levels[l].dims);
+            let [sx, sy, _] = region.size().map(|n| n as usize);
+            let len = words(sx) * sy;
+            let tagger = || Tagger::new(&p, &v, &rel, labels.as_deref(), l, region);
+            let mut whole = vec![0u64; len * region.size()[2] as usize];
+            let mut t = tagger();
+            for (kk, layer) in whole.chunks_mut(len).enumerate() {
+                t.layer(kk as u32, layer);
+            }
+            for run_cells in [1, sx * sy * 3] {
+                let mut runs = vec![0u64; whole.len()];
+                layer_runs(run_cells, &mut runs, len, &mut [], 0, sx * sy, || {
+                    let mut t = tagger();
+                    move |kk: usize, layer: &mut [u64], _: &mut [u64]| t.layer(kk as u32, layer)
+                });
+                proptest::prop_assert_eq!(&runs, &whole);
+            }
+        }
+
         /// Label tagging equals the range test at every level, stored or not, for any
         /// region and colormap, on u8 and u16 data.
         #[test]
@@ -589,8 +715,10 @@ mod tests {
                     [0, 1, 2].map(|a| lo[a] * f[a]),
                     [0, 1, 2].map(|a| (hi[a] * f[a]).min(next.dims[a])),
                 );
-                let mut t = Tagger::new(&p, &v, &rel, labels.as_deref(), l + 1, child);
-                let layers = Layers::new(child, |k, out| t.layer(k, out));
+                let layers = Layers::new(child, || {
+                    let mut t = Tagger::new(&p, &v, &rel, labels.as_deref(), l + 1, child);
+                    move |k, out: &mut [u64]| t.layer(k, out)
+                });
                 let check = |b: &CellBox, l: usize, fill: &dyn Fn(u32, &mut [u64])| -> Result<(), proptest::test_runner::TestCaseError> {
                     let [sx, sy, _] = b.size().map(|n| n as usize);
                     let mut out = vec![!0u64; sy * words(sx)];
