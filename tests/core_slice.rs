@@ -344,3 +344,75 @@ fn oblique_and_mirrored_affines_slice_on_world_planes() {
         }
     }
 }
+
+/// Each polygon is fanned from the vertex whose diagonals cross the fewest pixel rows
+/// plus columns (brute force over all apices), its triangles keep one winding, and
+/// they tile the polygon.
+#[test]
+fn fans_take_the_shortest_screen_diagonals() {
+    let mut r = Rng(29);
+    let (mut polygons, mut improved) = (0, 0);
+    for _ in 0..60 {
+        let lo = [0, 1, 2].map(|_| (r.f() * 10.0) as u32);
+        let hi = [0, 1, 2].map(|a| lo[a] + 2 + (r.f() * 30.0) as u32);
+        let bricks = [Brick {
+            cells: CellBox::new(lo, hi),
+        }];
+        let orbit = Orbit {
+            azimuth_deg: 360.0 * r.f(),
+            elevation_deg: 170.0 * r.f() - 85.0,
+            distance: 1.5 + r.f(),
+        };
+        let cam = camera(orbit, ([0.0; 3], [40.0; 3]));
+        let n = cam.view_dir();
+        let sx = n.cross(cam.up).normalize();
+        let sy = sx.cross(n);
+        let l1 = |d: Vec3| d.dot(sx).abs() + d.dot(sy).abs();
+        let delta = spacing_for_slices(([0.0; 3], [40.0; 3]), n, 40);
+        let g = geometry(&bricks, [1.0; 3], &cam, delta);
+        let tris: Vec<[Vec3; 3]> = g
+            .vertices
+            .chunks_exact(3)
+            .map(|t| [0, 1, 2].map(|i| Vec3::from(t[i].position)))
+            .collect();
+        let mut i = 0;
+        while i < tris.len() {
+            // One polygon: the run of triangles fanned from one apex.
+            let mut j = i + 1;
+            while j < tris.len() && tris[j][0] == tris[i][0] && tris[j][1] == tris[j - 1][2] {
+                j += 1;
+            }
+            let mut poly = vec![tris[i][0], tris[i][1]];
+            poly.extend(tris[i..j].iter().map(|t| t[2]));
+            let k = poly.len();
+            let fan_cost = |apex: usize| -> f32 {
+                (2..k - 1)
+                    .map(|m| l1(poly[(apex + m) % k] - poly[apex]))
+                    .sum()
+            };
+            let best = (0..k).map(fan_cost).fold(f32::INFINITY, f32::min);
+            assert!(
+                fan_cost(0) <= best + 1e-4 * (1.0 + best),
+                "fan apex costs {} but the best apex {best}",
+                fan_cost(0)
+            );
+            if (1..k).any(|a| fan_cost(a) > fan_cost(0) + 1e-3) {
+                improved += 1;
+            }
+            let whole = area_vec(&poly);
+            let parts: Vec<Vec3> = tris[i..j].iter().map(|t| area_vec(t)).collect();
+            for p in &parts {
+                assert!(p.dot(whole) >= 0.0, "a triangle winds the other way");
+            }
+            let sum: f32 = parts.iter().map(|p| p.length()).sum();
+            assert!((sum - whole.length()).abs() <= 1e-3 * whole.length().max(1.0));
+            polygons += 1;
+            i = j;
+        }
+    }
+    assert!(polygons > 500, "{polygons} polygons");
+    assert!(
+        improved * 4 > polygons,
+        "only {improved} of {polygons} had a worse apex"
+    );
+}

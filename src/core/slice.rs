@@ -236,6 +236,9 @@ struct Slicer<'a> {
     t_near: f32,
     delta: f32,
     mirrored: bool,
+    /// The image's x and y directions in world space ([`Slicer::fan_apex`]).
+    screen_x: Vec3,
+    screen_y: Vec3,
 }
 
 impl<'a> Slicer<'a> {
@@ -247,6 +250,7 @@ impl<'a> Slicer<'a> {
         delta: f32,
     ) -> Self {
         let n = camera.view_dir();
+        let screen_x = n.cross(camera.up).normalize_or_zero();
         Slicer {
             bricks,
             layout,
@@ -256,6 +260,8 @@ impl<'a> Slicer<'a> {
             t_near: n.dot(camera.eye) + camera.near,
             delta,
             mirrored: !super::world::preserves_orientation(m),
+            screen_x,
+            screen_y: screen_x.cross(n),
         }
     }
 
@@ -290,6 +296,35 @@ impl<'a> Slicer<'a> {
             .sum()
     }
 
+    /// The vertex whose fan has the shortest diagonals on screen, measured as the
+    /// pixel rows plus columns they cross. A rasterizer shades the pixel blocks along
+    /// an inner edge once for each triangle beside it (lavapipe's 4×4 blocks: a
+    /// tenth of brain's AMR frame), so short diagonals are cheaper; the triangles cover
+    /// the same polygon either way.
+    fn fan_apex(&self, poly: &[SliceVertex]) -> usize {
+        let n = poly.len();
+        if n <= 3 {
+            return 0;
+        }
+        let at = |k: usize| Vec3::from(poly[k % n].position);
+        let cost = |apex: usize| -> f32 {
+            (2..n - 1)
+                .map(|k| {
+                    let d = at(apex + k) - at(apex);
+                    d.dot(self.screen_x).abs() + d.dot(self.screen_y).abs()
+                })
+                .sum()
+        };
+        // A quad's fans from opposite corners are the same triangulation.
+        let apices = if n == 4 { 2 } else { n };
+        (1..apices)
+            .fold((0, cost(0)), |best, a| {
+                let c = cost(a);
+                if c < best.1 { (a, c) } else { best }
+            })
+            .0
+    }
+
     /// Emits brick `b`'s triangles, slices back to front, one triangle at a time.
     fn cut(&self, b: u32, mut emit: impl FnMut(&[SliceVertex; 3])) -> BrickCut {
         let (a, delta, m) = (self.a, self.delta, self.m);
@@ -318,11 +353,13 @@ impl<'a> Slicer<'a> {
             }
             if len >= 3 {
                 polys += 1;
+                let apex = self.fan_apex(&poly[..len]);
+                let v = |k: usize| poly[(apex + k) % len];
                 for k in 1..len - 1 {
                     if self.mirrored {
-                        emit(&[poly[0], poly[k + 1], poly[k]]);
+                        emit(&[v(0), v(k + 1), v(k)]);
                     } else {
-                        emit(&[poly[0], poly[k], poly[k + 1]]);
+                        emit(&[v(0), v(k), v(k + 1)]);
                     }
                 }
             }
