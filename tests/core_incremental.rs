@@ -106,6 +106,7 @@ fn strategies() -> Vec<BrickingOptions> {
                     per_brick: 60.0,
                     per_width: 0.5,
                     per_cell: 1.0,
+                    per_area: 0.1,
                 },
                 2,
             ),

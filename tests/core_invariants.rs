@@ -141,6 +141,7 @@ fn cost_weights(cells_per_brick: f64) -> BoxCost {
         per_brick: cells_per_brick,
         per_width: 0.5,
         per_cell: 1.0,
+        per_area: 0.0,
     }
 }
 

@@ -11,7 +11,7 @@ use serde_json::{Value, json};
 use sparsevol::core::amr::AmrCache;
 use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method};
-use sparsevol::core::cost::{BoxCost, CostModel, FrameShape};
+use sparsevol::core::cost::{self, BoxCost, CostModel, FrameShape};
 use sparsevol::core::octree::OctreeOptions;
 use sparsevol::core::pyramid::PyramidOptions;
 use sparsevol::core::relevance::Relevance;
@@ -228,6 +228,7 @@ fn bench_rows(
                 bricks as u64,
                 geo.polygons as u64,
                 shape.fragments(cov.covered_cells),
+                shape.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells))),
             );
             let frame_ms = match ctx {
                 Some(c) => Some(gpu_frame_ms(c, &volume, &tf, &p, &cam, delta, args.frames)?.0),

@@ -3,8 +3,9 @@
 //!
 //! A synthetic volume is bricked into grids of different brick sizes, drawn with a few
 //! slice counts and with all or half of its bricks, so that bricks, polygons and
-//! fragments vary independently; a non-negative least-squares fit gives
-//! `c_brick, c_poly, c_frag`. Every GPU frame goes through [`gpu_frame_ms`], the one
+//! fragments vary independently (and outlines with them: brick edges 5–33 make
+//! polygons, outline and fragments grow as the first, second and third power of the
+//! edge); a non-negative least-squares fit gives `c_brick, c_poly, c_frag, c_edge`. Every GPU frame goes through [`gpu_frame_ms`], the one
 //! place that renders for the cost model.
 
 use std::sync::Arc;
@@ -51,6 +52,8 @@ pub struct FrameSample {
     pub bricks: u64,
     pub polygons: u64,
     pub fragments: f64,
+    /// Estimated outline pixels ([`FrameShape::edges`]).
+    pub edges: f64,
     pub ms: f64,
 }
 
@@ -115,9 +118,14 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     // SAFETY: `measure` destroys every offscreen host it makes before it returns.
     unsafe { ctx.destroy() };
     let samples = result?;
-    let rows: Vec<(f64, f64, f64, f64)> = samples
+    let rows: Vec<([f64; 4], f64)> = samples
         .iter()
-        .map(|s| (s.bricks as f64, s.polygons as f64, s.fragments, s.ms))
+        .map(|s| {
+            (
+                [s.bricks as f64, s.polygons as f64, s.fragments, s.edges],
+                s.ms,
+            )
+        })
         .collect();
     let c = cost::fit(&rows).context("the measurements do not determine the coefficients")?;
     let model = CostModel {
@@ -125,11 +133,12 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         c_brick: c[0],
         c_poly: c[1],
         c_frag: c[2],
+        c_edge: c[3],
         source: format!("calibrated ({} frames)", samples.len()),
     };
-    if model.c_brick + model.c_poly == 0.0 {
+    if model.c_brick + model.c_poly + model.c_edge == 0.0 {
         eprintln!(
-            "warning: the fit found no per-brick or per-polygon cost; the bricking will favour tiny bricks (check the samples below)"
+            "warning: the fit found no per-brick, per-polygon or outline cost; the bricking will favour tiny bricks (check the samples below)"
         );
     }
     let path = match &args.out {
@@ -144,7 +153,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         .iter()
         .map(|s| {
             json!({ "sample": s,
-                    "predicted_ms": model.predict(s.bricks, s.polygons, s.fragments) })
+                    "predicted_ms": model.predict(s.bricks, s.polygons, s.fragments, s.edges) })
         })
         .collect();
     println!(
@@ -200,6 +209,7 @@ fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
         let tree = every_nth(&all, keep_every);
         let layout = pack::pack(&tree.bricks, PackOptions::default())?;
         let covered = tree.covered_cells();
+        let area = cost::surface(tree.bricks.iter().map(|b| &b.cells));
         let prepared = Prepared {
             tree,
             layout,
@@ -215,6 +225,7 @@ fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
                 bricks: prepared.tree.bricks.len() as u64,
                 polygons,
                 fragments: shape.fragments(covered),
+                edges: shape.edges(area),
                 ms,
             });
         }

@@ -9,7 +9,7 @@ use sparsevol::core::relevance::Relevance;
 use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{Camera, Orbit};
 
-use sparsevol::core::cost::FrameShape;
+use sparsevol::core::cost::{self, FrameShape};
 
 use super::prepare::{BrickingArgs, FRAME_SIZE, prepare, spinner, timed_slicing};
 use super::source::{SourceArgs, TfArgs};
@@ -85,6 +85,7 @@ pub fn run(args: StatsArgs) -> Result<()> {
         bricks as u64,
         geo.polygons as u64,
         shape.fragments(cov.covered_cells),
+        shape.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells))),
     );
     let prep_ms = p.timings.relevance + p.timings.cluster + p.timings.pack;
     let gbps = v.bytes() as f64 / (scene.pyramid_ms * 1e-3) / 1e9;

@@ -1262,7 +1262,7 @@ mod tests {
             blobs in proptest::bool::ANY,
             seed in 0u64..1_000_000,
             m in 1u32..5,
-            weights in (0.0f64..50.0, 0.0f64..5.0, 0.01f64..2.0),
+            weights in (0.0f64..50.0, 0.0f64..5.0, 0.01f64..2.0, 0.0f64..1.0),
         ) {
             let mut st = seed;
             let mut rnd = move || {
@@ -1280,7 +1280,7 @@ mod tests {
                 });
                 if blobs { near && rnd() < 0.5 + density / 2.0 } else { rnd() < density }
             });
-            let w = BoxCost { per_brick: weights.0, per_width: weights.1, per_cell: weights.2 };
+            let w = BoxCost { per_brick: weights.0, per_width: weights.1, per_cell: weights.2, per_area: weights.3 };
             let opts = AmrOptions::cost_model(w, m);
             let mut pruned = Clusterer::new(opts, &g, [1; 3], [dims.0, dims.1, dims.2]);
             let got = pruned.cluster(g.region);

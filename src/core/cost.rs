@@ -3,12 +3,17 @@
 //! A frame of the slicing renderer costs
 //!
 //! ```text
-//! frame_ms = c_brick·bricks + c_poly·polygons + c_frag·fragments
+//! frame_ms = c_brick·bricks + c_poly·polygons + c_frag·fragments + c_edge·edges
 //! ```
 //!
 //! - `bricks`: one draw call and one back-to-front visit each;
 //! - `polygons`: slice polygons (vertex work and triangle setup);
-//! - `fragments`: projected fragments, i.e. pixels shaded summed over slices.
+//! - `fragments`: projected fragments, i.e. pixels shaded summed over slices;
+//! - `edges`: pixels of slice-polygon outline summed over slices. A rasterizer shades
+//!   whole pixel blocks, so the blocks an outline crosses cost beyond the fragments
+//!   inside it (lavapipe: 4×4 blocks; on brain's bricks these are a fifth of the frame,
+//!   and without this term no fit of the other three came within 7 % of five brain
+//!   brickings, against 2 % with it).
 //!
 //! Fragments rather than covered voxels: what the GPU pays for is pixels, and the pixels a
 //! covered cell produces depend on the image size, the slice count and how large the
@@ -17,8 +22,11 @@
 //! image of `pixels`) with `slices` slices over the diagonal, a box of `V` cells yields
 //! about `V · slices · pixels / diag³` fragments for any view direction, and about
 //! `w · slices / diag` polygons, `w` being the box's mean width `(sx + sy + sz) / 2`
-//! (Cauchy: the mean width of a box over all directions). Both estimates are
-//! view-independent, so one bricking serves every view.
+//! (Cauchy: the mean width of a box over all directions), and about
+//! `(π/4) · S · (slices / diag) · (√pixels / diag)` outline pixels, `S` being its surface
+//! area (the outlines of parallel sections integrate to `∫ sin θ dA` over the surface,
+//! whose mean over directions is `π/4 · S`). The estimates are view-independent, so one
+//! bricking serves every view.
 //!
 //! Coefficients are per device: `sparsevol calibrate` measures them and writes
 //! [`CostModel::save`]'s file; [`CostModel::for_device`] reads it, else falls back to the
@@ -40,6 +48,10 @@ pub struct CostModel {
     pub c_poly: f64,
     /// Milliseconds per projected fragment.
     pub c_frag: f64,
+    /// Milliseconds per pixel of slice-polygon outline (absent in files written before
+    /// the term existed: 0).
+    #[serde(default)]
+    pub c_edge: f64,
     /// Where the numbers come from (`built-in` or `calibrated <date>`).
     #[serde(default)]
     pub source: String,
@@ -55,6 +67,7 @@ impl CostModel {
             c_brick: 5e-3,
             c_poly: 2.5e-3,
             c_frag: 4e-5,
+            c_edge: 0.0,
             source: "built-in".into(),
         }
     }
@@ -73,6 +86,7 @@ impl CostModel {
             c_brick: 2e-3,
             c_poly: 1e-4,
             c_frag: 1e-7,
+            c_edge: 0.0,
             source: "built-in".into(),
         }
     }
@@ -133,6 +147,7 @@ impl CostModel {
             ("c_brick", self.c_brick),
             ("c_poly", self.c_poly),
             ("c_frag", self.c_frag),
+            ("c_edge", self.c_edge),
         ] {
             if !c.is_finite() || c < 0.0 {
                 return Err(Error::invalid(
@@ -148,8 +163,11 @@ impl CostModel {
     }
 
     /// Predicted milliseconds of a frame with these counts.
-    pub fn predict(&self, bricks: u64, polygons: u64, fragments: f64) -> f64 {
-        self.c_brick * bricks as f64 + self.c_poly * polygons as f64 + self.c_frag * fragments
+    pub fn predict(&self, bricks: u64, polygons: u64, fragments: f64, edges: f64) -> f64 {
+        self.c_brick * bricks as f64
+            + self.c_poly * polygons as f64
+            + self.c_frag * fragments
+            + self.c_edge * edges
     }
 
     /// The weights the bricking optimises for frames of `view`.
@@ -159,6 +177,7 @@ impl CostModel {
             per_brick: self.c_brick,
             per_width: self.c_poly * view.slices / d,
             per_cell: self.c_frag * view.slices * view.pixels / (d * d * d),
+            per_area: self.c_edge * view.edges_per_area(),
         }
     }
 }
@@ -200,10 +219,20 @@ impl FrameShape {
         let d = self.diag_cells.max(1.0);
         cells as f64 * self.slices * self.pixels / (d * d * d)
     }
+
+    /// Estimated outline pixels of bricks whose surfaces add up to `area` cell faces.
+    pub fn edges(&self, area: u64) -> f64 {
+        area as f64 * self.edges_per_area()
+    }
+
+    fn edges_per_area(&self) -> f64 {
+        let d = self.diag_cells.max(1.0);
+        std::f64::consts::FRAC_PI_4 * self.slices * self.pixels.sqrt() / (d * d)
+    }
 }
 
 /// The cost of one box as a brick, in milliseconds:
-/// `per_brick + per_width · mean width + per_cell · cells`.
+/// `per_brick + per_width · mean width + per_cell · cells + per_area · surface area`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct BoxCost {
     pub per_brick: f64,
@@ -211,6 +240,8 @@ pub struct BoxCost {
     pub per_width: f64,
     /// Per covered cell (fragments).
     pub per_cell: f64,
+    /// Per cell face of the box's surface (outline pixels).
+    pub per_area: f64,
 }
 
 impl BoxCost {
@@ -218,7 +249,10 @@ impl BoxCost {
     #[inline]
     pub fn of_size(&self, size: [u64; 3]) -> f64 {
         let w = (size[0] + size[1] + size[2]) as f64 * 0.5;
-        self.per_brick + self.per_width * w + self.per_cell * (size[0] * size[1] * size[2]) as f64
+        self.per_brick
+            + self.per_width * w
+            + self.per_cell * (size[0] * size[1] * size[2]) as f64
+            + self.per_area * area_of(size) as f64
     }
 
     /// Cost of a box of finest cells.
@@ -231,6 +265,19 @@ impl BoxCost {
     pub fn total<'a>(&self, boxes: impl IntoIterator<Item = &'a CellBox>) -> f64 {
         boxes.into_iter().map(|b| self.of(b)).sum()
     }
+}
+
+/// Surface area of a box of `size` cells, in cell faces.
+fn area_of(size: [u64; 3]) -> u64 {
+    2 * (size[0] * size[1] + size[1] * size[2] + size[2] * size[0])
+}
+
+/// Summed surface area of `boxes`, in cell faces ([`FrameShape::edges`]).
+pub fn surface<'a>(boxes: impl IntoIterator<Item = &'a CellBox>) -> u64 {
+    boxes
+        .into_iter()
+        .map(|b| area_of(b.size().map(|n| n as u64)))
+        .sum()
 }
 
 /// Where the coefficients file lives: `$SPARSEVOL_COST` if set, else
@@ -246,48 +293,47 @@ pub fn coefficients_path() -> Option<PathBuf> {
     Some(base.join("sparsevol").join("cost.json"))
 }
 
-/// Least-squares fit of `(c_brick, c_poly, c_frag)` ≥ 0 to measured frames
-/// `(bricks, polygons, fragments, ms)`. Coefficients that come out negative are fixed at
-/// zero and the rest refitted (a tiny non-negative least squares over 3 unknowns).
-pub fn fit(samples: &[(f64, f64, f64, f64)]) -> Option<[f64; 3]> {
-    let mut best: Option<([f64; 3], f64)> = None;
-    // Every subset of free coefficients; keep the best non-negative solution.
-    for mask in 1u8..8 {
-        let free: Vec<usize> = (0..3).filter(|&i| mask >> i & 1 == 1).collect();
+/// Least-squares fit of the coefficients `(c_brick, c_poly, c_frag, c_edge)` ≥ 0 to
+/// measured frames `([bricks, polygons, fragments, edges], ms)`. Coefficients that come
+/// out negative are fixed at zero and the rest refitted (a tiny non-negative least
+/// squares: every subset of free coefficients, the best non-negative solution kept).
+pub fn fit(samples: &[([f64; 4], f64)]) -> Option<[f64; 4]> {
+    let mut best: Option<([f64; 4], f64)> = None;
+    for mask in 1u8..16 {
+        let free: Vec<usize> = (0..4).filter(|&i| mask >> i & 1 == 1).collect();
         let n = free.len();
         // Normal equations, scaled per column for conditioning.
-        let col = |s: &(f64, f64, f64, f64), i: usize| [s.0, s.1, s.2][i];
         let scale: Vec<f64> = free
             .iter()
             .map(|&i| {
                 samples
                     .iter()
-                    .map(|s| col(s, i).abs())
+                    .map(|s| s.0[i].abs())
                     .fold(0.0, f64::max)
                     .max(1e-30)
             })
             .collect();
         let mut a = vec![vec![0.0; n + 1]; n];
-        for s in samples {
+        for (x, ms) in samples {
             for r in 0..n {
-                let xr = col(s, free[r]) / scale[r];
+                let xr = x[free[r]] / scale[r];
                 for c in 0..n {
-                    a[r][c] += xr * col(s, free[c]) / scale[c];
+                    a[r][c] += xr * x[free[c]] / scale[c];
                 }
-                a[r][n] += xr * s.3;
+                a[r][n] += xr * ms;
             }
         }
-        let x = solve(a)?;
+        let Some(x) = solve(a) else { continue };
         if x.iter().any(|&v| v < 0.0 || !v.is_finite()) {
             continue;
         }
-        let mut coef = [0.0; 3];
+        let mut coef = [0.0; 4];
         for (k, &i) in free.iter().enumerate() {
             coef[i] = x[k] / scale[k];
         }
         let err: f64 = samples
             .iter()
-            .map(|s| (coef[0] * s.0 + coef[1] * s.1 + coef[2] * s.2 - s.3).powi(2))
+            .map(|(x, ms)| ((0..4).map(|i| coef[i] * x[i]).sum::<f64>() - ms).powi(2))
             .sum();
         if best.as_ref().is_none_or(|(_, e)| err < *e) {
             best = Some((coef, err));
@@ -324,19 +370,20 @@ mod tests {
 
     #[test]
     fn fit_recovers_known_coefficients() {
-        let truth = [0.01, 0.002, 3e-5];
-        let samples: Vec<_> = [
-            (10.0, 500.0, 1e5),
-            (900.0, 20000.0, 3e5),
-            (50.0, 4000.0, 5e6),
-            (3000.0, 90000.0, 2e6),
-            (1.0, 1200.0, 5e7),
+        let truth = [0.01, 0.002, 3e-5, 4e-4];
+        let samples: Vec<([f64; 4], f64)> = [
+            [10.0, 500.0, 1e5, 2e4],
+            [900.0, 20000.0, 3e5, 9e5],
+            [50.0, 4000.0, 5e6, 3e5],
+            [3000.0, 90000.0, 2e6, 4e6],
+            [1.0, 1200.0, 5e7, 1e5],
+            [200.0, 8000.0, 1e6, 1e6],
         ]
         .iter()
-        .map(|&(b, p, f)| (b, p, f, truth[0] * b + truth[1] * p + truth[2] * f))
+        .map(|x| (*x, (0..4).map(|i| truth[i] * x[i]).sum()))
         .collect();
         let c = fit(&samples).unwrap();
-        for i in 0..3 {
+        for i in 0..4 {
             assert!(
                 (c[i] - truth[i]).abs() <= 1e-6 * truth[i].max(1e-9) + 1e-12,
                 "{c:?}"
@@ -345,10 +392,39 @@ mod tests {
         // A model that cannot be negative: a decreasing cost in bricks is fitted as 0.
         let s2: Vec<_> = samples
             .iter()
-            .map(|s| (s.0, s.1, s.2, 1.0 + s.2 * 1e-5 - s.0 * 1e-6))
+            .map(|(x, _)| (*x, 1.0 + x[2] * 1e-5 - x[0] * 1e-6))
             .collect();
         let c = fit(&s2).unwrap();
         assert!(c.iter().all(|&v| v >= 0.0), "{c:?}");
+        // Frames that never vary a term (no outlines measured) leave it at 0.
+        let s3: Vec<_> = samples
+            .iter()
+            .map(|(x, _)| {
+                let x = [x[0], x[1], x[2], 0.0];
+                (x, (0..3).map(|i| truth[i] * x[i]).sum())
+            })
+            .collect();
+        let c = fit(&s3).unwrap();
+        assert_eq!(c[3], 0.0);
+        assert!((c[2] - truth[2]).abs() <= 1e-6 * truth[2], "{c:?}");
+    }
+
+    #[test]
+    fn outline_estimate_is_the_mean_over_directions() {
+        // A unit-spaced 100³ cube, 173 slices over its diagonal, one pixel per cell
+        // across: outlines sum to (π/4)·S·slices/diag pixels of √pixels/diag each.
+        let f = FrameShape::new([100, 100, 100], [1.0; 3], 173, 173, 173);
+        let cube = CellBox::new([0; 3], [100; 3]);
+        let s = surface([&cube]);
+        assert_eq!(s, 60_000);
+        let d = f.diag_cells;
+        let want = std::f64::consts::FRAC_PI_4 * 6e4 * 173.0 / d * (173.0 / d);
+        assert!((f.edges(s) - want).abs() < 1e-6 * want);
+        // The bricking weighs a box's surface with the same factor.
+        let mut m = CostModel::lavapipe();
+        (m.c_brick, m.c_poly, m.c_frag, m.c_edge) = (0.0, 0.0, 0.0, 2e-3);
+        let w = m.weights(&f);
+        assert!((w.of(&cube) - 2e-3 * want).abs() < 1e-9 * want);
     }
 
     #[test]

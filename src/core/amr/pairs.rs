@@ -200,6 +200,7 @@ mod tests {
         per_brick: 10.0,
         per_width: 1.0,
         per_cell: 1.0,
+        per_area: 0.0,
     };
 
     #[test]
