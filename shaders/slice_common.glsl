@@ -18,8 +18,14 @@ layout(push_constant) uniform SlicePush {
     uvec4 shade[2];
 } pc;
 
+// False in the composite pipeline drawn without shading: llvmpipe runs both sides of a
+// branch on a uniform, so the lighting code (six more atlas fetches) cost every
+// fragment 3.5x its unshaded price even with the flag off. `SlicePipeline` makes the
+// shaded variant with true.
+layout(constant_id = 0) const bool SHADING = true;
+
 bool shade_on() {
-    return pc.shade[1].w != 0u;
+    return SHADING && pc.shade[1].w != 0u;
 }
 
 // The headlight direction at world position p, up to length and sign: the eye is the

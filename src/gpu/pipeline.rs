@@ -82,6 +82,11 @@ pub struct ShadePush {
 }
 
 impl ShadePush {
+    /// True when shading is on (the flag word `slice_common.glsl` tests).
+    pub fn is_on(&self) -> bool {
+        self.words[7] != 0
+    }
+
     /// Shading with `s` and `normal_from_voxel` (rows; see [`crate::core::shade`]).
     pub fn new(s: &Shading, normal_from_voxel: &NormalMatrix) -> ShadePush {
         let big = normal_from_voxel
@@ -161,7 +166,11 @@ impl RenderTarget {
 pub struct SlicePipeline {
     pub set_layout: vk::DescriptorSetLayout,
     pub layout: vk::PipelineLayout,
+    /// The pipeline; for [`PipelineKind::Composite`] the one without shading.
     pub raw: vk::Pipeline,
+    /// [`PipelineKind::Composite`] with headlight shading compiled in (the `SHADING`
+    /// specialization constant of `slice_common.glsl`); null for the other kinds.
+    pub shaded: vk::Pipeline,
 }
 
 fn shader_module(ctx: &Context, bytes: &[u8], name: &str) -> Result<vk::ShaderModule> {
@@ -207,6 +216,7 @@ impl SlicePipeline {
             set_layout,
             layout: vk::PipelineLayout::null(),
             raw: vk::Pipeline::null(),
+            shaded: vk::Pipeline::null(),
         };
         match out.create_rest(ctx, target, kind) {
             Ok(()) => Ok(out),
@@ -259,13 +269,23 @@ impl SlicePipeline {
                 return Err(e);
             }
         };
-        let result = self.create_pipeline(ctx, target, kind, vert, frag);
+        let result = self.create_pipeline(ctx, target, kind, vert, frag, false);
+        let shaded = match (&result, kind) {
+            (Ok(_), PipelineKind::Composite) => {
+                Some(self.create_pipeline(ctx, target, kind, vert, frag, true))
+            }
+            _ => None,
+        };
         // SAFETY: modules are only needed during pipeline creation.
         unsafe {
             ctx.device().destroy_shader_module(vert, None);
             ctx.device().destroy_shader_module(frag, None);
         }
         self.raw = result?;
+        if let Some(s) = shaded {
+            self.shaded = s?;
+            ctx.name(self.shaded, "slice pipeline (shaded)");
+        }
         ctx.name(
             self.raw,
             match kind {
@@ -285,16 +305,28 @@ impl SlicePipeline {
         kind: PipelineKind,
         vert: vk::ShaderModule,
         frag: vk::ShaderModule,
+        shading: bool,
     ) -> Result<vk::Pipeline> {
+        // `SHADING` (constant_id 0) as a 32-bit boolean.
+        let shading_value = (shading as u32).to_ne_bytes();
+        let entries = [vk::SpecializationMapEntry::default()
+            .constant_id(0)
+            .offset(0)
+            .size(size_of::<u32>())];
+        let specialization = vk::SpecializationInfo::default()
+            .map_entries(&entries)
+            .data(&shading_value);
         let stages = [
             vk::PipelineShaderStageCreateInfo::default()
                 .stage(vk::ShaderStageFlags::VERTEX)
                 .module(vert)
-                .name(c"main"),
+                .name(c"main")
+                .specialization_info(&specialization),
             vk::PipelineShaderStageCreateInfo::default()
                 .stage(vk::ShaderStageFlags::FRAGMENT)
                 .module(frag)
-                .name(c"main"),
+                .name(c"main")
+                .specialization_info(&specialization),
         ];
         let vertex_bindings = [vk::VertexInputBindingDescription::default()
             .binding(0)
@@ -417,12 +449,23 @@ impl SlicePipeline {
             .ok_or_else(|| Error::from_vk("vkCreateGraphicsPipelines", vk::Result::ERROR_UNKNOWN))
     }
 
+    /// The pipeline to draw with: the shaded variant when shading is `on` and this
+    /// kind has one.
+    pub fn for_shading(&self, on: bool) -> vk::Pipeline {
+        if on && self.shaded != vk::Pipeline::null() {
+            self.shaded
+        } else {
+            self.raw
+        }
+    }
+
     /// Destroys pipeline, layout and set layout (null handles are skipped). The GPU must
     /// be done with them.
     pub fn destroy(self, ctx: &Context) {
         // SAFETY: created by us on this device; the caller guarantees they are unused.
         // Destroying a null handle is a no-op.
         unsafe {
+            ctx.device().destroy_pipeline(self.shaded, None);
             ctx.device().destroy_pipeline(self.raw, None);
             ctx.device().destroy_pipeline_layout(self.layout, None);
             ctx.device()

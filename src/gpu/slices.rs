@@ -341,7 +341,8 @@ impl SliceDraw {
                 (Some(p), true) => p,
                 _ => &self.pipeline,
             };
-            d.cmd_bind_pipeline(cb, vk::PipelineBindPoint::GRAPHICS, pipeline.raw);
+            let raw = pipeline.for_shading(push.shade.is_on());
+            d.cmd_bind_pipeline(cb, vk::PipelineBindPoint::GRAPHICS, raw);
             d.cmd_push_constants(
                 cb,
                 pipeline.layout,
