@@ -53,13 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pyramid = Pyramid::build(&volume, PyramidOptions::default(), &|_, _| {})?;
     let prepared = prepare(&volume, &pyramid, &tf, &opts)?;
     let volume = Arc::new(volume);
-    let scene = FrameScene {
-        tree: &prepared.tree,
-        layout: &prepared.layout,
-        world_from_voxel: volume.world_from_voxel(),
-        bounds: volume.world_bounds(),
-        drawable: None,
-    };
+    let scene = FrameScene::new(&volume, &prepared.tree, &prepared.layout);
     let cam = Camera::orbit(scene.bounds, Orbit::default(), w as f32 / h as f32);
     let geo = slice_frame(&scene, &cam, Slicing::Count(slices));
     let vp = cam.view_projection();

@@ -63,13 +63,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let memcpy_ms = t.elapsed().as_secs_f64() * 1e3;
     std::hint::black_box(&dst);
 
-    let scene = FrameScene {
-        tree: &prepared.tree,
-        layout: &prepared.layout,
-        world_from_voxel: volume.world_from_voxel(),
-        bounds: volume.world_bounds(),
-        drawable: None,
-    };
+    let scene = FrameScene::new(&volume, &prepared.tree, &prepared.layout);
     let mut frame_ms = Vec::new();
     let (mut slice_ms, mut draw_ms, mut polygons) = (0.0, 0.0, 0);
     for f in 0..frames.max(1) {

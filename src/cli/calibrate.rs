@@ -78,13 +78,7 @@ pub fn gpu_frame_ms(
     let result = (|| -> Result<(f64, u64)> {
         let p = prepared;
         off.load(ctx, volume.clone(), tf, &p.tree.bricks, &p.layout)?;
-        let scene = FrameScene {
-            tree: &p.tree,
-            layout: &p.layout,
-            world_from_voxel: volume.world_from_voxel(),
-            bounds: volume.world_bounds(),
-            drawable: None,
-        };
+        let scene = FrameScene::new(&volume, &p.tree, &p.layout);
         let mut times = Vec::new();
         let mut polygons = 0;
         for _ in 0..frames.max(1) {

@@ -273,13 +273,7 @@ pub fn timed_slicing(
     delta: f32,
     repeat: u32,
 ) -> (SliceCounts, f64) {
-    let scene = FrameScene {
-        tree: &prepared.tree,
-        layout: &prepared.layout,
-        world_from_voxel: volume.world_from_voxel(),
-        bounds: volume.world_bounds(),
-        drawable: None,
-    };
+    let scene = FrameScene::new(&volume, &prepared.tree, &prepared.layout);
     let mut times = Vec::new();
     let mut counts = SliceCounts::default();
     for _ in 0..repeat.max(1) {

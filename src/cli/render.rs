@@ -375,13 +375,7 @@ fn render_loaded(
             .set_shading(shading.map(|s| (s, normal_from_voxel(&volume))))?;
         let (_, upload) = off.load(ctx, volume.clone(), &tf, &p.tree.bricks, &p.layout)?;
         pb.finish_and_clear();
-        let frame_scene = FrameScene {
-            tree: &p.tree,
-            layout: &p.layout,
-            world_from_voxel: volume.world_from_voxel(),
-            bounds: volume.world_bounds(),
-            drawable: None,
-        };
+        let frame_scene = FrameScene::new(&volume, &p.tree, &p.layout);
         let slicing = slicing_for(args, &volume);
         let camera_at = |f: u32| {
             let mut o = orbit;

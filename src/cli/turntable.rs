@@ -185,13 +185,7 @@ pub fn render(
         pb.finish_and_clear();
         let s = volume.spacing();
         let min_spacing = s.iter().copied().fold(f32::INFINITY, f32::min);
-        let frame_scene = FrameScene {
-            tree: &p.tree,
-            layout: &p.layout,
-            world_from_voxel: volume.world_from_voxel(),
-            bounds: volume.world_bounds(),
-            drawable: None,
-        };
+        let frame_scene = FrameScene::new(&volume, &p.tree, &p.layout);
         let slicing = match args.slice_spacing {
             Some(sp) => Slicing::Spacing(sp * min_spacing),
             None => Slicing::Count(args.slices),
