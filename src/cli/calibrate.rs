@@ -78,7 +78,7 @@ pub fn gpu_frame_ms(
     let result = (|| -> Result<(f64, u64)> {
         let p = prepared;
         off.load(ctx, volume.clone(), tf, &p.tree.bricks, &p.layout)?;
-        let scene = FrameScene::new(&volume, &p.tree, &p.layout);
+        let scene = FrameScene::new(volume, &p.tree, &p.layout);
         let mut times = Vec::new();
         let mut polygons = 0;
         for _ in 0..frames.max(1) {

@@ -273,7 +273,7 @@ pub fn timed_slicing(
     delta: f32,
     repeat: u32,
 ) -> (SliceCounts, f64) {
-    let scene = FrameScene::new(&volume, &prepared.tree, &prepared.layout);
+    let scene = FrameScene::new(volume, &prepared.tree, &prepared.layout);
     let mut times = Vec::new();
     let mut counts = SliceCounts::default();
     for _ in 0..repeat.max(1) {
