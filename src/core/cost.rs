@@ -61,6 +61,11 @@ impl CostModel {
     /// Built-in defaults for Mesa lavapipe (llvmpipe, 2 cores), fitted by hand to the
     /// frame times of `sparsevol render` on brain and neurons (full, octree, AMR) before
     /// cost-driven bricking: there, polygons dominate what is not fragments.
+    ///
+    /// Fragments got 3.5× cheaper since (the unshaded pipeline variant), and `calibrate`
+    /// on a 2-core EPYC now fits a brick at 83 fragments and a polygon at 33 (here 125
+    /// and 62.5), but brain's AMR frame stayed within 526–552 ms for c_brick ×0.25–×2,
+    /// c_poly ×0.5–×2 and c_edge 0–1e-4: the optimum is flat, so these stay.
     pub fn lavapipe() -> Self {
         CostModel {
             device: "llvmpipe".into(),
