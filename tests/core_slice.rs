@@ -416,3 +416,43 @@ fn fans_take_the_shortest_screen_diagonals() {
         "only {improved} of {polygons} had a worse apex"
     );
 }
+
+/// The outline term of the cost model (`FrameShape::edges`): over all view directions,
+/// the perimeters of a box's parallel sections `Δ` apart sum to `(π/4)·S/Δ` on average,
+/// `S` being its surface area. Checked by slicing a box along random directions.
+#[test]
+fn section_outlines_average_to_pi_over_4_of_the_surface() {
+    let (lo, hi) = (Vec3::ZERO, Vec3::new(40.0, 25.0, 10.0));
+    let surface = 2.0 * (40.0 * 25.0 + 25.0 * 10.0 + 10.0 * 40.0);
+    let delta = 0.5;
+    let mut r = Rng(41);
+    let directions = 3000;
+    let mut mean = 0.0f64;
+    for _ in 0..directions {
+        let n = r.unit();
+        let d: Vec<f32> = (0..8).map(|c| n.dot(box_corner(lo, hi, c))).collect();
+        let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
+        let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut t = dmin + delta * r.f();
+        let mut perimeters = 0.0f64;
+        while t < dmax {
+            let p: Vec<Vec3> = plane_box_polygon(lo, hi, n, t)
+                .into_iter()
+                .map(|(e, l)| {
+                    let (a, b) = EDGES[e as usize];
+                    box_corner(lo, hi, a as usize).lerp(box_corner(lo, hi, b as usize), l)
+                })
+                .collect();
+            perimeters += (0..p.len())
+                .map(|i| (p[(i + 1) % p.len()] - p[i]).length() as f64)
+                .sum::<f64>();
+            t += delta;
+        }
+        mean += perimeters / directions as f64;
+    }
+    let want = std::f64::consts::FRAC_PI_4 * surface / delta as f64;
+    assert!(
+        (mean - want).abs() <= 0.02 * want,
+        "sections' outlines {mean:.0} against (π/4)·S/Δ = {want:.0}"
+    );
+}

@@ -415,9 +415,10 @@ mod tests {
     }
 
     #[test]
-    fn outline_estimate_is_the_mean_over_directions() {
+    fn outline_estimate_scales_surface_by_slices_and_pixels() {
         // A unit-spaced 100³ cube, 173 slices over its diagonal, one pixel per cell
-        // across: outlines sum to (π/4)·S·slices/diag pixels of √pixels/diag each.
+        // across: outlines sum to (π/4)·S·slices/diag pixels of √pixels/diag each
+        // (the π/4 is checked against real sections in `tests/core_slice.rs`).
         let f = FrameShape::new([100, 100, 100], [1.0; 3], 173, 173, 173);
         let cube = CellBox::new([0; 3], [100; 3]);
         let s = surface([&cube]);
