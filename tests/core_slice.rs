@@ -456,3 +456,56 @@ fn section_outlines_average_to_pi_over_4_of_the_surface() {
         "sections' outlines {mean:.0} against (π/4)·S/Δ = {want:.0}"
     );
 }
+
+/// The fragment term of the cost model (`FrameShape::fragments`): slices spread over
+/// the depth along the view, so over all view directions a box's sections sum to
+/// `V · slices · mean(1 / depth)` in area. Checked by slicing a flat box (the shape the
+/// diagonal-based estimate missed) and a cube along random directions.
+#[test]
+fn section_areas_average_to_the_fragment_estimate() {
+    use sparsevol::core::cost::FrameShape;
+    for (cells, seed) in [([60u32, 40, 6], 5u64), ([30, 30, 30], 6)] {
+        let (lo, hi) = (Vec3::ZERO, Vec3::from(cells.map(|c| c as f32)));
+        let volume: f64 = cells.iter().map(|&c| c as f64).product();
+        let slices = 40;
+        let mut r = Rng(seed);
+        let directions = 4000;
+        let mut mean = 0.0f64;
+        for _ in 0..directions {
+            let n = r.unit();
+            let delta = spacing_for_slices((lo.into(), hi.into()), n, slices);
+            let d: Vec<f32> = (0..8).map(|c| n.dot(box_corner(lo, hi, c))).collect();
+            let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut t = d.iter().copied().fold(f32::INFINITY, f32::min) + delta * r.f();
+            let mut areas = 0.0f64;
+            while t < dmax {
+                let p: Vec<Vec3> = plane_box_polygon(lo, hi, n, t)
+                    .into_iter()
+                    .map(|(e, l)| {
+                        let (a, b) = EDGES[e as usize];
+                        box_corner(lo, hi, a as usize).lerp(box_corner(lo, hi, b as usize), l)
+                    })
+                    .collect();
+                areas += area_vec(&p).length() as f64;
+                t += delta;
+            }
+            mean += areas / directions as f64;
+        }
+        // With one pixel per cell face, fragments are section areas.
+        let f = FrameShape::new(cells, [1.0; 3], slices, 1, 1);
+        let one_pixel = f.diag_cells * f.diag_cells / f.pixels;
+        let want = f.fragments(volume as u64) * one_pixel;
+        assert!(
+            (mean - want).abs() <= 0.02 * want,
+            "{cells:?}: sections {mean:.0} against the estimate {want:.0}"
+        );
+        // Slices over the diagonal (the estimate before) missed the flat box by > 25 %.
+        let by_diagonal = volume * slices as f64 / f.diag_cells;
+        if cells[2] < 10 {
+            assert!(
+                mean > 1.25 * by_diagonal,
+                "{mean:.0} against {by_diagonal:.0}"
+            );
+        }
+    }
+}

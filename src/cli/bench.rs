@@ -200,6 +200,8 @@ fn bench_rows(
         let cells = [0, 1, 2].map(|a| d[a].saturating_sub(1) as u32);
         let (w, h) = FRAME_SIZE;
         let shape = FrameShape::new(cells, volume.spacing(), slices, w, h);
+        // Bricking weighs every view alike; the prediction is for the frame measured.
+        let seen = shape.along(volume.world_bounds(), cam.view_dir());
         let edits = colormap_edits(&tf, args.edits.max(1) as usize, 7);
         let thresholds = threshold_edits(&tf, args.edits.max(1) as usize, 7);
         for (label, opts) in methods {
@@ -227,8 +229,8 @@ fn bench_rows(
             let predicted = model.predict(
                 bricks as u64,
                 geo.polygons as u64,
-                shape.fragments(cov.covered_cells),
-                shape.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells))),
+                seen.fragments(cov.covered_cells),
+                seen.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells))),
             );
             let frame_ms = match ctx {
                 Some(c) => Some(gpu_frame_ms(c, &volume, &tf, &p, &cam, delta, args.frames)?.0),

@@ -214,7 +214,8 @@ fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
             let delta = spacing_for_slices(volume.world_bounds(), cam.view_dir(), slices);
             let (ms, polygons) =
                 gpu_frame_ms(ctx, &volume, &tf, &prepared, &cam, delta, args.frames)?;
-            let shape = FrameShape::new(cells, [1.0; 3], slices, FRAME_SIZE.0, FRAME_SIZE.1);
+            let shape = FrameShape::new(cells, [1.0; 3], slices, FRAME_SIZE.0, FRAME_SIZE.1)
+                .along(volume.world_bounds(), cam.view_dir());
             out.push(FrameSample {
                 bricks: prepared.tree.bricks.len() as u64,
                 polygons,

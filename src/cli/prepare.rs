@@ -102,7 +102,7 @@ impl BrickingArgs {
         let d = volume.dims();
         let cells = [0, 1, 2].map(|a| d[a].saturating_sub(1) as u32);
         let mut f = FrameShape::new(cells, volume.spacing(), 1, FRAME_SIZE.0, FRAME_SIZE.1);
-        f.slices = self.slices_hint.map_or(f.diag_cells, |s| s as f64);
+        f.slices = self.slices_hint.map_or(f.mean_width(), |s| s as f64);
         f
     }
 

@@ -80,7 +80,8 @@ pub fn run(args: StatsArgs) -> Result<()> {
     let d = v.dims();
     let cells = [0, 1, 2].map(|a| d[a].saturating_sub(1) as u32);
     let (fw, fh) = FRAME_SIZE;
-    let shape = FrameShape::new(cells, v.spacing(), args.slices, fw, fh);
+    let shape = FrameShape::new(cells, v.spacing(), args.slices, fw, fh)
+        .along(v.world_bounds(), cam.view_dir());
     let predicted_ms = model.predict(
         bricks as u64,
         geo.polygons as u64,

@@ -19,14 +19,17 @@
 //! covered cell produces depend on the image size, the slice count and how large the
 //! volume appears (a 200³ molecule fills the same image as a 1000³ stack with 125× fewer
 //! cells). For a camera framing the volume's bounding sphere (`diag` cells across the
-//! image of `pixels`) with `slices` slices over the diagonal, a box of `V` cells yields
-//! about `V · slices · pixels / diag³` fragments for any view direction, and about
-//! `w · slices / diag` polygons, `w` being the box's mean width `(sx + sy + sz) / 2`
-//! (Cauchy: the mean width of a box over all directions), and about
-//! `(π/4) · S · (slices / diag) · (√pixels / diag)` outline pixels, `S` being its surface
-//! area (the outlines of parallel sections integrate to `∫ sin θ dA` over the surface,
-//! whose mean over directions is `π/4 · S`). The estimates are view-independent, so one
-//! bricking serves every view.
+//! image of `pixels`) with `slices` slices over the volume's depth along the view, a box
+//! of `V` cells yields about `V · ρ · pixels / diag²` fragments, `ρ = slices / depth`
+//! being the slices per cell; about `w · ρ` polygons, `w` being the box's mean width
+//! `(sx + sy + sz) / 2` (Cauchy: the mean width of a box over all directions); and about
+//! `(π/4) · S · ρ · √pixels / diag` outline pixels, `S` being its surface area (the
+//! outlines of parallel sections integrate to `∫ sin θ dA` over the surface, whose mean
+//! over directions is `π/4 · S`). The bricking serves every view, so it takes `ρ` as
+//! `slices` times the mean of `1 / depth` over directions: a flat volume seen face on
+//! is shallow and densely sliced, which the diagonal (the depth this model used before)
+//! missed by 2× on brain. A prediction for one view takes that view's depth
+//! ([`FrameShape::along`]).
 //!
 //! Coefficients are per device: `sparsevol calibrate` measures them and writes
 //! [`CostModel::save`]'s file; [`CostModel::for_device`] reads it, else falls back to the
@@ -34,8 +37,11 @@
 
 use std::path::{Path, PathBuf};
 
+use glam::Vec3;
+
 use super::brick::CellBox;
 use super::error::{Error, Result};
+use super::slice::spacing_for_slices;
 
 /// Per-device coefficients, milliseconds per unit.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -58,21 +64,19 @@ pub struct CostModel {
 }
 
 impl CostModel {
-    /// Built-in defaults for Mesa lavapipe (llvmpipe, 2 cores), fitted by hand to the
-    /// frame times of `sparsevol render` on brain and neurons (full, octree, AMR) before
-    /// cost-driven bricking: there, polygons dominate what is not fragments.
-    ///
-    /// Fragments got 3.5× cheaper since (the unshaded pipeline variant), and `calibrate`
-    /// on a 2-core EPYC now fits a brick at 83 fragments and a polygon at 33 (here 125
-    /// and 62.5), but brain's AMR frame stayed within 526–552 ms for c_brick ×0.25–×2,
-    /// c_poly ×0.5–×2 and c_edge 0–1e-4: the optimum is flat, so these stay.
+    /// Built-in defaults for Mesa lavapipe (llvmpipe, LLVM 15, 2 cores of an EPYC):
+    /// `sparsevol calibrate` there, rounded. With them the predicted frames of `bench`
+    /// came within 0–6 % of the measured ones on the four built-in data sets (full and
+    /// AMR; neurons' and vessels' full volume 6 % and 15 % low). Brain's AMR frame is
+    /// flat around the optimum (526–552 ms for c_brick ×0.25–×2, c_poly ×0.5–×2 and
+    /// c_edge 0–1e-4), so a device 2× faster or slower bricks about as well with these.
     pub fn lavapipe() -> Self {
         CostModel {
             device: "llvmpipe".into(),
-            c_brick: 5e-3,
-            c_poly: 2.5e-3,
-            c_frag: 4e-5,
-            c_edge: 0.0,
+            c_brick: 1.5e-3,
+            c_poly: 1.5e-3,
+            c_frag: 2.2e-5,
+            c_edge: 3e-5,
             source: "built-in".into(),
         }
     }
@@ -83,7 +87,7 @@ impl CostModel {
     /// measured at 0.1–0.5 µs a polygon here, and its ~7 vertices go through the vertex
     /// ring); per fragment 0.1 ns (~10 Gfragments/s: a 3D-texture fetch, a colormap
     /// fetch and blending into a float target). Relative to fragments a brick costs
-    /// 20 000 fragments here against 125 on lavapipe, so the bricking makes far fewer,
+    /// 20 000 fragments here against 68 on lavapipe, so the bricking makes far fewer,
     /// larger bricks.
     pub fn discrete() -> Self {
         CostModel {
@@ -177,52 +181,87 @@ impl CostModel {
 
     /// The weights the bricking optimises for frames of `view`.
     pub fn weights(&self, view: &FrameShape) -> BoxCost {
-        let d = view.diag_cells.max(1.0);
         BoxCost {
             per_brick: self.c_brick,
-            per_width: self.c_poly * view.slices / d,
-            per_cell: self.c_frag * view.slices * view.pixels / (d * d * d),
+            per_width: self.c_poly * view.polygons_per_width(),
+            per_cell: self.c_frag * view.fragments(1),
             per_area: self.c_edge * view.edges_per_area(),
         }
     }
 }
 
 /// What a frame looks like, for the view-independent estimates.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameShape {
-    /// Slices over the volume's diagonal.
+    /// Slices over the volume's depth along the view (what `--slices` counts).
     pub slices: f64,
     /// Pixels of the image.
     pub pixels: f64,
     /// The volume's diagonal in cells (spacing-weighted, in units of the smallest
-    /// spacing).
+    /// spacing): what the image spans.
     pub diag_cells: f64,
+    /// The volume's extent per axis in those cells.
+    pub extent_cells: [f64; 3],
+    /// World units per cell of those (the smallest spacing).
+    pub cell_size: f64,
+    /// `1 / depth` of the volume along the view, in those cells: its mean over all view
+    /// directions ([`FrameShape::new`]) or its value for one ([`FrameShape::along`]).
+    /// Slices are spread over the depth, so `slices · inv_depth` is the slices per cell.
+    pub inv_depth: f64,
 }
 
 impl FrameShape {
     /// The shape of a frame of a volume with `cells` and `spacing`, `slices` slices and a
-    /// `width × height` image.
+    /// `width × height` image, averaged over view directions.
     pub fn new(cells: [u32; 3], spacing: [f32; 3], slices: u32, width: u32, height: u32) -> Self {
         let smin = spacing
             .iter()
             .copied()
             .fold(f32::INFINITY, f32::min)
             .max(1e-12);
-        let diag = (0..3)
-            .map(|a| (cells[a] as f64 * (spacing[a] / smin) as f64).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let extent = [0, 1, 2].map(|a| cells[a] as f64 * (spacing[a] / smin) as f64);
         FrameShape {
             slices: slices as f64,
             pixels: width as f64 * height as f64,
-            diag_cells: diag,
+            diag_cells: extent.iter().map(|e| e * e).sum::<f64>().sqrt(),
+            extent_cells: extent,
+            cell_size: smin as f64,
+            inv_depth: mean_inverse_depth(extent),
         }
     }
 
-    /// Estimated fragments of `cells` covered cells.
+    /// This shape seen along `dir` (world space) with the slices spread over the depth
+    /// of world `bounds` (as [`spacing_for_slices`] spreads them): for predicting one
+    /// view's frame.
+    pub fn along(mut self, bounds: ([f32; 3], [f32; 3]), dir: Vec3) -> Self {
+        let depth = spacing_for_slices(bounds, dir.normalize_or_zero(), 1) as f64;
+        if depth.is_finite() && depth > f32::MIN_POSITIVE as f64 {
+            self.inv_depth = self.cell_size / depth;
+        }
+        self
+    }
+
+    /// The depth over which `--slices` slices spread, in cells: the mean width, the
+    /// depth averaged over view directions (for a box, half its edge lengths' sum).
+    pub fn mean_width(&self) -> f64 {
+        self.extent_cells.iter().sum::<f64>() * 0.5
+    }
+
+    /// Slices per cell of depth.
+    fn density(&self) -> f64 {
+        self.slices * self.inv_depth
+    }
+
+    /// Estimated fragments of `cells` covered cells: sections `1/density` apart, each
+    /// cell face `pixels / diag²` pixels.
     pub fn fragments(&self, cells: u64) -> f64 {
         let d = self.diag_cells.max(1.0);
-        cells as f64 * self.slices * self.pixels / (d * d * d)
+        cells as f64 * self.density() * self.pixels / (d * d)
+    }
+
+    /// Estimated slice polygons of a box per cell of its mean width.
+    pub fn polygons_per_width(&self) -> f64 {
+        self.density()
     }
 
     /// Estimated outline pixels of bricks whose surfaces add up to `area` cell faces.
@@ -232,8 +271,30 @@ impl FrameShape {
 
     fn edges_per_area(&self) -> f64 {
         let d = self.diag_cells.max(1.0);
-        std::f64::consts::FRAC_PI_4 * self.slices * self.pixels.sqrt() / (d * d)
+        std::f64::consts::FRAC_PI_4 * self.density() * self.pixels.sqrt() / d
     }
+}
+
+/// Depth of a box of `extent` along the unit vector `n`.
+fn depth_along(extent: [f64; 3], n: [f64; 3]) -> f64 {
+    (0..3).map(|a| extent[a] * n[a].abs()).sum::<f64>().max(1.0)
+}
+
+/// The mean of `1 / depth` of a box of `extent` over view directions (2048 points of a
+/// Fibonacci hemisphere: depth is the same both ways). A flat box seen face on is shallow,
+/// and its slices are dense: the mean of the inverse, not the inverse of the mean width.
+fn mean_inverse_depth(extent: [f64; 3]) -> f64 {
+    const N: usize = 2048;
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..N)
+        .map(|i| {
+            let z = 1.0 - (i as f64 + 0.5) / N as f64; // (0, 1): one hemisphere
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            1.0 / depth_along(extent, [r * phi.cos(), r * phi.sin(), z])
+        })
+        .sum::<f64>()
+        / N as f64
 }
 
 /// The cost of one box as a brick, in milliseconds:
@@ -415,22 +476,80 @@ mod tests {
     }
 
     #[test]
-    fn outline_estimate_scales_surface_by_slices_and_pixels() {
-        // A unit-spaced 100³ cube, 173 slices over its diagonal, one pixel per cell
-        // across: outlines sum to (π/4)·S·slices/diag pixels of √pixels/diag each
+    fn outline_estimate_scales_surface_by_slice_density_and_pixels() {
+        // A unit-spaced 100³ cube, 150 slices, one pixel per cell of diagonal across:
+        // outlines sum to (π/4)·S·ρ pixels of √pixels/diag each, ρ the slices per cell
         // (the π/4 is checked against real sections in `tests/core_slice.rs`).
-        let f = FrameShape::new([100, 100, 100], [1.0; 3], 173, 173, 173);
+        let f = FrameShape::new([100, 100, 100], [1.0; 3], 150, 173, 173);
         let cube = CellBox::new([0; 3], [100; 3]);
         let s = surface([&cube]);
         assert_eq!(s, 60_000);
-        let d = f.diag_cells;
-        let want = std::f64::consts::FRAC_PI_4 * 6e4 * 173.0 / d * (173.0 / d);
+        let rho = 150.0 * f.inv_depth;
+        let want = std::f64::consts::FRAC_PI_4 * 6e4 * rho * (173.0 / f.diag_cells);
         assert!((f.edges(s) - want).abs() < 1e-6 * want);
         // The bricking weighs a box's surface with the same factor.
         let mut m = CostModel::lavapipe();
         (m.c_brick, m.c_poly, m.c_frag, m.c_edge) = (0.0, 0.0, 0.0, 2e-3);
         let w = m.weights(&f);
         assert!((w.of(&cube) - 2e-3 * want).abs() < 1e-9 * want);
+    }
+
+    /// Random unit vectors (an LCG and rejection), independent of the quadrature.
+    fn random_directions(n: usize) -> Vec<[f64; 3]> {
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut u = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let mut out = Vec::new();
+        while out.len() < n {
+            let v = [u(), u(), u()];
+            let l = v.iter().map(|c| c * c).sum::<f64>().sqrt();
+            if l > 1e-3 && l <= 1.0 {
+                out.push(v.map(|c| c / l));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn slice_density_is_the_mean_inverse_depth_over_directions() {
+        let dirs = random_directions(200_000);
+        for (cells, spacing) in [
+            ([100, 100, 100], [1.0; 3]),
+            ([748, 494, 99], [1.0, 1.0, 1.0]),
+            ([399, 19, 19], [1.0; 3]),
+            ([100, 100, 50], [1.0, 1.0, 2.0]),
+        ] {
+            let f = FrameShape::new(cells, spacing, 300, 100, 100);
+            let e = f.extent_cells;
+            let mc = dirs.iter().map(|n| 1.0 / depth_along(e, *n)).sum::<f64>() / dirs.len() as f64;
+            assert!(
+                (f.inv_depth - mc).abs() <= 0.005 * mc,
+                "{cells:?}: quadrature {} against Monte Carlo {mc}",
+                f.inv_depth
+            );
+            // A flat box is sliced far denser than its mean width says (Jensen).
+            assert!(f.inv_depth * f.mean_width() >= 1.0 - 1e-9);
+        }
+        let slab = FrameShape::new([748, 494, 99], [1.0; 3], 1, 1, 1);
+        assert!(
+            slab.inv_depth * slab.mean_width() > 1.1,
+            "{}",
+            slab.inv_depth * slab.mean_width()
+        );
+        // Seen along one axis, the depth is that extent (bounds in world units).
+        let s = FrameShape::new([100, 50, 25], [2.0, 2.0, 4.0], 200, 10, 10);
+        assert_eq!(s.extent_cells, [100.0, 50.0, 50.0]);
+        let seen = s.along(([0.0; 3], [200.0, 100.0, 100.0]), Vec3::new(0.0, 0.0, -3.0));
+        assert!(
+            (seen.inv_depth - 1.0 / 50.0).abs() < 1e-9,
+            "{}",
+            seen.inv_depth
+        );
+        assert!((seen.fragments(1) - 200.0 / 50.0 * 100.0 / s.diag_cells.powi(2)).abs() < 1e-9);
     }
 
     #[test]
@@ -460,9 +579,11 @@ mod tests {
     #[test]
     fn fragments_scale_with_cells_slices_and_pixels() {
         let f = FrameShape::new([100, 100, 100], [1.0; 3], 173, 100, 100);
-        // The whole volume at one slice per cell of diagonal: V · pixels / diag².
         let full = f.fragments(1_000_000);
-        assert!((full - 1e6 * 173.0 * 1e4 / (f.diag_cells.powi(3))).abs() < 1e-6);
-        assert!((f.fragments(500_000) * 2.0 - full).abs() < 1e-6);
+        let mut twice = f;
+        twice.slices *= 2.0;
+        twice.pixels *= 3.0;
+        assert!((twice.fragments(1_000_000) - 6.0 * full).abs() < 1e-6 * full);
+        assert!((f.fragments(500_000) * 2.0 - full).abs() < 1e-6 * full);
     }
 }
