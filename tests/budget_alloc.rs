@@ -8,8 +8,10 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 
+use sparsevol::core::amr::AmrOptions;
 use sparsevol::core::bricking::{self, BrickingOptions, Method};
 use sparsevol::core::budget::{self, Estimate};
+use sparsevol::core::cost::{CostModel, FrameShape};
 use sparsevol::core::frame::{FrameScene, Slicing, count_frame, slice_frame};
 use sparsevol::core::pyramid::{Pyramid, PyramidOptions};
 use sparsevol::core::relevance::Relevance;
@@ -80,23 +82,33 @@ fn part(e: &Estimate, name: &str) -> u64 {
         .sum()
 }
 
-/// Fragmented relevance: a 3D checkerboard of 3-sample cubes at 0 and 200, which
-/// makes many small boxes.
-fn checker(dims: [usize; 3]) -> Volume {
+/// Hostile relevance, samples at 0 or 200: `checker`, a 3D checkerboard of 3-sample
+/// cubes (many small boxes); `planes`, one-sample planes every 5 along x (thin
+/// regions, whose bit rows are mostly padding); `dots`, single samples on a lattice of
+/// spacing 7 (a brick per dot: the most bricks per cell of the spacings tried); `noise`, a third of the samples at random.
+fn hostile(name: &str, dims: [usize; 3]) -> Volume {
     let mut data = Vec::with_capacity(dims.iter().product());
+    let mut s = 0x9e37_79b9_7f4a_7c15u64;
     for z in 0..dims[2] {
         for y in 0..dims[1] {
             for x in 0..dims[0] {
-                data.push(if (x / 3 + y / 3 + z / 3) % 2 == 0 {
-                    200u8
-                } else {
-                    0
-                });
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let on = match name {
+                    "checker" => (x / 3 + y / 3 + z / 3) % 2 == 0,
+                    "planes" => x % 5 == 0,
+                    "dots" => x % 7 == 0 && y % 7 == 0 && z % 7 == 0,
+                    _ => (s >> 33) % 3 == 0,
+                };
+                data.push(if on { 200u8 } else { 0 });
             }
         }
     }
     Volume::new(dims, [1.0; 3], VoxelData::U8(data)).unwrap()
 }
+
+const HOSTILE: [&str; 4] = ["checker", "planes", "dots", "noise"];
 
 #[test]
 fn the_estimate_covers_what_each_stage_allocates() {
@@ -107,9 +119,12 @@ fn the_estimate_covers_what_each_stage_allocates() {
         ("neurons", 0.3),
         ("vessels", 0.25),
         ("checker", 0.0),
+        ("planes", 0.0),
+        ("dots", 0.0),
+        ("noise", 0.0),
     ] {
-        let dims = if name == "checker" {
-            [72, 64, 40]
+        let dims = if HOSTILE.contains(&name) {
+            [250, 200, 120]
         } else {
             datasets::dims_at(name, scale).unwrap()
         };
@@ -117,14 +132,14 @@ fn the_estimate_covers_what_each_stage_allocates() {
         let scratch = part(&plan, "scratch");
         let samples = dims.iter().map(|&n| n as u64).product::<u64>();
         let (volume, generated) = stage(|| {
-            if name == "checker" {
-                checker(dims)
+            if HOSTILE.contains(&name) {
+                hostile(name, dims)
             } else {
                 datasets::generate(name, scale, 1, &|_, _| {}).unwrap()
             }
         });
         assert_eq!(volume.bytes(), samples);
-        let generator = if name == "checker" {
+        let generator = if HOSTILE.contains(&name) {
             0
         } else {
             datasets::GENERATOR_BYTES
@@ -141,30 +156,50 @@ fn the_estimate_covers_what_each_stage_allocates() {
             "{name}: the pyramid allocated {pyr} B, the gate counts {} + {scratch}",
             part(&plan, "pyramid")
         );
-        let tf = if name == "checker" {
+        let tf = if HOSTILE.contains(&name) {
             datasets::default_colormap("brain", &volume).unwrap()
         } else {
             datasets::default_colormap(name, &volume).unwrap()
         };
         let cells: u64 = dims.iter().map(|&n| n as u64 - 1).product();
-        for method in [Method::Amr, Method::Octree] {
-            let opts = BrickingOptions {
-                method,
-                ..Default::default()
-            };
+        let shape = FrameShape::new(
+            [0, 1, 2].map(|a| dims[a] as u32 - 1),
+            [1.0; 3],
+            300,
+            764,
+            793,
+        );
+        let strategies = [
+            ("seed", BrickingOptions::default()),
+            (
+                "cost",
+                BrickingOptions {
+                    amr: AmrOptions::cost_model(CostModel::lavapipe().weights(&shape), 4),
+                    ..Default::default()
+                },
+            ),
+            (
+                "octree",
+                BrickingOptions {
+                    method: Method::Octree,
+                    ..Default::default()
+                },
+            ),
+        ];
+        for (method, opts) in strategies {
             let (p, prep) = stage(|| bricking::prepare(&volume, &pyramid, &tf, &opts).unwrap());
             assert!(
                 !p.tree.bricks.is_empty(),
-                "{name} {method:?}: no bricks, vacuous"
+                "{name} {method}: no bricks, vacuous"
             );
             let tags = part(&plan, "tags");
             assert!(
                 prep <= tags + scratch,
-                "{name} {method:?}: preparing allocated {prep} B, the gate counts tags {tags} + {scratch}"
+                "{name} {method}: preparing allocated {prep} B, the gate counts tags {tags} + {scratch}"
             );
             worst_tag_ratio = worst_tag_ratio.max(prep as f64 / cells as f64);
             eprintln!(
-                "{name} {dims:?} {method:?}: {} bricks; generate {generated} B ({samples} samples), \
+                "{name} {dims:?} {method}: {} bricks; generate {generated} B ({samples} samples), \
                  pyramid {pyr} B, prepare {prep} B = {:.3} B/cell (bound {})",
                 p.tree.bricks.len(),
                 prep as f64 / cells as f64,

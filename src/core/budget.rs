@@ -215,9 +215,10 @@ fn mib(b: u64) -> String {
 /// Tags: [`TAG_BYTES_PER_CELL`] per finest cell bounds what AMR clustering holds at
 /// once — its bit-packed tag grids (2 bits a cell of the regions being clustered, which
 /// are disjoint), the tagging and signature scratch, and the box hierarchy with its
-/// reuse cache (a node per box, at worst a few per cell). Measured far below the bound
-/// on real data (`tests/budget_alloc.rs` prints it); the hierarchy's worst case is why
-/// the bound stays.
+/// reuse cache (a node per box). `tests/budget_alloc.rs` measures it: ≤ 0.33 B/cell
+/// on the built-in data sets, 1.26 on a lattice of single samples 7 apart (22 000
+/// bricks in 6 M cells, ~230 B of hierarchy each). Cost-model bricks may be as small as
+/// 4³ cells, i.e. ~3.6 B/cell of hierarchy at worst, which is why the bound stays.
 ///
 /// Not counted here, because they are only known once bricks exist: the slice geometry
 /// ([`slice_geometry`], checked before slicing) and the atlas, which the CPU never holds
