@@ -65,9 +65,9 @@ pub struct CostModel {
 
 impl CostModel {
     /// Built-in defaults for Mesa lavapipe (llvmpipe, LLVM 15, 2 cores of an EPYC):
-    /// `sparsevol calibrate` there, rounded. With them the predicted frames of `bench`
-    /// came within 0–6 % of the measured ones on the four built-in data sets (full and
-    /// AMR; neurons' and vessels' full volume 6 % and 15 % low). Brain's AMR frame is
+    /// `sparsevol calibrate` there, rounded. With them `bench`'s predicted frames came
+    /// within 10 % of the measured ones on 17 of its 24 rows (median error 4 %, extremes
+    /// 0.87× and 1.36×; `docs/bench.md`). Brain's AMR frame is
     /// flat around the optimum (526–552 ms for c_brick ×0.25–×2, c_poly ×0.5–×2 and
     /// c_edge 0–1e-4), so a device 2× faster or slower bricks about as well with these.
     pub fn lavapipe() -> Self {
