@@ -172,6 +172,24 @@ fn local_edits_reuse_subtrees() {
         assert_same(&inc, &scratch, "local edit");
         let c = inc.amr_counters.unwrap();
         let s = scratch.amr_counters.unwrap();
+        // The per-level counters split the totals, and a reused subtree inspects less
+        // at some level.
+        for k in [&c, &s] {
+            let cells: u64 = k.levels.iter().map(|l| l.inspected_cells).sum();
+            assert_eq!(cells, k.inspected_cells);
+            let ms: f64 = k.levels.iter().map(|l| l.relevance_ms + l.cluster_ms).sum();
+            assert!((ms - k.relevance_ms - k.cluster_ms).abs() < 1e-6 * ms.max(1.0));
+            assert!(
+                k.levels[pyr.levels.len()..]
+                    .iter()
+                    .all(|l| l.inspected_cells == 0)
+            );
+        }
+        assert!(s.levels[0].inspected_cells > 0);
+        assert!(
+            (0..pyr.levels.len())
+                .any(|l| c.levels[l].inspected_cells < s.levels[l].inspected_cells)
+        );
         assert!(
             c.inspected_cells < s.inspected_cells,
             "no reuse: {} vs {} inspected",

@@ -186,6 +186,16 @@ pub fn run(args: StatsArgs) -> Result<()> {
         "colormap change     {prep_ms:.2} ms (relevance {:.2}, cluster {:.2}, pack {:.2})",
         p.timings.relevance, p.timings.cluster, p.timings.pack
     );
+    if let Some(c) = &p.amr_counters {
+        let levels = scene.pyramid.levels.len().min(c.levels.len());
+        println!("AMR per level       cells inspected, CPU ms tagging / clustering");
+        for (l, at) in c.levels[..levels].iter().enumerate() {
+            println!(
+                "  level {l:<11} {}, {:.2} / {:.2}",
+                at.inspected_cells, at.relevance_ms, at.cluster_ms
+            );
+        }
+    }
     println!(
         "predicted frame     {predicted_ms:.1} ms ({} cost model, {}x{})",
         model.device, fw, fh

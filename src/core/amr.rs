@@ -95,6 +95,37 @@ pub struct AmrCounters {
     /// Merges of the cost post-pass: subtrees into their bounding box, then
     /// face-sharing pairs across a cut (module `pairs`).
     pub merges: u32,
+    /// The inspected cells and times per pyramid level, coarsest first (levels past
+    /// [`MAX_COUNTED_LEVELS`] add to the last); JSON lists the levels up to the finest
+    /// one visited.
+    #[serde(serialize_with = "visited_levels")]
+    pub levels: [LevelCounters; MAX_COUNTED_LEVELS],
+}
+
+/// Levels [`AmrCounters::levels`] tells apart.
+pub const MAX_COUNTED_LEVELS: usize = 16;
+
+/// What clustering did at one pyramid level.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct LevelCounters {
+    pub inspected_cells: u64,
+    /// CPU milliseconds of tagging at this level, summed over threads. A level read
+    /// from the samples also tags the next level there (one read for both), so that
+    /// level's time is its extraction only.
+    pub relevance_ms: f64,
+    /// CPU milliseconds of clustering at this level, summed over threads.
+    pub cluster_ms: f64,
+}
+
+fn visited_levels<S: serde::Serializer>(
+    levels: &[LevelCounters; MAX_COUNTED_LEVELS],
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    let used = levels
+        .iter()
+        .rposition(|l| *l != LevelCounters::default())
+        .map_or(0, |i| i + 1);
+    serde::Serialize::serialize(&levels[..used], s)
 }
 
 /// Tags of a region at one level, bit-packed twice: rows along x (for the y and z
@@ -605,6 +636,11 @@ impl std::ops::AddAssign for AmrCounters {
         self.cluster_ms += o.cluster_ms;
         self.reused_cells += o.reused_cells;
         self.merges += o.merges;
+        for (a, b) in self.levels.iter_mut().zip(&o.levels) {
+            a.inspected_cells += b.inspected_cells;
+            a.relevance_ms += b.relevance_ms;
+            a.cluster_ms += b.cluster_ms;
+        }
     }
 }
 
@@ -954,9 +990,17 @@ fn refine(
     let mut c = Clusterer::new(opts, &grid, level.scale, pyramid.finest().dims);
     let cluster = c.cluster(region);
     let mut counters = c.counters;
+    let (tag_ms, cluster_ms) = (
+        (t1 - t).as_secs_f64() * 1e3,
+        t1.elapsed().as_secs_f64() * 1e3,
+    );
     counters.inspected_cells += region.volume();
-    counters.relevance_ms += (t1 - t).as_secs_f64() * 1e3;
-    counters.cluster_ms += t1.elapsed().as_secs_f64() * 1e3;
+    counters.relevance_ms += tag_ms;
+    counters.cluster_ms += cluster_ms;
+    let at = &mut counters.levels[l.min(MAX_COUNTED_LEVELS - 1)];
+    at.inspected_cells += region.volume();
+    at.relevance_ms += tag_ms;
+    at.cluster_ms += cluster_ms;
     drop(grid);
     let Some(cluster) = cluster else {
         return (None, counters);
