@@ -99,7 +99,7 @@ fn hostile(name: &str, dims: [usize; 3]) -> Volume {
                     "checker" => (x / 3 + y / 3 + z / 3) % 2 == 0,
                     "planes" => x % 5 == 0,
                     "dots" => x % 7 == 0 && y % 7 == 0 && z % 7 == 0,
-                    _ => (s >> 33) % 3 == 0,
+                    _ => (s >> 33).is_multiple_of(3),
                 };
                 data.push(if on { 200u8 } else { 0 });
             }
