@@ -22,6 +22,10 @@ static CHANNELS_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/slice_ch
 static RESOLVE_VERT: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.vert.spv"));
 static RESOLVE_FRAG: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/resolve.frag.spv"));
 
+/// The `constant_id` of `SHADING` in `slice_common.glsl`: false in the composite
+/// pipeline drawn without shading, so that the lighting code is compiled out of it.
+const SHADING_CONSTANT_ID: u32 = 0;
+
 /// Which of the three pipelines (same set layout: binding 0 the atlas or the value
 /// image, binding 1 the colormap).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -307,10 +311,10 @@ impl SlicePipeline {
         frag: vk::ShaderModule,
         shading: bool,
     ) -> Result<vk::Pipeline> {
-        // `SHADING` (constant_id 0) as a 32-bit boolean.
+        // `SHADING` as a 32-bit boolean.
         let shading_value = (shading as u32).to_ne_bytes();
         let entries = [vk::SpecializationMapEntry::default()
-            .constant_id(0)
+            .constant_id(SHADING_CONSTANT_ID)
             .offset(0)
             .size(size_of::<u32>())];
         let specialization = vk::SpecializationInfo::default()
@@ -471,5 +475,77 @@ impl SlicePipeline {
             ctx.device()
                 .destroy_descriptor_set_layout(self.set_layout, None);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Ids of the boolean specialization constants of a SPIR-V module with `SpecId`
+    /// `spec_id`, each with the number of instructions (other than names and
+    /// decorations) that use it.
+    fn bool_spec_constants(spv: &[u8], spec_id: u32) -> Vec<(u32, usize)> {
+        const OP_NAME: u32 = 5;
+        const OP_TYPE_BOOL: u32 = 20;
+        const OP_SPEC_CONSTANT_TRUE: u32 = 48;
+        const OP_SPEC_CONSTANT_FALSE: u32 = 49;
+        const OP_DECORATE: u32 = 71;
+        const DECORATION_SPEC_ID: u32 = 1;
+        let words = ash::util::read_spv(&mut Cursor::new(spv)).unwrap();
+        let mut insts = Vec::new();
+        let mut at = 5; // the header
+        while at < words.len() {
+            let n = (words[at] >> 16) as usize;
+            assert!(
+                n > 0 && at + n <= words.len(),
+                "malformed SPIR-V at word {at}"
+            );
+            insts.push((words[at] & 0xffff, &words[at + 1..at + n]));
+            at += n;
+        }
+        let bools: Vec<u32> = insts
+            .iter()
+            .filter(|(op, _)| *op == OP_TYPE_BOOL)
+            .map(|(_, w)| w[0])
+            .collect();
+        insts
+            .iter()
+            .filter(|(op, w)| *op == OP_DECORATE && w[1] == DECORATION_SPEC_ID && w[2] == spec_id)
+            .map(|(_, w)| w[0])
+            .filter(|id| {
+                insts.iter().any(|(op, w)| {
+                    matches!(*op, OP_SPEC_CONSTANT_TRUE | OP_SPEC_CONSTANT_FALSE)
+                        && w[1] == *id
+                        && bools.contains(&w[0])
+                })
+            })
+            .map(|id| {
+                let uses = insts
+                    .iter()
+                    .filter(|(op, w)| {
+                        !matches!(
+                            *op,
+                            OP_NAME | OP_DECORATE | OP_SPEC_CONSTANT_TRUE | OP_SPEC_CONSTANT_FALSE
+                        ) && w.contains(&id)
+                    })
+                    .count();
+                (id, uses)
+            })
+            .collect()
+    }
+
+    /// The shaders that light fragments keep `SHADING` as a specialization constant:
+    /// were it folded into the push-constant flag alone, llvmpipe would run the
+    /// lighting code for every unshaded fragment again (3.5× slower frames).
+    #[test]
+    fn lighting_shaders_keep_the_shading_specialization_constant() {
+        for (name, spv) in [("slice.frag", SLICE_FRAG), ("slice.vert", SLICE_VERT)] {
+            let found = bool_spec_constants(spv, SHADING_CONSTANT_ID);
+            assert_eq!(found.len(), 1, "{name}: boolean spec constants {found:?}");
+            assert!(found[0].1 > 0, "{name}: SHADING is declared but never used");
+        }
+        // A shader without it is seen as such.
+        assert!(bool_spec_constants(RESOLVE_FRAG, SHADING_CONSTANT_ID).is_empty());
     }
 }
