@@ -292,6 +292,33 @@ impl TagGrid {
 /// Tags per plane of a box, per axis (x, y, z).
 type Signatures = [Vec<u32>; 3];
 
+/// A lower bound on the cost under `w` of any set of disjoint bricks covering the tags
+/// whose signatures are `sig` (0 without tags); `cell`: finest cells per level cell.
+///
+/// Weak: one brick per `per_brick` and the tagged cells. Strong (finest level only),
+/// for `t` tags on `n` non-empty planes over the three axes: bricks of volumes `Vᵢ`
+/// and sizes `xᵢ, yᵢ, zᵢ` cover every non-empty plane, so `Σ (xᵢ + yᵢ + zᵢ) ≥ n`
+/// (widths `n / 2`); a box's surface is at least `6 V^(2/3)` (AM–GM), and `V^(2/3)` is
+/// subadditive, so `Σ Sᵢ ≥ 6 t^(2/3)`; and with sides ≥ 1, `xy + yz + zx ≥ x + y + z`, so
+/// `Σ Sᵢ ≥ 2n`. On brain's finest level this prunes most of the search (the width of
+/// a split's halves already adds up to the box's own).
+fn least_cover(w: &BoxCost, sig: &Signatures, cell: f64, strong: bool) -> f64 {
+    let t: u64 = sig[0].iter().map(|&n| n as u64).sum();
+    if t == 0 {
+        return 0.0;
+    }
+    let cells = t as f64 * cell;
+    let weak = w.per_brick + w.per_cell * cells;
+    if !strong {
+        return weak;
+    }
+    let planes = sig
+        .iter()
+        .map(|s| s.iter().filter(|&&n| n > 0).count())
+        .sum::<usize>() as f64;
+    weak + w.per_width * planes * 0.5 + w.per_area * (6.0 * cells.powf(2.0 / 3.0)).max(2.0 * planes)
+}
+
 /// The columns of one layer of bit-packed rows: bit `j` of column `i` is bit `i` of
 /// row `j`. A sparse layer scatters its set bits; a fuller one transposes 64 × 64 blocks
 /// (~600 operations each, ~4 per set bit when scattering).
@@ -454,17 +481,16 @@ impl<'t> Clusterer<'t> {
         w: &BoxCost,
         limit: Option<f64>,
     ) -> Option<(Cluster, f64)> {
-        let (bx, sig, tagged) = Self::shrink(&b, sig)?;
+        let (bx, sig, _) = Self::shrink(&b, sig)?;
         let fsize = self.finest_size(&bx);
         let accept = w.of_size(fsize);
         let cell = self.scale.iter().map(|&f| f as f64).product::<f64>();
-        // No brick set covering `t` tagged cells costs less than one brick of exactly
-        // those cells, and no subdivision less than two.
-        let least = |t: u64| match t {
-            0 => 0.0,
-            t => w.per_brick + w.per_cell * t as f64 * cell,
-        };
-        let bound = least(tagged) + w.per_brick;
+        // The least a brick set covering the tags can cost ([`least_cover`]); the
+        // exhaustive search (no limit) takes the weak form, against which the proptest
+        // checks the strong one.
+        let strong = limit.is_some() && self.scale == [1; 3];
+        let least = |sig: &Signatures| least_cover(w, sig, cell, strong);
+        let bound = least(&sig) + w.per_brick;
         let m = self.opts.min_extent.max(1);
         let size = bx.size();
         let cap = limit.map_or(accept, |l| accept.min(l));
@@ -482,7 +508,7 @@ impl<'t> Clusterer<'t> {
         high.lo[axis] = pos;
         let [ls, hs] = self.grid.halves(&bx, &sig, axis, pos);
         drop(sig);
-        let high_least = least(hs[axis].iter().map(|&n| n as u64).sum());
+        let high_least = least(&hs);
         let saved = self.counters;
         let l = self.cluster_cost(low, ls, w, limit.map(|_| cap - high_least));
         let lc = l.as_ref().map_or(0.0, |x| x.1);
