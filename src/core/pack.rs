@@ -2,6 +2,8 @@
 //!
 //! 3D next-fit-decreasing-height over several base extents (SPEC §5).
 
+use rayon::prelude::*;
+
 use super::brick::Brick;
 use super::error::{Error, Result};
 
@@ -127,25 +129,31 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
         ));
     }
     // Layers along each axis in turn (the packer layers along its third axis; bricks
-    // are never rotated, only the roles of the atlas axes change); the smallest wins.
+    // are never rotated, only the roles of the atlas axes change); the smallest wins,
+    // the first of equals. The three are packed in parallel (vessels: 19.5 → 14.5 ms).
+    let perms = [[0usize, 1, 2], [0, 2, 1], [1, 2, 0]];
+    let layouts: Vec<Option<AtlasLayout>> = perms
+        .par_iter()
+        .map(|perm| {
+            let ps: Vec<[u32; 3]> = sizes.iter().map(|s| perm.map(|a| s[a])).collect();
+            let mut l = pack_sizes(&ps, opts)?;
+            for p in &mut l.placements {
+                let o = p.offset;
+                for k in 0..3 {
+                    p.offset[perm[k]] = o[k];
+                }
+            }
+            for a in &mut l.atlases {
+                let d = *a;
+                for k in 0..3 {
+                    a[perm[k]] = d[k];
+                }
+            }
+            Some(l)
+        })
+        .collect();
     let mut best: Option<AtlasLayout> = None;
-    for perm in [[0usize, 1, 2], [0, 2, 1], [1, 2, 0]] {
-        let ps: Vec<[u32; 3]> = sizes.iter().map(|s| perm.map(|a| s[a])).collect();
-        let Some(mut l) = pack_sizes(&ps, opts) else {
-            continue;
-        };
-        for p in &mut l.placements {
-            let o = p.offset;
-            for k in 0..3 {
-                p.offset[perm[k]] = o[k];
-            }
-        }
-        for a in &mut l.atlases {
-            let d = *a;
-            for k in 0..3 {
-                a[perm[k]] = d[k];
-            }
-        }
+    for l in layouts.into_iter().flatten() {
         if best
             .as_ref()
             .is_none_or(|b| (l.texels(), l.atlases.len()) < (b.texels(), b.atlases.len()))
