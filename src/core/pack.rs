@@ -129,38 +129,59 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
         ));
     }
     // Layers along each axis in turn (the packer layers along its third axis; bricks
-    // are never rotated, only the roles of the atlas axes change); the smallest wins,
-    // the first of equals. The three are packed in parallel (vessels: 19.5 → 14.5 ms).
+    // are never rotated, only the roles of the atlas axes change), over each one's
+    // candidate bases: all tries in parallel, one flat list (nested parallel loops
+    // cost milliseconds in wake-ups on small inputs); the smallest wins, the first of
+    // equals in (axis order, base) order.
     let perms = [[0usize, 1, 2], [0, 2, 1], [1, 2, 0]];
-    let layouts: Vec<Option<AtlasLayout>> = perms
-        .par_iter()
-        .map(|perm| {
-            let ps: Vec<[u32; 3]> = sizes.iter().map(|s| perm.map(|a| s[a])).collect();
-            let mut l = pack_sizes(&ps, opts)?;
-            for p in &mut l.placements {
-                let o = p.offset;
-                for k in 0..3 {
-                    p.offset[perm[k]] = o[k];
-                }
-            }
-            for a in &mut l.atlases {
-                let d = *a;
-                for k in 0..3 {
-                    a[perm[k]] = d[k];
-                }
-            }
-            Some(l)
+    let shapes: Vec<Shape> = perms.iter().map(|perm| Shape::new(&sizes, *perm)).collect();
+    let tries: Vec<(usize, [u32; 2], u32)> = shapes
+        .iter()
+        .enumerate()
+        .flat_map(|(i, sh)| {
+            bases_to_try(sh, opts)
+                .into_iter()
+                .map(move |(b, h)| (i, b, h))
         })
         .collect();
-    let mut best: Option<AtlasLayout> = None;
-    for l in layouts.into_iter().flatten() {
+    let layouts: Vec<(usize, [AtlasLayout; 2])> = tries
+        .par_iter()
+        .map(|&(i, base, hmax)| {
+            let sh = &shapes[i];
+            (
+                i,
+                [
+                    nfdh(&sh.sizes, &sh.order, base, hmax, opts),
+                    skyline_layers(&sh.sizes, &sh.order, base, hmax, opts),
+                ],
+            )
+        })
+        .collect();
+    let mut best: Option<(usize, AtlasLayout)> = None;
+    for (i, l) in layouts.into_iter().flat_map(|(i, ls)| ls.map(|l| (i, l))) {
         if best
             .as_ref()
-            .is_none_or(|b| (l.texels(), l.atlases.len()) < (b.texels(), b.atlases.len()))
+            .is_none_or(|(_, b)| (l.texels(), l.atlases.len()) < (b.texels(), b.atlases.len()))
         {
-            best = Some(l);
+            best = Some((i, l));
         }
     }
+    let best = best.map(|(i, mut l)| {
+        let perm = perms[i];
+        for p in &mut l.placements {
+            let o = p.offset;
+            for k in 0..3 {
+                p.offset[perm[k]] = o[k];
+            }
+        }
+        for a in &mut l.atlases {
+            let d = *a;
+            for k in 0..3 {
+                a[perm[k]] = d[k];
+            }
+        }
+        l
+    });
     best.ok_or_else(|| {
         Error::invalid(
             "atlas",
@@ -173,13 +194,28 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
     })
 }
 
-/// [`pack`] for sample boxes `sizes`, layering along their third axis: NFDH and skyline
-/// layers over the candidate bases; `None` when no base fits the budget.
-fn pack_sizes(sizes: &[[u32; 3]], opts: PackOptions) -> Option<AtlasLayout> {
+/// The boxes with their axes permuted by `perm` (the packer layers along the third),
+/// and their packing order: by decreasing height, then depth, then width.
+struct Shape {
+    sizes: Vec<[u32; 3]>,
+    order: Vec<usize>,
+}
+
+impl Shape {
+    fn new(sizes: &[[u32; 3]], perm: [usize; 3]) -> Self {
+        let sizes: Vec<[u32; 3]> = sizes.iter().map(|s| perm.map(|a| s[a])).collect();
+        let mut order: Vec<usize> = (0..sizes.len()).collect();
+        order.sort_by_key(|&i| std::cmp::Reverse((sizes[i][2], sizes[i][1], sizes[i][0])));
+        Shape { sizes, order }
+    }
+}
+
+/// The bases `W × D` (with the most layers' height each allows) worth packing `shape`
+/// onto; none when no base fits the budget.
+fn bases_to_try(shape: &Shape, opts: PackOptions) -> Vec<([u32; 2], u32)> {
+    let sizes = &shape.sizes;
     let texel = opts.texel_bytes.max(1) as u64;
     let need: [u32; 3] = [0, 1, 2].map(|a| sizes.iter().map(|s| s[a]).max().unwrap_or(1));
-    let mut order: Vec<usize> = (0..sizes.len()).collect();
-    order.sort_by_key(|&i| std::cmp::Reverse((sizes[i][2], sizes[i][1], sizes[i][0])));
     let bases = |n: u32| {
         let mut v = Vec::new();
         if !n.is_power_of_two() && n <= opts.max_extent {
@@ -208,17 +244,25 @@ fn pack_sizes(sizes: &[[u32; 3]], opts: PackOptions) -> Option<AtlasLayout> {
     // one layer of the highest brick already holds 4× the bricks' texels cannot win
     // (trimming aside), so both are skipped to keep packing in milliseconds. The
     // smallest bases (the bricks' largest extents, exact and rounded up to a power of
-    // two, in any pairing) are always tried, so some base is: on neurons' bricks an
-    // exact extent by a power of two packs 86.3 % full against 84.9 % for powers of two
-    // alone. A near-cubic atlas has side about ∛texels: bases far from it are skipped.
-    let smallest = |v: &[u32], x: u32| v.iter().take(2).any(|&s| s == x && s < 2 * v[0]);
+    // two, in any pairing; exact ones only near the cube's side, or many small bricks
+    // make hundreds of one-brick layers) are always tried, so some base is: on neurons'
+    // bricks an exact extent by a power of two packs 86.3 % full against 84.9 % for
+    // powers of two alone. A near-cubic atlas has side about ∛texels: other bases far
+    // from it are skipped.
     let side = (total as f64).cbrt();
+    let near = |x: u32| (x as f64) >= side / 4.0 && (x as f64) <= side * 4.0;
+    let pow2 = |v: &[u32]| {
+        v.iter()
+            .copied()
+            .find(|x| x.is_power_of_two())
+            .unwrap_or(v[0])
+    };
+    let smallest = |v: &[u32], x: u32| x == pow2(v) || (x == v[0] && near(x));
     let mut tries = Vec::new();
     for &w in &wb {
         for &d in &db {
             let forced = smallest(&wb, w) && smallest(&db, d);
-            let near = (w as f64) >= side / 4.0 && (w as f64) <= side * 4.0;
-            if !forced && (d != w || !near || w as u64 * d as u64 * need[2] as u64 > 4 * total) {
+            if !forced && (d != w || !near(w) || w as u64 * d as u64 * need[2] as u64 > 4 * total) {
                 continue;
             }
             let mut hmax = opts.max_extent as u64;
@@ -230,26 +274,7 @@ fn pack_sizes(sizes: &[[u32; 3]], opts: PackOptions) -> Option<AtlasLayout> {
             }
         }
     }
-    // Bases in parallel; the smallest layout wins, the first of equals in base order.
-    let layouts: Vec<[AtlasLayout; 2]> = tries
-        .par_iter()
-        .map(|&(base, hmax)| {
-            [
-                nfdh(sizes, &order, base, hmax, opts),
-                skyline_layers(sizes, &order, base, hmax, opts),
-            ]
-        })
-        .collect();
-    let mut best: Option<AtlasLayout> = None;
-    for layout in layouts.into_iter().flatten() {
-        let better = best.as_ref().is_none_or(|b| {
-            (layout.texels(), layout.atlases.len()) < (b.texels(), b.atlases.len())
-        });
-        if better {
-            best = Some(layout);
-        }
-    }
-    best
+    tries
 }
 
 /// Bricks tried in a layer after the last one that fitted, before the layer is closed
@@ -494,6 +519,24 @@ mod tests {
             check_layout(&bricks, &l, 4096);
             assert_eq!(l.atlases.len(), 1);
             assert!(l.occupancy(&bricks) > 0.3, "{}", l.occupancy(&bricks));
+        }
+    }
+
+    /// Device limits that are not powers of two, with bricks reaching them: the exact
+    /// extents are the only bases (no power of two fits), and layouts stay valid.
+    #[test]
+    fn limits_that_are_not_powers_of_two_pack_at_the_exact_extents() {
+        for (max, brick) in [(2000u32, 1499u32), (100, 99), (3, 2)] {
+            let mut bricks = random_bricks(30, u64::from(max), brick.min(20));
+            bricks.push(Brick {
+                cells: CellBox::new([0; 3], [brick; 3]),
+            });
+            let opts = PackOptions {
+                max_extent: max,
+                ..Default::default()
+            };
+            let l = pack(&bricks, opts).unwrap();
+            check_layout(&bricks, &l, max);
         }
     }
 
