@@ -144,28 +144,22 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
                 .map(move |(b, h)| (i, b, h))
         })
         .collect();
-    let layouts: Vec<(usize, [AtlasLayout; 2])> = tries
+    // The first of two equally small layouts (associative, so the parallel reduction
+    // keeps the sequential order's winner and holds a few layouts at a time).
+    let first_smallest = |a: (usize, AtlasLayout), b: (usize, AtlasLayout)| {
+        let key = |l: &AtlasLayout| (l.texels(), l.atlases.len());
+        if key(&b.1) < key(&a.1) { b } else { a }
+    };
+    let best = tries
         .par_iter()
         .map(|&(i, base, hmax)| {
             let sh = &shapes[i];
-            (
-                i,
-                [
-                    nfdh(&sh.sizes, &sh.order, base, hmax, opts),
-                    skyline_layers(&sh.sizes, &sh.order, base, hmax, opts),
-                ],
+            first_smallest(
+                (i, nfdh(&sh.sizes, &sh.order, base, hmax, opts)),
+                (i, skyline_layers(&sh.sizes, &sh.order, base, hmax, opts)),
             )
         })
-        .collect();
-    let mut best: Option<(usize, AtlasLayout)> = None;
-    for (i, l) in layouts.into_iter().flat_map(|(i, ls)| ls.map(|l| (i, l))) {
-        if best
-            .as_ref()
-            .is_none_or(|(_, b)| (l.texels(), l.atlases.len()) < (b.texels(), b.atlases.len()))
-        {
-            best = Some((i, l));
-        }
-    }
+        .reduce_with(first_smallest);
     let best = best.map(|(i, mut l)| {
         let perm = perms[i];
         for p in &mut l.placements {
