@@ -417,6 +417,28 @@ fn fans_take_the_shortest_screen_diagonals() {
     );
 }
 
+/// The sections of box `lo..hi` by the planes `n·x = t` `delta` apart, the first at
+/// `phase · delta` past the box's nearest corner (brute force: `plane_box_polygon`).
+fn sections(lo: Vec3, hi: Vec3, n: Vec3, delta: f32, phase: f32) -> Vec<Vec<Vec3>> {
+    let d: Vec<f32> = (0..8).map(|c| n.dot(box_corner(lo, hi, c))).collect();
+    let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut t = d.iter().copied().fold(f32::INFINITY, f32::min) + delta * phase;
+    let mut out = Vec::new();
+    while t < dmax {
+        out.push(
+            plane_box_polygon(lo, hi, n, t)
+                .into_iter()
+                .map(|(e, l)| {
+                    let (a, b) = EDGES[e as usize];
+                    box_corner(lo, hi, a as usize).lerp(box_corner(lo, hi, b as usize), l)
+                })
+                .collect(),
+        );
+        t += delta;
+    }
+    out
+}
+
 /// The outline term of the cost model (`FrameShape::edges`): over all view directions,
 /// the perimeters of a box's parallel sections `Δ` apart sum to `(π/4)·S/Δ` on average,
 /// `S` being its surface area. Checked by slicing a box along random directions.
@@ -430,24 +452,14 @@ fn section_outlines_average_to_pi_over_4_of_the_surface() {
     let mut mean = 0.0f64;
     for _ in 0..directions {
         let n = r.unit();
-        let d: Vec<f32> = (0..8).map(|c| n.dot(box_corner(lo, hi, c))).collect();
-        let dmin = d.iter().copied().fold(f32::INFINITY, f32::min);
-        let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let mut t = dmin + delta * r.f();
-        let mut perimeters = 0.0f64;
-        while t < dmax {
-            let p: Vec<Vec3> = plane_box_polygon(lo, hi, n, t)
-                .into_iter()
-                .map(|(e, l)| {
-                    let (a, b) = EDGES[e as usize];
-                    box_corner(lo, hi, a as usize).lerp(box_corner(lo, hi, b as usize), l)
-                })
-                .collect();
-            perimeters += (0..p.len())
-                .map(|i| (p[(i + 1) % p.len()] - p[i]).length() as f64)
-                .sum::<f64>();
-            t += delta;
-        }
+        let perimeters: f64 = sections(lo, hi, n, delta, r.f())
+            .iter()
+            .map(|p| {
+                (0..p.len())
+                    .map(|i| (p[(i + 1) % p.len()] - p[i]).length() as f64)
+                    .sum::<f64>()
+            })
+            .sum();
         mean += perimeters / directions as f64;
     }
     let want = std::f64::consts::FRAC_PI_4 * surface / delta as f64;
@@ -474,21 +486,10 @@ fn section_areas_average_to_the_fragment_estimate() {
         for _ in 0..directions {
             let n = r.unit();
             let delta = spacing_for_slices((lo.into(), hi.into()), n, slices);
-            let d: Vec<f32> = (0..8).map(|c| n.dot(box_corner(lo, hi, c))).collect();
-            let dmax = d.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let mut t = d.iter().copied().fold(f32::INFINITY, f32::min) + delta * r.f();
-            let mut areas = 0.0f64;
-            while t < dmax {
-                let p: Vec<Vec3> = plane_box_polygon(lo, hi, n, t)
-                    .into_iter()
-                    .map(|(e, l)| {
-                        let (a, b) = EDGES[e as usize];
-                        box_corner(lo, hi, a as usize).lerp(box_corner(lo, hi, b as usize), l)
-                    })
-                    .collect();
-                areas += area_vec(&p).length() as f64;
-                t += delta;
-            }
+            let areas: f64 = sections(lo, hi, n, delta, r.f())
+                .iter()
+                .map(|p| area_vec(p).length() as f64)
+                .sum();
             mean += areas / directions as f64;
         }
         // With one pixel per cell face, fragments are section areas.
