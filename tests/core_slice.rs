@@ -494,14 +494,14 @@ fn section_areas_average_to_the_fragment_estimate() {
         }
         // With one pixel per cell face, fragments are section areas.
         let f = FrameShape::new(cells, [1.0; 3], slices, 1, 1);
-        let one_pixel = f.diag_cells * f.diag_cells / f.pixels;
+        let one_pixel = f.diag_cells() * f.diag_cells() / f.pixels;
         let want = f.fragments(volume as u64) * one_pixel;
         assert!(
             (mean - want).abs() <= 0.02 * want,
             "{cells:?}: sections {mean:.0} against the estimate {want:.0}"
         );
         // Slices over the diagonal (the estimate before) missed the flat box by > 25 %.
-        let by_diagonal = volume * slices as f64 / f.diag_cells;
+        let by_diagonal = volume * slices as f64 / f.diag_cells();
         if cells[2] < 10 {
             assert!(
                 mean > 1.25 * by_diagonal,

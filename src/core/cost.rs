@@ -197,10 +197,8 @@ pub struct FrameShape {
     pub slices: f64,
     /// Pixels of the image.
     pub pixels: f64,
-    /// The volume's diagonal in cells (spacing-weighted, in units of the smallest
-    /// spacing): what the image spans.
-    pub diag_cells: f64,
-    /// The volume's extent per axis in those cells.
+    /// The volume's extent per axis in cells (spacing-weighted, in units of the
+    /// smallest spacing).
     pub extent_cells: [f64; 3],
     /// World units per cell of those (the smallest spacing).
     pub cell_size: f64,
@@ -223,7 +221,6 @@ impl FrameShape {
         FrameShape {
             slices: slices as f64,
             pixels: width as f64 * height as f64,
-            diag_cells: extent.iter().map(|e| e * e).sum::<f64>().sqrt(),
             extent_cells: extent,
             cell_size: smin as f64,
             inv_depth: mean_inverse_depth(extent),
@@ -241,6 +238,11 @@ impl FrameShape {
         self
     }
 
+    /// The volume's diagonal in cells: what the image spans.
+    pub fn diag_cells(&self) -> f64 {
+        self.extent_cells.iter().map(|e| e * e).sum::<f64>().sqrt()
+    }
+
     /// The depth over which `--slices` slices spread, in cells: the mean width, the
     /// depth averaged over view directions (for a box, half its edge lengths' sum).
     pub fn mean_width(&self) -> f64 {
@@ -255,7 +257,7 @@ impl FrameShape {
     /// Estimated fragments of `cells` covered cells: sections `1/density` apart, each
     /// cell face `pixels / diag²` pixels.
     pub fn fragments(&self, cells: u64) -> f64 {
-        let d = self.diag_cells.max(1.0);
+        let d = self.diag_cells().max(1.0);
         cells as f64 * self.density() * self.pixels / (d * d)
     }
 
@@ -270,7 +272,7 @@ impl FrameShape {
     }
 
     fn edges_per_area(&self) -> f64 {
-        let d = self.diag_cells.max(1.0);
+        let d = self.diag_cells().max(1.0);
         std::f64::consts::FRAC_PI_4 * self.density() * self.pixels.sqrt() / d
     }
 }
@@ -485,7 +487,7 @@ mod tests {
         let s = surface([&cube]);
         assert_eq!(s, 60_000);
         let rho = 150.0 * f.inv_depth;
-        let want = std::f64::consts::FRAC_PI_4 * 6e4 * rho * (173.0 / f.diag_cells);
+        let want = std::f64::consts::FRAC_PI_4 * 6e4 * rho * (173.0 / f.diag_cells());
         assert!((f.edges(s) - want).abs() < 1e-6 * want);
         // The bricking weighs a box's surface with the same factor.
         let mut m = CostModel::lavapipe();
@@ -549,7 +551,7 @@ mod tests {
             "{}",
             seen.inv_depth
         );
-        assert!((seen.fragments(1) - 200.0 / 50.0 * 100.0 / s.diag_cells.powi(2)).abs() < 1e-9);
+        assert!((seen.fragments(1) - 200.0 / 50.0 * 100.0 / s.diag_cells().powi(2)).abs() < 1e-9);
     }
 
     #[test]
