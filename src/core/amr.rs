@@ -756,8 +756,8 @@ struct Ctx<'a> {
     pyramid: &'a Pyramid,
     volume: &'a Volume,
     relevance: &'a Relevance,
-    /// [`Relevance::sample_labels`], for tagging the levels that are not stored.
-    labels: Option<Vec<u16>>,
+    /// How the levels that are not stored are tagged from the samples.
+    rule: tagging::SampleRule,
     opts: AmrOptions,
     reuse: Option<(&'a CacheState, Changes)>,
 }
@@ -804,7 +804,7 @@ pub fn build_cached(
         pyramid,
         volume,
         relevance,
-        labels: relevance.sample_labels(),
+        rule: tagging::SampleRule::new(relevance),
         opts,
         reuse,
     };
@@ -968,14 +968,7 @@ fn refine(
     let level = &pyramid.levels[l];
     let t = Instant::now();
     let tagger = |l: usize, region: CellBox| {
-        tagging::Tagger::new(
-            pyramid,
-            ctx.volume,
-            ctx.relevance,
-            ctx.labels.as_deref(),
-            l,
-            region,
-        )
+        tagging::Tagger::new(pyramid, ctx.volume, ctx.relevance, &ctx.rule, l, region)
     };
     // A level read from the samples tags its region at the next level instead, which
     // reads the same samples once for both levels.

@@ -143,6 +143,33 @@ impl Relevance {
         )
     }
 
+    /// The maximal runs of codes `[a, b]` whose values and the unit intervals between
+    /// them are all irrelevant, when there are at most `limit`: a cell is irrelevant
+    /// iff its `[min, max]` lies inside one of them (the runs are disjoint, a relevant
+    /// unit or point apart). `None` when there are more, or none fit `u16`.
+    pub fn gaps(&self, limit: usize) -> Option<Vec<[u16; 2]>> {
+        let n = self.relevant_point.len();
+        let unit = |c: usize| self.relevant_units[c + 1] > self.relevant_units[c];
+        let mut gaps: Vec<[u16; 2]> = Vec::new();
+        let mut c = 0;
+        while c < n {
+            if self.relevant_point[c] {
+                c += 1;
+                continue;
+            }
+            let a = c;
+            while c + 1 < n && !unit(c) && !self.relevant_point[c + 1] {
+                c += 1;
+            }
+            if gaps.len() == limit {
+                return None;
+            }
+            gaps.push([a as u16, c as u16]);
+            c += 1;
+        }
+        Some(gaps)
+    }
+
     /// Tags of the cells of `region` (level coordinates) at level `l`, x fastest
     /// (levels that are not stored are read from `volume`'s samples).
     pub fn tags(
@@ -265,5 +292,61 @@ mod tests {
                 assert!(relevant > 100 && relevant < 4900, "vacuous: {relevant}");
             }
         }
+    }
+
+    #[test]
+    fn gaps_give_the_range_test() {
+        let mut s = 11u64;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as f32 / (1u64 << 31) as f32
+        };
+        let v = Volume::new(
+            [4, 4, 4],
+            [1.0; 3],
+            VoxelData::U8((0..64).map(|i| (i * 4) as u8).collect()),
+        )
+        .unwrap();
+        let pyr = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
+        let mut checked = 0;
+        for case in 0..200 {
+            // Ramps and spikes: a few runs of visible entries, some one entry wide.
+            let mut table = vec![[1.0, 1.0, 1.0, 0.0f32]; 48];
+            for _ in 0..1 + case % 4 {
+                let at = (rnd() * 48.0) as usize;
+                let len = if rnd() < 0.3 {
+                    1
+                } else {
+                    1 + (rnd() * 10.0) as usize
+                };
+                for e in &mut table[at..(at + len).min(48)] {
+                    e[3] = 0.05 + rnd() * 0.3;
+                }
+            }
+            let interp = if case % 2 == 0 {
+                Interpolation::Linear
+            } else {
+                Interpolation::Nearest
+            };
+            let tf = TransferFunction::from_table((0.0, 252.0), table, interp);
+            let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
+            let Some(gaps) = rel.gaps(16) else { continue };
+            checked += 1;
+            let top = rel.relevant_point.len() as u16;
+            for lo in 0..top {
+                for hi in lo..top {
+                    let inside = gaps.iter().any(|g| g[0] <= lo && hi <= g[1]);
+                    assert_eq!(
+                        !inside,
+                        rel.test([lo, hi]),
+                        "case {case} [{lo}, {hi}] {gaps:?}"
+                    );
+                }
+            }
+        }
+        assert!(checked > 150, "vacuous: {checked} cases");
+        assert!(Relevance::marks().gaps(0).is_none());
     }
 }

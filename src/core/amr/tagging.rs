@@ -9,6 +9,11 @@
 //! are merged along z, then y, then x with [`merge`] (equal labels stay, different ones
 //! become the marker), each pass a loop over a row that the compiler vectorises. Float
 //! data (whose codes are ranges) takes the `[min, max]` path through [`Pyramid::cells`].
+//!
+//! At the finest level, colormaps with few runs of irrelevant codes (a threshold, a
+//! band: [`SampleRule`]) skip the labels: each sample gives one bit per run (outside
+//! it or not), and the window ORs are shifts and ORs of whole words. That drops the
+//! table lookup per sample, which was most of the tagging time.
 
 use crate::core::brick::CellBox;
 use crate::core::pyramid::Pyramid;
@@ -57,11 +62,39 @@ fn merge_into(acc: &mut [u16], other: &[u16]) {
 }
 
 /// Tags of `region` at level `l`, layer by layer.
+/// Runs of irrelevant codes up to which [`SampleRule`] takes the bit path.
+pub const MAX_GAPS: usize = 4;
+
+/// How the cells of levels read from integer samples are tested, built once per
+/// colormap.
+///
+/// A cell is irrelevant iff its window's `[min, max]` lies inside one run of
+/// irrelevant codes ([`Relevance::gaps`]): iff, for some run, no sample of its window
+/// lies outside the run. With few runs (a colormap that shows the values above or below
+/// a threshold has one, a band two) that is one bit per sample and run, ORed over the
+/// window along z, y and x 64 cells a word, and ANDed over the runs ([`Tagger`]'s bit
+/// path). Other colormaps take the labels ([`Relevance::sample_labels`]).
+pub struct SampleRule {
+    pub labels: Option<Vec<u16>>,
+    /// The runs of irrelevant codes, when at most [`MAX_GAPS`].
+    pub gaps: Option<Vec<[u16; 2]>>,
+}
+
+impl SampleRule {
+    pub fn new(relevance: &Relevance) -> Self {
+        SampleRule {
+            labels: relevance.sample_labels(),
+            gaps: relevance.gaps(MAX_GAPS),
+        }
+    }
+}
+
 pub struct Tagger<'a> {
     pyramid: &'a Pyramid,
     volume: &'a Volume,
     relevance: &'a Relevance,
     labels: Option<&'a [u16]>,
+    gaps: Option<&'a [[u16; 2]]>,
     l: usize,
     region: CellBox,
     /// Labelled sample layers (z, labels of the region's sample rectangle) still needed.
@@ -73,28 +106,32 @@ pub struct Tagger<'a> {
     /// One row of those merged over the rows of a window (y).
     across_y: Vec<u16>,
     bytes: Vec<u8>,
+    /// Outside-the-gap bits of the sample layers still needed (z, rows of the sample
+    /// rectangle), for the bit path, and buffers of those left behind.
+    bit_cache: Vec<(usize, Vec<u64>)>,
+    bit_spare: Vec<Vec<u64>>,
 }
 
 impl<'a> Tagger<'a> {
-    /// A tagger of `region` (level coordinates) at level `l`; `labels` from
-    /// [`Relevance::sample_labels`] (only used for integer data).
+    /// A tagger of `region` (level coordinates) at level `l`, testing samples by `rule`
+    /// (integer data only).
     pub fn new(
         pyramid: &'a Pyramid,
         volume: &'a Volume,
         relevance: &'a Relevance,
-        labels: Option<&'a [u16]>,
+        rule: &'a SampleRule,
         l: usize,
         region: CellBox,
     ) -> Self {
-        // Labels read the samples directly: float data and chunk-backed volumes (whose
-        // samples live in chunks, `Volume::resident`) take the range path instead.
-        let labels = labels
-            .filter(|_| !matches!(volume.data(), VoxelData::F32(_)) && volume.resident().is_none());
+        // Gaps and labels read the samples directly: float data and chunk-backed volumes
+        // (whose samples live in chunks, `Volume::resident`) take the range path.
+        let direct = !matches!(volume.data(), VoxelData::F32(_)) && volume.resident().is_none();
         Tagger {
             pyramid,
             volume,
             relevance,
-            labels,
+            labels: rule.labels.as_deref().filter(|_| direct),
+            gaps: rule.gaps.as_deref().filter(|_| direct),
             l,
             region,
             cache: Vec::new(),
@@ -102,6 +139,8 @@ impl<'a> Tagger<'a> {
             across_z: Vec::new(),
             across_y: Vec::new(),
             bytes: Vec::new(),
+            bit_cache: Vec::new(),
+            bit_spare: Vec::new(),
         }
     }
 
@@ -123,6 +162,9 @@ impl<'a> Tagger<'a> {
             }
             return;
         }
+        if let Some(gaps) = self.gaps.filter(|_| level.scale == [1; 3]) {
+            return self.bit_layer(gaps, k, out);
+        }
         let Some(labels) = self.labels else {
             let b = CellBox::new([r.lo[0], r.lo[1], k], [r.hi[0], r.hi[1], k + 1]);
             let cells = self.pyramid.cells(self.volume, self.l, &b);
@@ -136,14 +178,8 @@ impl<'a> Tagger<'a> {
         };
         let s = level.scale.map(|v| v as usize);
         let dims = self.volume.dims();
-        // The sample rectangle of the region's windows (a window spans s + 1 samples
-        // per axis, clamped at the volume's last sample).
-        let x0 = r.lo[0] as usize * s[0];
-        let x1 = (r.hi[0] as usize * s[0]).min(dims[0] - 1);
-        let width = x1 - x0 + 1;
-        let y0 = r.lo[1] as usize * s[1];
-        let y1 = (r.hi[1] as usize * s[1]).min(dims[1] - 1);
-        let height = y1 - y0 + 1;
+        let [[x0, x1], [y0, y1], _] = sample_rect(&r, level.scale, dims);
+        let (width, height) = (x1 - x0 + 1, y1 - y0 + 1);
         let z0 = k as usize * s[2];
         let z1 = ((k as usize + 1) * s[2]).min(dims[2] - 1);
         // Label the sample layers of this window (the first is usually the previous
@@ -210,6 +246,124 @@ impl<'a> Tagger<'a> {
             }
             pack(&self.bytes, &mut out[jj * wx..(jj + 1) * wx]);
         }
+    }
+}
+
+/// The samples that the windows of `region`'s cells at a level of `scale` span, per
+/// axis, closed (a window spans scale + 1 samples, clamped at the volume's last sample).
+fn sample_rect(region: &CellBox, scale: [u32; 3], dims: [usize; 3]) -> [[usize; 2]; 3] {
+    [0, 1, 2].map(|a| {
+        let s = scale[a] as usize;
+        [
+            region.lo[a] as usize * s,
+            (region.hi[a] as usize * s).min(dims[a] - 1),
+        ]
+    })
+}
+
+impl Tagger<'_> {
+    /// [`Tagger::layer`] at the finest level for a colormap with few runs of irrelevant
+    /// codes, `gaps`: bit `x` of a sample row's plane `g` is set when sample x lies
+    /// outside run `g`, and cell (i, j, k) is tagged iff in every plane a bit of samples
+    /// i, i + 1 in rows j, j + 1 of layers k, k + 1 is.
+    fn bit_layer(&mut self, gaps: &[[u16; 2]], k: u32, out: &mut [u64]) {
+        let r = self.region;
+        let [sx, sy, _] = r.size().map(|n| n as usize);
+        let dims = self.volume.dims();
+        let [[x0, x1], [y0, y1], _] = sample_rect(&r, [1; 3], dims);
+        let (width, height) = (x1 - x0 + 1, y1 - y0 + 1);
+        let (ws, wx) = (words(width), words(sx));
+        let (z0, z1) = (k as usize, (k as usize + 1).min(dims[2] - 1));
+        // Sample layers: the first is usually the previous cell layer's last.
+        let mut i = 0;
+        while i < self.bit_cache.len() {
+            if (z0..=z1).contains(&self.bit_cache[i].0) {
+                i += 1;
+            } else {
+                let (_, buf) = self.bit_cache.swap_remove(i);
+                self.bit_spare.push(buf);
+            }
+        }
+        self.bytes.resize(width.max(sx), 0);
+        for z in z0..=z1 {
+            if self.bit_cache.iter().any(|(c, _)| *c == z) {
+                continue;
+            }
+            // Rows of words: plane g of sample row yy is row yy · planes + g.
+            let planes = gaps.len();
+            let mut bits = self.bit_spare.pop().unwrap_or_default();
+            bits.resize(ws * height * planes, 0);
+            let bytes = &mut self.bytes[..width];
+            let plane = dims[0] * dims[1];
+            let ahead = z + 1 < dims[2] && z < r.hi[2] as usize;
+            for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
+                let start = self.volume.index(x0, y0 + yy, z);
+                // Rows a plane apart escape the hardware prefetchers (as for labels).
+                if ahead {
+                    prefetch(self.volume.data(), start + plane, width);
+                }
+                for (row, &gap) in rows.chunks_mut(ws).zip(gaps) {
+                    outside_row(self.volume.data(), start, gap, bytes);
+                    pack(bytes, row);
+                }
+            }
+            self.bit_cache.push((z, bits));
+        }
+        // Along z, then y, then x: ORs of whole words.
+        let layer = |z: usize| {
+            &self
+                .bit_cache
+                .iter()
+                .find(|(c, _)| *c == z)
+                .expect("cached")
+                .1
+        };
+        let (a, b) = (layer(z0), layer(z1));
+        let planes = gaps.len();
+        // Plane g of sample row y, word w, ORed over the two sample layers (0 past the
+        // row's end).
+        let across = |y: usize, g: usize, w: usize| {
+            let at = (y * planes + g) * ws + w;
+            if w < ws { a[at] | b[at] } else { 0 }
+        };
+        for jj in 0..sy {
+            let (ya, yb) = (jj, (jj + 1).min(height - 1));
+            let row = &mut out[jj * wx..(jj + 1) * wx];
+            row.fill(!0);
+            for g in 0..planes {
+                for (w, o) in row.iter_mut().enumerate() {
+                    let v = across(ya, g, w) | across(yb, g, w);
+                    let next = across(ya, g, w + 1) | across(yb, g, w + 1);
+                    // Sample i or i + 1: the word ORed with itself shifted down one bit.
+                    *o &= v | v >> 1 | next << 63;
+                }
+            }
+            if !sx.is_multiple_of(64) {
+                row[wx - 1] &= (1u64 << (sx % 64)) - 1;
+            }
+        }
+    }
+}
+
+/// `out[x] = 1` when sample `start + x` lies outside `[lo, hi]`: a wrapping difference
+/// compared once, so that the loop vectorises.
+#[inline]
+fn outside_row(data: &VoxelData, start: usize, [lo, hi]: [u16; 2], out: &mut [u8]) {
+    let n = out.len();
+    match data {
+        VoxelData::U8(d) => {
+            // u8 data holds no code above 255.
+            let (lo, span) = (lo.min(255) as u8, (hi.min(255) - lo.min(255)) as u8);
+            for (o, &v) in out.iter_mut().zip(&d[start..start + n]) {
+                *o = (v.wrapping_sub(lo) > span) as u8;
+            }
+        }
+        VoxelData::U16(d) => {
+            for (o, &v) in out.iter_mut().zip(&d[start..start + n]) {
+                *o = (v.wrapping_sub(lo) > hi - lo) as u8;
+            }
+        }
+        VoxelData::F32(_) => unreachable!("float data takes the range path"),
     }
 }
 
@@ -528,14 +682,16 @@ mod tests {
     }
 
     /// A random smooth-ish volume (so that uniform windows occur): u8, u16 or f32 for
-    /// `kind` 0, 1, 2; its pyramid with `factor`; a random colormap's relevance, and the
-    /// random stream that made them.
+    /// `kind` 0, 1, 2; its pyramid with `factor`; a random colormap's relevance (a few
+    /// ramps and bands when `ramps`, which [`SampleRule`] tests by gaps; else entries
+    /// visible at random), and the random stream that made them.
     fn random_case(
         dims: (usize, usize, usize),
         seed: u64,
         kind: u8,
         factor: [u32; 3],
         nearest: bool,
+        ramps: bool,
     ) -> (Volume, Pyramid, Relevance, impl FnMut() -> f32) {
         let mut st = seed;
         let mut rnd = move || {
@@ -565,9 +721,18 @@ mod tests {
             ..Default::default()
         };
         let p = Pyramid::build(&v, options, &|_, _| {}).unwrap();
-        let table: Vec<[f32; 4]> = (0..32)
+        let mut table: Vec<[f32; 4]> = (0..32)
             .map(|_| [1.0, 1.0, 1.0, if rnd() < 0.6 { 0.0 } else { rnd() * 0.3 }])
             .collect();
+        if ramps {
+            table.iter_mut().for_each(|e| e[3] = 0.0);
+            for _ in 0..1 + (rnd() * 3.0) as usize {
+                let at = (rnd() * 32.0) as usize;
+                for e in &mut table[at..(at + 1 + (rnd() * 8.0) as usize).min(32)] {
+                    e[3] = 0.05 + rnd() * 0.3;
+                }
+            }
+        }
         let (lo, hi) = v.range();
         let interp = if nearest {
             Interpolation::Nearest
@@ -626,13 +791,13 @@ mod tests {
             seed in 0u64..1_000_000,
             kind in 0u8..3,
         ) {
-            let (v, p, rel, _) = random_case(dims, seed, kind, [2; 3], false);
-            let labels = rel.sample_labels();
+            let (v, p, rel, _) = random_case(dims, seed, kind, [2; 3], false, seed % 2 == 0);
+            let rule = SampleRule::new(&rel);
             let l = p.levels.len() - 1;
             let region = CellBox::new([0; 3], p.levels[l].dims);
             let [sx, sy, _] = region.size().map(|n| n as usize);
             let len = words(sx) * sy;
-            let tagger = || Tagger::new(&p, &v, &rel, labels.as_deref(), l, region);
+            let tagger = || Tagger::new(&p, &v, &rel, &rule, l, region);
             let mut whole = vec![0u64; len * region.size()[2] as usize];
             let mut t = tagger();
             for (kk, layer) in whole.chunks_mut(len).enumerate() {
@@ -648,25 +813,80 @@ mod tests {
             }
         }
 
-        /// Label tagging equals the range test at every level, stored or not, for any
-        /// region and colormap, on u8 and u16 data.
+        /// The bit path (one run of irrelevant codes: a threshold, a band, or none)
+        /// equals the range test at the finest level for any region, on u8 and u16.
+        #[test]
+        fn bit_path_equals_the_range_test(
+            dims in (2usize..40, 2usize..20, 2usize..10),
+            seed in 0u64..1_000_000,
+            wide in proptest::bool::ANY,
+            shape in 0u8..5,
+        ) {
+            let (v, p, _, mut rnd) = random_case(dims, seed, wide as u8, [2; 3], false, false);
+            // Visible above or below a threshold, in a band, all but a band, everywhere.
+            let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
+            let band = a.min(b)..=a.max(b);
+            let table: Vec<[f32; 4]> = (0..32)
+                .map(|i| {
+                    let on = match shape {
+                        0 => i >= a,
+                        1 => i <= a,
+                        2 => band.contains(&i),
+                        3 => !band.contains(&i),
+                        _ => true,
+                    };
+                    [1.0, 1.0, 1.0, if on { 0.2 } else { 0.0 }]
+                })
+                .collect();
+            let (lo, hi) = v.range();
+            let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, Interpolation::Linear);
+            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let rule = SampleRule::new(&rel);
+            proptest::prop_assert!(rule.gaps.is_some(), "two runs at most");
+            let l = p.levels.len() - 1;
+            let d = p.levels[l].dims;
+            let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
+            let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
+            let region = CellBox::new(lo, hi);
+            let [sx, sy, _] = region.size().map(|n| n as usize);
+            let mut t = Tagger::new(&p, &v, &rel, &rule, l, region);
+            let mut out = vec![!0u64; sy * words(sx)];
+            for k in lo[2]..hi[2] {
+                t.layer(k, &mut out);
+                let want = rel.tags(&p, &v, l, &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]));
+                for jj in 0..sy {
+                    for ii in 0..words(sx) * 64 {
+                        let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                        proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}", ii, jj, k);
+                    }
+                }
+            }
+        }
+
+        /// Label and bit tagging equal the range test at every level, stored or not,
+        /// for any region and colormap, on u8 and u16 data.
         #[test]
         fn layers_equal_the_range_test(
             dims in (2usize..20, 2usize..20, 2usize..12),
             seed in 0u64..1_000_000,
             wide in proptest::bool::ANY,
             nearest in proptest::bool::ANY,
+            ramps in proptest::bool::ANY,
         ) {
-            let (v, p, rel, mut rnd) = random_case(dims, seed, wide as u8, [2; 3], nearest);
-            let labels = rel.sample_labels();
-            proptest::prop_assert!(labels.is_some());
+            let (v, p, rel, mut rnd) = random_case(dims, seed, wide as u8, [2; 3], nearest, ramps);
+            let mut rule = SampleRule::new(&rel);
+            proptest::prop_assert!(rule.labels.is_some());
+            if seed % 2 == 0 {
+                // The labels, whatever the colormap.
+                rule.gaps = None;
+            }
             for l in 0..p.levels.len() {
                 let d = p.levels[l].dims;
                 let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
                 let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
                 let region = CellBox::new(lo, hi);
                 let [sx, sy, _] = region.size().map(|n| n as usize);
-                let mut t = Tagger::new(&p, &v, &rel, labels.as_deref(), l, region);
+                let mut t = Tagger::new(&p, &v, &rel, &rule, l, region);
                 let mut out = vec![0u64; sy * words(sx)];
                 for k in lo[2]..hi[2] {
                     out.fill(0);
@@ -699,8 +919,8 @@ mod tests {
         ) {
             // u16 and f32 (the range path), and factors other than 2 (the generic
             // x reduction).
-            let (v, p, rel, mut rnd) = random_case(dims, seed, kind, factor, nearest);
-            let labels = rel.sample_labels();
+            let (v, p, rel, mut rnd) = random_case(dims, seed, kind, factor, nearest, seed % 3 == 0);
+            let rule = SampleRule::new(&rel);
             let pick = |d: [u32; 3], rnd: &mut dyn FnMut() -> f32| {
                 let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
                 let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
@@ -716,7 +936,7 @@ mod tests {
                     [0, 1, 2].map(|a| (hi[a] * f[a]).min(next.dims[a])),
                 );
                 let layers = Layers::new(child, || {
-                    let mut t = Tagger::new(&p, &v, &rel, labels.as_deref(), l + 1, child);
+                    let mut t = Tagger::new(&p, &v, &rel, &rule, l + 1, child);
                     move |k, out: &mut [u64]| t.layer(k, out)
                 });
                 let check = |b: &CellBox, l: usize, fill: &dyn Fn(u32, &mut [u64])| -> Result<(), proptest::test_runner::TestCaseError> {
