@@ -231,6 +231,23 @@ impl TagGrid {
     /// [`TagGrid::signatures`]; without `with_x` the x signature is left empty (the
     /// column scan is skipped).
     fn scan(&self, b: &CellBox, with_x: bool) -> Signatures {
+        #[cfg(target_arch = "x86_64")]
+        if has_popcnt() {
+            // SAFETY: the CPU has POPCNT.
+            return unsafe { self.scan_popcnt(b, with_x) };
+        }
+        self.scan_with(b, with_x)
+    }
+
+    /// [`TagGrid::scan`] compiled with POPCNT.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "popcnt")]
+    fn scan_popcnt(&self, b: &CellBox, with_x: bool) -> Signatures {
+        self.scan_with(b, with_x)
+    }
+
+    #[inline(always)]
+    fn scan_with(&self, b: &CellBox, with_x: bool) -> Signatures {
         let o = self.region.lo;
         let [x0, y0, z0] = [0, 1, 2].map(|a| (b.lo[a] - o[a]) as usize);
         let [x1, y1, z1] = [0, 1, 2].map(|a| (b.hi[a] - o[a]) as usize);
@@ -322,7 +339,32 @@ fn least_cover(w: &BoxCost, sig: &Signatures, cell: f64, strong: bool) -> f64 {
 /// The columns of one layer of bit-packed rows: bit `j` of column `i` is bit `i` of
 /// row `j`. A sparse layer scatters its set bits; a fuller one transposes 64 × 64 blocks
 /// (~600 operations each, ~4 per set bit when scattering).
-fn columns(layer: &[u64], cols_k: &mut [u64], [sx, sy]: [usize; 2], block: &mut [u64; 64]) {
+/// True when the CPU has POPCNT. Tag signatures are popcounts and the x86-64 baseline
+/// has no POPCNT instruction, so the hot scans are also compiled with it (brain's
+/// colormap change ~5 % faster).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn has_popcnt() -> bool {
+    std::is_x86_feature_detected!("popcnt")
+}
+
+fn columns(layer: &[u64], cols_k: &mut [u64], sizes: [usize; 2], block: &mut [u64; 64]) {
+    /// [`columns`] compiled with POPCNT.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "popcnt")]
+    fn with_popcnt(layer: &[u64], cols_k: &mut [u64], sizes: [usize; 2], block: &mut [u64; 64]) {
+        columns_with(layer, cols_k, sizes, block)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if has_popcnt() {
+        // SAFETY: the CPU has POPCNT.
+        return unsafe { with_popcnt(layer, cols_k, sizes, block) };
+    }
+    columns_with(layer, cols_k, sizes, block)
+}
+
+#[inline(always)]
+fn columns_with(layer: &[u64], cols_k: &mut [u64], [sx, sy]: [usize; 2], block: &mut [u64; 64]) {
     let (wx, wy) = (tagging::words(sx), tagging::words(sy));
     let ones: u32 = layer.iter().map(|w| w.count_ones()).sum();
     if (ones as usize) < 128 * wx * sy.div_ceil(64) {
@@ -1273,6 +1315,14 @@ mod tests {
                 t
             });
             let at = |i: u32, j: u32, k: u32| bits[(i + dims[0] * (j + dims[1] * k)) as usize];
+            // The portable column transpose (CPUs without POPCNT) gives the grid's.
+            let [sx, sy, _] = dims.map(|n| n as usize);
+            let (wx, wy) = (tagging::words(sx), tagging::words(sy));
+            for (layer, cols) in g.rows.chunks(wx * sy).zip(g.cols.chunks(wy * sx)) {
+                let mut portable = vec![0u64; wy * sx];
+                columns_with(layer, &mut portable, [sx, sy], &mut [0; 64]);
+                assert_eq!(portable, cols, "{dims:?}");
+            }
             for _ in 0..20 {
                 st = st
                     .wrapping_mul(6364136223846793005)
@@ -1297,6 +1347,8 @@ mod tests {
                     }
                 }
                 assert_eq!(sig, want, "{b:?} in {dims:?}");
+                // The portable scan (CPUs without POPCNT) gives the same.
+                assert_eq!(g.scan_with(&b, true), want, "{b:?} in {dims:?}");
                 assert_eq!(g.count(&b), n);
                 // Halves from the parent's signatures equal the halves scanned whole.
                 for axis in 0..3 {
