@@ -184,15 +184,7 @@ impl<'a> Tagger<'a> {
         let z1 = ((k as usize + 1) * s[2]).min(dims[2] - 1);
         // Label the sample layers of this window (the first is usually the previous
         // window's last); buffers of layers left behind are reused.
-        let mut i = 0;
-        while i < self.cache.len() {
-            if (z0..=z1).contains(&self.cache[i].0) {
-                i += 1;
-            } else {
-                let (_, buf) = self.cache.swap_remove(i);
-                self.spare.push(buf);
-            }
-        }
+        keep_layers(&mut self.cache, &mut self.spare, z0..=z1);
         for z in z0..=z1 {
             if self.cache.iter().any(|(c, _)| *c == z) {
                 continue;
@@ -275,15 +267,7 @@ impl Tagger<'_> {
         let (ws, wx) = (words(width), words(sx));
         let (z0, z1) = (k as usize, (k as usize + 1).min(dims[2] - 1));
         // Sample layers: the first is usually the previous cell layer's last.
-        let mut i = 0;
-        while i < self.bit_cache.len() {
-            if (z0..=z1).contains(&self.bit_cache[i].0) {
-                i += 1;
-            } else {
-                let (_, buf) = self.bit_cache.swap_remove(i);
-                self.bit_spare.push(buf);
-            }
-        }
+        keep_layers(&mut self.bit_cache, &mut self.bit_spare, z0..=z1);
         self.bytes.resize(width.max(sx), 0);
         for z in z0..=z1 {
             if self.bit_cache.iter().any(|(c, _)| *c == z) {
@@ -341,6 +325,23 @@ impl Tagger<'_> {
             if !sx.is_multiple_of(64) {
                 row[wx - 1] &= (1u64 << (sx % 64)) - 1;
             }
+        }
+    }
+}
+
+/// Keeps the cached sample layers `(z, buffer)` in `zs`; the others' buffers go to
+/// `spare` for reuse.
+fn keep_layers<T>(
+    cache: &mut Vec<(usize, Vec<T>)>,
+    spare: &mut Vec<Vec<T>>,
+    zs: std::ops::RangeInclusive<usize>,
+) {
+    let mut i = 0;
+    while i < cache.len() {
+        if zs.contains(&cache[i].0) {
+            i += 1;
+        } else {
+            spare.push(cache.swap_remove(i).1);
         }
     }
 }
@@ -744,6 +745,14 @@ mod tests {
         (v, p, rel, rnd)
     }
 
+    /// A random non-empty box of a level of `d` cells.
+    fn random_region(d: [u32; 3], rnd: &mut impl FnMut() -> f32) -> CellBox {
+        let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
+        let hi =
+            [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
+        CellBox::new(lo, hi)
+    }
+
     #[test]
     fn layer_runs_visit_every_layer_once_with_its_pair() {
         for (layers, run_cells, paired) in
@@ -844,10 +853,8 @@ mod tests {
             let rule = SampleRule::new(&rel);
             proptest::prop_assert!(rule.gaps.is_some(), "two runs at most");
             let l = p.levels.len() - 1;
-            let d = p.levels[l].dims;
-            let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
-            let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
-            let region = CellBox::new(lo, hi);
+            let region = random_region(p.levels[l].dims, &mut rnd);
+            let (lo, hi) = (region.lo, region.hi);
             let [sx, sy, _] = region.size().map(|n| n as usize);
             let mut t = Tagger::new(&p, &v, &rel, &rule, l, region);
             let mut out = vec![!0u64; sy * words(sx)];
@@ -881,10 +888,8 @@ mod tests {
                 rule.gaps = None;
             }
             for l in 0..p.levels.len() {
-                let d = p.levels[l].dims;
-                let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
-                let hi = [0, 1, 2].map(|a| lo[a] + 1 + (rnd() * (d[a] - lo[a]) as f32) as u32 % (d[a] - lo[a]));
-                let region = CellBox::new(lo, hi);
+                let region = random_region(p.levels[l].dims, &mut rnd);
+                let (lo, hi) = (region.lo, region.hi);
                 let [sx, sy, _] = region.size().map(|n| n as usize);
                 let mut t = Tagger::new(&p, &v, &rel, &rule, l, region);
                 let mut out = vec![0u64; sy * words(sx)];
