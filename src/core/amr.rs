@@ -336,9 +336,6 @@ fn least_cover(w: &BoxCost, sig: &Signatures, cell: f64, strong: bool) -> f64 {
     weak + w.per_width * planes * 0.5 + w.per_area * (6.0 * cells.powf(2.0 / 3.0)).max(2.0 * planes)
 }
 
-/// The columns of one layer of bit-packed rows: bit `j` of column `i` is bit `i` of
-/// row `j`. A sparse layer scatters its set bits; a fuller one transposes 64 × 64 blocks
-/// (~600 operations each, ~4 per set bit when scattering).
 /// True when the CPU has POPCNT. Tag signatures are popcounts and the x86-64 baseline
 /// has no POPCNT instruction, so the hot scans are also compiled with it (brain's
 /// colormap change ~5 % faster).
@@ -348,6 +345,9 @@ fn has_popcnt() -> bool {
     std::is_x86_feature_detected!("popcnt")
 }
 
+/// The columns of one layer of bit-packed rows: bit `j` of column `i` is bit `i` of
+/// row `j`. A sparse layer scatters its set bits; a fuller one transposes 64 × 64 blocks
+/// (~600 operations each, ~4 per set bit when scattering).
 fn columns(layer: &[u64], cols_k: &mut [u64], sizes: [usize; 2], block: &mut [u64; 64]) {
     /// [`columns`] compiled with POPCNT.
     #[cfg(target_arch = "x86_64")]

@@ -100,9 +100,10 @@ fn box_texels(b: &Brick, margin: u32) -> u64 {
 
 /// Packs the bricks' sample boxes: 3D NFDH and skyline layers (height = z, rows along
 /// x stacked along y, layers along z) for bases `W × D` of powers of two up to the
-/// maximum extent and of the bricks' largest extents; the smallest total wins. Atlas extents are trimmed to what is used (Vulkan does not need
-/// powers of two); with `pow2` the height is rounded up to one. When no single atlas
-/// fits the maximum extent or the budget, layers spill into further atlases.
+/// maximum extent and of the bricks' largest extents; the smallest total wins. Atlas
+/// extents are trimmed to what is used (Vulkan does not need powers of two); with
+/// `pow2` the height is rounded up to one. When no single atlas fits the maximum
+/// extent or the budget, layers spill into further atlases.
 pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
     if opts.margin > 1 {
         return Err(Error::invalid(

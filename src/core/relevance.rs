@@ -146,7 +146,7 @@ impl Relevance {
     /// The maximal runs of codes `[a, b]` whose values and the unit intervals between
     /// them are all irrelevant, when there are at most `limit`: a cell is irrelevant
     /// iff its `[min, max]` lies inside one of them (the runs are disjoint, a relevant
-    /// unit or point apart). `None` when there are more, or none fit `u16`.
+    /// unit or point apart). `None` when there are more.
     pub fn gaps(&self, limit: usize) -> Option<Vec<[u16; 2]>> {
         let n = self.relevant_point.len();
         let unit = |c: usize| self.relevant_units[c + 1] > self.relevant_units[c];
@@ -347,6 +347,8 @@ mod tests {
             }
         }
         assert!(checked > 150, "vacuous: {checked} cases");
+        // Marks: code 0 alone is irrelevant; a limit below the count gives none.
+        assert_eq!(Relevance::marks().gaps(1), Some(vec![[0, 0]]));
         assert!(Relevance::marks().gaps(0).is_none());
     }
 }

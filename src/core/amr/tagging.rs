@@ -61,7 +61,6 @@ fn merge_into(acc: &mut [u16], other: &[u16]) {
     }
 }
 
-/// Tags of `region` at level `l`, layer by layer.
 /// Runs of irrelevant codes up to which [`SampleRule`] takes the bit path.
 pub const MAX_GAPS: usize = 4;
 
@@ -89,6 +88,7 @@ impl SampleRule {
     }
 }
 
+/// Tags of `region` at level `l`, layer by layer.
 pub struct Tagger<'a> {
     pyramid: &'a Pyramid,
     volume: &'a Volume,
@@ -266,6 +266,8 @@ impl Tagger<'_> {
         let (width, height) = (x1 - x0 + 1, y1 - y0 + 1);
         let (ws, wx) = (words(width), words(sx));
         let (z0, z1) = (k as usize, (k as usize + 1).min(dims[2] - 1));
+        // Rows of words: plane g of sample row yy is row yy · planes + g.
+        let planes = gaps.len();
         // Sample layers: the first is usually the previous cell layer's last.
         keep_layers(&mut self.bit_cache, &mut self.bit_spare, z0..=z1);
         self.bytes.resize(width.max(sx), 0);
@@ -273,8 +275,6 @@ impl Tagger<'_> {
             if self.bit_cache.iter().any(|(c, _)| *c == z) {
                 continue;
             }
-            // Rows of words: plane g of sample row yy is row yy · planes + g.
-            let planes = gaps.len();
             let mut bits = self.bit_spare.pop().unwrap_or_default();
             bits.resize(ws * height * planes, 0);
             let bytes = &mut self.bytes[..width];
@@ -303,7 +303,6 @@ impl Tagger<'_> {
                 .1
         };
         let (a, b) = (layer(z0), layer(z1));
-        let planes = gaps.len();
         // Plane g of sample row y, word w, ORed over the two sample layers (0 past the
         // row's end).
         let across = |y: usize, g: usize, w: usize| {
@@ -352,9 +351,10 @@ fn keep_layers<T>(
 fn outside_row(data: &VoxelData, start: usize, [lo, hi]: [u16; 2], out: &mut [u8]) {
     let n = out.len();
     match data {
+        // u8 data holds no code above 255: a run up there holds no sample.
+        VoxelData::U8(_) if lo > 255 => out.fill(1),
         VoxelData::U8(d) => {
-            // u8 data holds no code above 255.
-            let (lo, span) = (lo.min(255) as u8, (hi.min(255) - lo.min(255)) as u8);
+            let (lo, span) = (lo as u8, (hi.min(255) - lo) as u8);
             for (o, &v) in out.iter_mut().zip(&d[start..start + n]) {
                 *o = (v.wrapping_sub(lo) > span) as u8;
             }
