@@ -2,6 +2,8 @@
 //!
 //! 3D next-fit-decreasing-height over several base extents (SPEC §5).
 
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+
 use rayon::prelude::*;
 
 use super::brick::Brick;
@@ -67,10 +69,7 @@ impl AtlasLayout {
 
     /// Texels of all atlases.
     pub fn texels(&self) -> u64 {
-        self.atlases
-            .iter()
-            .map(|d| d.iter().map(|&n| n as u64).product::<u64>())
-            .sum()
+        texels(&self.atlases)
     }
 
     /// Bytes of all atlases.
@@ -105,6 +104,12 @@ fn box_texels(b: &Brick, margin: u32) -> u64 {
 /// `pow2` the height is rounded up to one. When no single atlas fits the maximum
 /// extent or the budget, layers spill into further atlases.
 pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
+    pack_tries(bricks, opts, true).map(|(layout, _)| layout)
+}
+
+/// [`pack`] and the number of tries stopped early; with `prune` off, every try runs to
+/// its end.
+fn pack_tries(bricks: &[Brick], opts: PackOptions, prune: bool) -> Result<(AtlasLayout, usize)> {
     if opts.margin > 1 {
         return Err(Error::invalid(
             "atlas margin",
@@ -113,11 +118,12 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
     }
     let sizes: Vec<[u32; 3]> = bricks.iter().map(|b| box_size(b, opts.margin)).collect();
     if sizes.is_empty() {
-        return Ok(AtlasLayout {
+        let empty = AtlasLayout {
             texel_bytes: opts.texel_bytes,
             margin: opts.margin,
             ..Default::default()
-        });
+        };
+        return Ok((empty, 0));
     }
     let need: [u32; 3] = [0, 1, 2].map(|a| sizes.iter().map(|s| s[a]).max().unwrap_or(1));
     if let Some(a) = (0..3).find(|&a| need[a] > opts.max_extent) {
@@ -151,14 +157,25 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
         let key = |l: &AtlasLayout| (l.texels(), l.atlases.len());
         if key(&b.1) < key(&a.1) { b } else { a }
     };
+    // Texels of the smallest layout finished so far: a try stops once what it has
+    // placed already needs more (it cannot win, so the winner is the same).
+    let smallest = AtomicU64::new(u64::MAX);
+    let bound = Bound {
+        smallest: &smallest,
+        prune,
+    };
+    let stopped = AtomicUsize::new(0);
     let best = tries
         .par_iter()
-        .map(|&(i, base, hmax)| {
+        .flat_map_iter(|&(i, base, hmax)| {
             let sh = &shapes[i];
-            first_smallest(
-                (i, nfdh(&sh.sizes, &sh.order, base, hmax, opts)),
-                (i, skyline_layers(&sh.sizes, &sh.order, base, hmax, opts)),
-            )
+            let a = nfdh(&sh.sizes, &sh.order, base, hmax, opts, bound);
+            let b = skyline_layers(&sh.sizes, &sh.order, base, hmax, opts, bound);
+            stopped.fetch_add(
+                a.is_none() as usize + b.is_none() as usize,
+                Ordering::Relaxed,
+            );
+            [a, b].into_iter().flatten().map(move |l| (i, l))
         })
         .reduce_with(first_smallest);
     let best = best.map(|(i, mut l)| {
@@ -177,7 +194,7 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
         }
         l
     });
-    best.ok_or_else(|| {
+    let best = best.ok_or_else(|| {
         Error::invalid(
             "atlas",
             format!(
@@ -186,7 +203,35 @@ pub fn pack(bricks: &[Brick], opts: PackOptions) -> Result<AtlasLayout> {
                 opts.budget_bytes.unwrap_or(0)
             ),
         )
-    })
+    })?;
+    Ok((best, stopped.into_inner()))
+}
+
+/// The texels of the smallest layout any try has finished, shared by the tries.
+/// With `prune` off no try stops early (the tests' reference).
+#[derive(Clone, Copy)]
+struct Bound<'a> {
+    smallest: &'a AtomicU64,
+    prune: bool,
+}
+
+impl Bound<'_> {
+    /// True when a layout must end larger than one finished: its closed atlases hold
+    /// `closed` texels, its open one spans `used`, and `rest` texels of bricks are still
+    /// to go at height `z` or above. Atlases only grow, and the rest fills at most the
+    /// open atlas's space above `z` or new atlases: at least `closed + used_x · used_y ·
+    /// z + rest` texels.
+    fn beaten(self, closed: u64, used: [u32; 3], z: u32, rest: u64) -> bool {
+        let [x, y, h] = used.map(|n| n as u64);
+        let least = closed + (x * y * h).max(x * y * z as u64 + rest);
+        self.prune && least > self.smallest.load(Ordering::Relaxed)
+    }
+
+    /// Records a finished layout.
+    fn finish(self, layout: AtlasLayout) -> Option<AtlasLayout> {
+        self.smallest.fetch_min(layout.texels(), Ordering::Relaxed);
+        Some(layout)
+    }
 }
 
 /// The boxes with their axes permuted by `perm` (the packer layers along the third),
@@ -286,7 +331,8 @@ fn skyline_layers(
     [w, d]: [u32; 2],
     hmax: u32,
     opts: PackOptions,
-) -> AtlasLayout {
+    bound: Bound,
+) -> Option<AtlasLayout> {
     let mut placements = vec![
         Placement {
             atlas: 0,
@@ -305,12 +351,16 @@ fn skyline_layers(
         *used = [0; 3];
     };
     let mut rest: Vec<usize> = order.to_vec();
+    let mut rest_texels: u64 = sizes.iter().map(volume).sum();
     let mut z = 0u32;
     while let Some(&first) = rest.first() {
         let hl = sizes[first][2];
         if z + hl > hmax {
             close(&mut used, &mut atlases);
             z = 0;
+        }
+        if bound.beaten(texels(&atlases), used, z, rest_texels) {
+            return None;
         }
         // Skyline: segment s covers x in [sky[s].0, sky[s+1].0) (the last up to w) at
         // depth sky[s].1.
@@ -329,6 +379,7 @@ fn skyline_layers(
                 continue;
             };
             misses = 0;
+            rest_texels -= volume(&sizes[i]);
             skyline_raise(&mut sky, w, x, bw, y + bd);
             placements[i] = Placement {
                 atlas: atlases.len() as u32,
@@ -344,12 +395,12 @@ fn skyline_layers(
         rest = left;
     }
     close(&mut used, &mut atlases);
-    AtlasLayout {
+    bound.finish(AtlasLayout {
         atlases,
         placements,
         texel_bytes: opts.texel_bytes,
         margin: opts.margin,
-    }
+    })
 }
 
 /// The lowest (then leftmost) place for a `bw × bd` footprint on the skyline.
@@ -400,7 +451,8 @@ fn nfdh(
     [w, d]: [u32; 2],
     hmax: u32,
     opts: PackOptions,
-) -> AtlasLayout {
+    bound: Bound,
+) -> Option<AtlasLayout> {
     let mut placements = vec![
         Placement {
             atlas: 0,
@@ -419,6 +471,7 @@ fn nfdh(
         atlases.push([used[0], used[1], h]);
         *used = [0; 3];
     };
+    let mut rest_texels: u64 = sizes.iter().map(volume).sum();
     for &i in order {
         let [bw, bd, bh] = sizes[i];
         if x + bw > w {
@@ -432,6 +485,9 @@ fn nfdh(
             x = 0;
             row_d = 0;
             layer_h = 0;
+            if bound.beaten(texels(&atlases), used, layer_z, rest_texels) {
+                return None;
+            }
         }
         if layer_z + bh > hmax {
             close(&mut used, &mut atlases);
@@ -441,6 +497,7 @@ fn nfdh(
             atlas: atlases.len() as u32,
             offset: [x, row_y, layer_z],
         };
+        rest_texels -= volume(&sizes[i]);
         x += bw;
         row_d = row_d.max(bd);
         layer_h = layer_h.max(bh);
@@ -451,12 +508,22 @@ fn nfdh(
         ];
     }
     close(&mut used, &mut atlases);
-    AtlasLayout {
+    bound.finish(AtlasLayout {
         atlases,
         placements,
         texel_bytes: opts.texel_bytes,
         margin: opts.margin,
-    }
+    })
+}
+
+/// Texels of a box of `size`.
+fn volume(size: &[u32; 3]) -> u64 {
+    size.iter().map(|&n| n as u64).product()
+}
+
+/// Texels of `atlases`.
+fn texels(atlases: &[[u32; 3]]) -> u64 {
+    atlases.iter().map(volume).sum()
 }
 
 #[cfg(test)]
@@ -543,7 +610,13 @@ mod tests {
             let mut order: Vec<usize> = (0..sizes.len()).collect();
             order.sort_by_key(|&i| std::cmp::Reverse((sizes[i][2], sizes[i][1], sizes[i][0])));
             for (w, d, h) in [(32, 32, 4096), (64, 32, 4096), (25, 40, 60)] {
-                let l = skyline_layers(&sizes, &order, [w, d], h, PackOptions::default());
+                let smallest = AtomicU64::new(u64::MAX);
+                let bound = Bound {
+                    smallest: &smallest,
+                    prune: true,
+                };
+                let l = skyline_layers(&sizes, &order, [w, d], h, PackOptions::default(), bound)
+                    .expect("the first try is never beaten");
                 check_layout(&bricks, &l, 4096);
                 assert!(
                     l.atlases
@@ -555,6 +628,34 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Stopping the tries that cannot win changes nothing: the same layout as trying
+    /// every base to the end, on random bricks, budgets and margins.
+    #[test]
+    fn pruned_tries_give_the_exhaustive_layout() {
+        let mut stopped = 0;
+        for seed in 0..40 {
+            let bricks = random_bricks(20 + 10 * seed as usize, 500 + seed, 8 + seed as u32);
+            let opts = PackOptions {
+                budget_bytes: (seed % 3 == 1).then_some(40_000 + 3_000 * seed),
+                pow2: seed % 4 == 2,
+                margin: (seed % 2) as u32,
+                ..Default::default()
+            };
+            let pruned = pack_tries(&bricks, opts, true);
+            let full = pack_tries(&bricks, opts, false);
+            match (pruned, full) {
+                (Ok((a, n)), Ok((b, none))) => {
+                    assert_eq!(a, b, "seed {seed}");
+                    assert_eq!(none, 0);
+                    stopped += n;
+                }
+                (Err(_), Err(_)) => {}
+                (a, b) => panic!("seed {seed}: {a:?} against {b:?}"),
+            }
+        }
+        assert!(stopped > 200, "only {stopped} tries stopped early");
     }
 
     #[test]
