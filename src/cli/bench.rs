@@ -204,6 +204,9 @@ fn bench_rows(
         let seen = shape.along(volume.world_bounds(), cam.view_dir());
         let edits = colormap_edits(&tf, args.edits.max(1) as usize, 7);
         let thresholds = threshold_edits(&tf, args.edits.max(1) as usize, 7);
+        // Every strategy's CPU columns first, then the frames: lavapipe's frames run on
+        // the same cores and, measured in between, disturbed the next row's times.
+        let mut measured = Vec::new();
         for (label, opts) in methods {
             let pb = spinner(&format!("{name}: {label}"));
             let mut o = *opts;
@@ -232,6 +235,33 @@ fn bench_rows(
                 seen.fragments(cov.covered_cells),
                 seen.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells))),
             );
+            pb.finish_and_clear();
+            measured.push(CpuColumns {
+                label,
+                o,
+                p,
+                incremental_ms,
+                threshold_ms,
+                geo,
+                slice_ms,
+                cov,
+                predicted,
+            });
+        }
+        for m in measured {
+            let CpuColumns {
+                label,
+                o,
+                p,
+                incremental_ms,
+                threshold_ms,
+                geo,
+                slice_ms,
+                cov,
+                predicted,
+            } = m;
+            let bricks = p.tree.bricks.len();
+            let pb = spinner(&format!("{name}: {label}, frames"));
             let frame_ms = match ctx {
                 Some(c) => Some(gpu_frame_ms(c, &volume, &tf, &p, &cam, delta, args.frames)?.0),
                 None => None,
@@ -269,6 +299,19 @@ fn bench_rows(
         }
     }
     Ok(rows)
+}
+
+/// One strategy's measurements on the CPU, kept until its frames are drawn.
+struct CpuColumns<'a> {
+    label: &'a str,
+    o: BrickingOptions,
+    p: bricking::Prepared,
+    incremental_ms: f64,
+    threshold_ms: f64,
+    geo: sparsevol::core::slice::SliceCounts,
+    slice_ms: f64,
+    cov: bricking::Coverage,
+    predicted: f64,
 }
 
 /// Median milliseconds of a colormap change along `edits` (each after the one before,
