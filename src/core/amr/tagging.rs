@@ -287,8 +287,7 @@ impl Tagger<'_> {
                     prefetch(self.volume.data(), start + plane, width);
                 }
                 for (row, &gap) in rows.chunks_mut(ws).zip(gaps) {
-                    outside_row(self.volume.data(), start, gap, bytes);
-                    pack(bytes, row);
+                    outside_bits(self.volume.data(), start, gap, bytes, row);
                 }
             }
             self.bit_cache.push((z, bits));
@@ -341,6 +340,65 @@ fn keep_layers<T>(
             i += 1;
         } else {
             spare.push(cache.swap_remove(i).1);
+        }
+    }
+}
+
+/// Bit `x` of `out` set when sample `start + x` lies outside `gap`, for the samples of
+/// `bytes.len()` (a scratch row of that length).
+#[inline]
+fn outside_bits(data: &VoxelData, start: usize, gap: [u16; 2], bytes: &mut [u8], out: &mut [u64]) {
+    #[cfg(target_arch = "x86_64")]
+    if let VoxelData::U8(d) = data
+        && gap[0] <= 255
+    {
+        return outside_bits_u8(d, start, bytes.len(), gap, out);
+    }
+    outside_row(data, start, gap, bytes);
+    pack(bytes, out);
+}
+
+/// [`outside_bits`] for u8 samples, 16 compares and a mask move at a time (SSE2 is part
+/// of the x86-64 baseline): no byte row and no scalar tail, which on short rows (vessels'
+/// average 15 samples) cost as much as the compares. A load that would pass the samples' end reads
+/// a copy instead; bits past `n` are cleared.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &mut [u64]) {
+    use std::arch::x86_64::*;
+    let span = (hi.min(255) - lo) as u8;
+    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 16 bytes inside `d`
+    // (`at + 16 <= d.len()`) or inside the local copy.
+    unsafe {
+        let (vlo, vspan) = (_mm_set1_epi8(lo as u8 as i8), _mm_set1_epi8(span as i8));
+        // Bits of 16 samples inside the gap: x - lo <= span (unsigned) iff min(x - lo,
+        // span) == x - lo.
+        let inside = |v: __m128i| {
+            let x = _mm_sub_epi8(v, vlo);
+            _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, vspan), x)) as u16 as u64
+        };
+        for (w, o) in out.iter_mut().enumerate() {
+            let mut word = 0u64;
+            for q in 0..4 {
+                let at = start + 64 * w + 16 * q;
+                if 64 * w + 16 * q >= n {
+                    break;
+                }
+                let v = if at + 16 <= d.len() {
+                    _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+                } else {
+                    let mut tail = [0u8; 16];
+                    tail[..d.len() - at].copy_from_slice(&d[at..]);
+                    _mm_loadu_si128(tail.as_ptr() as *const __m128i)
+                };
+                word |= (!inside(v) & 0xffff) << (16 * q);
+            }
+            let valid = n.saturating_sub(64 * w).min(64);
+            *o = if valid == 64 {
+                word
+            } else {
+                word & ((1u64 << valid) - 1)
+            };
         }
     }
 }
@@ -646,6 +704,43 @@ mod tests {
         for (r, &row) in a.iter().enumerate() {
             for (c, &col) in t.iter().enumerate() {
                 assert_eq!(row >> c & 1, col >> r & 1, "{r} {c}");
+            }
+        }
+    }
+
+    /// The fused u8 path gives the bits of the byte row and pack, for every row length
+    /// up to 200, starts that end at the buffer's last sample, and gaps at both ends of
+    /// the range.
+    #[test]
+    fn outside_bits_equal_the_byte_row() {
+        let mut st = 9u64;
+        let samples: Vec<u8> = (0..700)
+            .map(|_| {
+                st = st
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (st >> 56) as u8
+            })
+            .collect();
+        let data = VoxelData::U8(samples.clone());
+        for gap in [
+            [0u16, 0],
+            [0, 90],
+            [40, 200],
+            [255, 255],
+            [250, 300],
+            [0, 255],
+        ] {
+            for n in 1..=200usize {
+                for start in [0, 3, 300, samples.len() - n, samples.len() - n - 1] {
+                    let mut bytes = vec![0u8; n];
+                    let mut want = vec![0u64; words(n)];
+                    outside_row(&data, start, gap, &mut bytes);
+                    pack(&bytes, &mut want);
+                    let mut got = vec![!0u64; words(n)];
+                    outside_bits(&data, start, gap, &mut bytes, &mut got);
+                    assert_eq!(got, want, "gap {gap:?} n {n} start {start}");
+                }
             }
         }
     }
