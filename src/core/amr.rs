@@ -181,10 +181,9 @@ impl TagGrid {
         let mut cols = vec![0u64; wy * sx * sz];
         tagging::for_layer_runs(&mut rows, wx * sy, &mut cols, wy * sx, sx * sy, || {
             let mut fill = make();
-            let mut block = [0u64; 64];
             move |kk: usize, layer: &mut [u64], cols_k: &mut [u64]| {
                 fill(region.lo[2] + kk as u32, layer);
-                columns(layer, cols_k, [sx, sy], &mut block);
+                columns(layer, cols_k, [sx, sy]);
             }
         });
         TagGrid {
@@ -337,7 +336,7 @@ fn least_cover(w: &BoxCost, sig: &Signatures, cell: f64, strong: bool) -> f64 {
 }
 
 /// True when the CPU has POPCNT. Tag signatures are popcounts and the x86-64 baseline
-/// has no POPCNT instruction, so the hot scans are also compiled with it (brain's
+/// has no POPCNT instruction, so the signature scan is also compiled with it (brain's
 /// colormap change ~5 % faster).
 #[cfg(target_arch = "x86_64")]
 #[inline]
@@ -346,58 +345,40 @@ fn has_popcnt() -> bool {
 }
 
 /// The columns of one layer of bit-packed rows: bit `j` of column `i` is bit `i` of
-/// row `j`. A sparse layer scatters its set bits; a fuller one transposes 64 × 64 blocks
-/// (~600 operations each, ~4 per set bit when scattering).
-fn columns(layer: &[u64], cols_k: &mut [u64], sizes: [usize; 2], block: &mut [u64; 64]) {
-    /// [`columns`] compiled with POPCNT.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "popcnt")]
-    fn with_popcnt(layer: &[u64], cols_k: &mut [u64], sizes: [usize; 2], block: &mut [u64; 64]) {
-        columns_with(layer, cols_k, sizes, block)
+/// row `j`, by 8 × 8 blocks (row r of a block in byte r of a word), so that the work
+/// follows the layer's size (most grids are a few cells wide: 64 × 64 blocks moved
+/// 33–54 times the cells on brain and vessels) and skips empty blocks.
+fn columns(layer: &[u64], cols_k: &mut [u64], [sx, sy]: [usize; 2]) {
+    let (wx, wy) = (tagging::words(sx), tagging::words(sy));
+    for jb in (0..sy).step_by(8) {
+        let rows = (sy - jb).min(8);
+        for xb in 0..sx.div_ceil(8) {
+            let (w, shift) = (xb / 8, 8 * (xb % 8));
+            let mut m = 0u64;
+            for r in 0..rows {
+                m |= (layer[(jb + r) * wx + w] >> shift & 0xff) << (8 * r);
+            }
+            if m == 0 {
+                continue;
+            }
+            let t = transpose8(m);
+            for c in 0..(sx - 8 * xb).min(8) {
+                cols_k[(8 * xb + c) * wy + jb / 64] |= (t >> (8 * c) & 0xff) << (jb % 64);
+            }
+        }
     }
-    #[cfg(target_arch = "x86_64")]
-    if has_popcnt() {
-        // SAFETY: the CPU has POPCNT.
-        return unsafe { with_popcnt(layer, cols_k, sizes, block) };
-    }
-    columns_with(layer, cols_k, sizes, block)
 }
 
-#[inline(always)]
-fn columns_with(layer: &[u64], cols_k: &mut [u64], [sx, sy]: [usize; 2], block: &mut [u64; 64]) {
-    let (wx, wy) = (tagging::words(sx), tagging::words(sy));
-    let ones: u32 = layer.iter().map(|w| w.count_ones()).sum();
-    if (ones as usize) < 128 * wx * sy.div_ceil(64) {
-        for (j, row) in layer.chunks(wx).enumerate() {
-            for (w, &word) in row.iter().enumerate() {
-                let mut bits = word;
-                while bits != 0 {
-                    let i = w * 64 + bits.trailing_zeros() as usize;
-                    cols_k[i * wy + j / 64] |= 1 << (j % 64);
-                    bits &= bits - 1;
-                }
-            }
-        }
-        return;
-    }
-    for jb in (0..sy).step_by(64) {
-        for w in 0..wx {
-            for (r, b) in block.iter_mut().enumerate() {
-                *b = if jb + r < sy {
-                    layer[(jb + r) * wx + w]
-                } else {
-                    0
-                };
-            }
-            tagging::transpose64(block);
-            for (c, &b) in block.iter().enumerate() {
-                let i = w * 64 + c;
-                if i < sx {
-                    cols_k[i * wy + jb / 64] = b;
-                }
-            }
-        }
-    }
+/// The transpose of an 8 × 8 bit matrix held row r in byte r, bit c of a row its
+/// column c (Hacker's Delight, 7–3).
+#[inline]
+fn transpose8(mut x: u64) -> u64 {
+    let mut t = (x ^ (x >> 7)) & 0x00AA_00AA_00AA_00AA;
+    x ^= t ^ (t << 7);
+    t = (x ^ (x >> 14)) & 0x0000_CCCC_0000_CCCC;
+    x ^= t ^ (t << 14);
+    t = (x ^ (x >> 28)) & 0x0000_0000_F0F0_F0F0;
+    x ^ t ^ (t << 28)
 }
 
 /// Berger–Rigoutsos on one tag grid: the accepted boxes (level coordinates) as a kD tree
@@ -1296,6 +1277,22 @@ mod tests {
     }
 
     #[test]
+    fn transpose8_matches_naive() {
+        let mut s = 11u64;
+        for _ in 0..100 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let t = transpose8(s);
+            for r in 0..8 {
+                for c in 0..8 {
+                    assert_eq!(s >> (8 * r + c) & 1, t >> (8 * c + r) & 1, "{s:x} {r} {c}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn table_signatures_equal_counted_ones() {
         let mut st = 5u64;
         for round in 0..32 {
@@ -1305,24 +1302,18 @@ mod tests {
                 31 => [129, 64, 3],
                 _ => [3 + round % 7, 2 + round % 5, 1 + round % 4],
             };
+            // Sparse, medium and dense grids (empty 8 × 8 blocks are skipped).
+            let density = [1, 6, 11][round as usize % 3];
             let mut bits = Vec::new();
             let g = grid(dims, |_, _, _| {
                 st = st
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                let t = (st >> 60) < 6;
+                let t = (st >> 60) < density;
                 bits.push(t);
                 t
             });
             let at = |i: u32, j: u32, k: u32| bits[(i + dims[0] * (j + dims[1] * k)) as usize];
-            // The portable column transpose (CPUs without POPCNT) gives the grid's.
-            let [sx, sy, _] = dims.map(|n| n as usize);
-            let (wx, wy) = (tagging::words(sx), tagging::words(sy));
-            for (layer, cols) in g.rows.chunks(wx * sy).zip(g.cols.chunks(wy * sx)) {
-                let mut portable = vec![0u64; wy * sx];
-                columns_with(layer, &mut portable, [sx, sy], &mut [0; 64]);
-                assert_eq!(portable, cols, "{dims:?}");
-            }
             for _ in 0..20 {
                 st = st
                     .wrapping_mul(6364136223846793005)

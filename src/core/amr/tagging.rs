@@ -645,25 +645,6 @@ fn label_row(data: &VoxelData, labels: &[u16], start: usize, row: &mut [u16]) {
     }
 }
 
-/// Transposes a 64×64 bit matrix in place: bit `c` of `a[r]` becomes bit `r` of `a[c]`.
-pub fn transpose64(a: &mut [u64; 64]) {
-    let mut j = 32usize;
-    let mut m: u64 = 0x0000_0000_FFFF_FFFF;
-    while j != 0 {
-        let mut k = 0usize;
-        while k < 64 {
-            // Rows k and k + j exchange the high half of k's j-bit groups with the low
-            // half of k + j's.
-            let t = ((a[k] >> j) ^ a[k + j]) & m;
-            a[k] ^= t << j;
-            a[k + j] ^= t;
-            k = (k + j + 1) & !j;
-        }
-        j >>= 1;
-        m ^= m << j;
-    }
-}
-
 /// Set bits among bits `a .. b` of `words`.
 #[inline]
 pub fn ones(words: &[u64], a: usize, b: usize) -> u32 {
@@ -688,25 +669,6 @@ mod tests {
     use super::*;
     use crate::core::pyramid::PyramidOptions;
     use crate::core::transfer::{Interpolation, TransferFunction};
-
-    #[test]
-    fn transpose_matches_naive() {
-        let mut s = 11u64;
-        let mut a = [0u64; 64];
-        for w in &mut a {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            *w = s;
-        }
-        let mut t = a;
-        transpose64(&mut t);
-        for (r, &row) in a.iter().enumerate() {
-            for (c, &col) in t.iter().enumerate() {
-                assert_eq!(row >> c & 1, col >> r & 1, "{r} {c}");
-            }
-        }
-    }
 
     /// The fused u8 path gives the bits of the byte row and pack, for every row length
     /// up to 200, starts that end at the buffer's last sample, and gaps at both ends of
