@@ -436,11 +436,10 @@ fn skyline_raise(sky: &mut Vec<(u32, u32)>, w: u32, x: u32, bw: u32, top: u32) {
         .map_or(0, |s| s.1);
     sky.retain(|s| s.0 < x || s.0 > end);
     let at = sky.iter().position(|s| s.0 > x).unwrap_or(sky.len());
-    let mut ins = vec![(x, top)];
     if end < w && sky.get(at).is_none_or(|s| s.0 != end) {
-        ins.push((end, after));
+        sky.insert(at, (end, after));
     }
-    sky.splice(at..at, ins);
+    sky.insert(at, (x, top));
     sky.dedup_by(|b, a| a.1 == b.1);
 }
 
