@@ -248,22 +248,14 @@ fn bench_rows(
                 predicted,
             });
         }
-        for m in measured {
-            let CpuColumns {
-                label,
-                o,
-                p,
-                incremental_ms,
-                threshold_ms,
-                geo,
-                slice_ms,
-                cov,
-                predicted,
-            } = m;
+        for m in &measured {
+            let (label, o, p, geo, cov) = (m.label, &m.o, &m.p, &m.geo, &m.cov);
+            let (incremental_ms, threshold_ms) = (m.incremental_ms, m.threshold_ms);
+            let (slice_ms, predicted) = (m.slice_ms, m.predicted);
             let bricks = p.tree.bricks.len();
             let pb = spinner(&format!("{name}: {label}, frames"));
             let frame_ms = match ctx {
-                Some(c) => Some(gpu_frame_ms(c, &volume, &tf, &p, &cam, delta, args.frames)?.0),
+                Some(c) => Some(gpu_frame_ms(c, &volume, &tf, p, &cam, delta, args.frames)?.0),
                 None => None,
             };
             let rss = peak_rss_mib();
