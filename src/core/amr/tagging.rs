@@ -360,8 +360,8 @@ fn outside_bits(data: &VoxelData, start: usize, gap: [u16; 2], bytes: &mut [u8],
 
 /// [`outside_bits`] for u8 samples, 16 compares and a mask move at a time (SSE2 is part
 /// of the x86-64 baseline): no byte row and no scalar tail, which on short rows (vessels'
-/// average 15 samples) cost as much as the compares. A load that would pass the samples' end reads
-/// a copy instead; bits past `n` are cleared.
+/// average 15 samples) cost as much as the compares. A load that would pass the
+/// samples' end reads a copy instead; bits past `n` are cleared.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &mut [u64]) {
@@ -879,8 +879,9 @@ mod tests {
             }
         }
 
-        /// The bit path (one run of irrelevant codes: a threshold, a band, or none)
-        /// equals the range test at the finest level for any region, on u8 and u16.
+        /// The bit path (at most two runs of irrelevant codes: a threshold, a band, all
+        /// but a band, or none) equals the range test at the finest level for any region,
+        /// on u8 and u16.
         #[test]
         fn bit_path_equals_the_range_test(
             dims in (2usize..40, 2usize..20, 2usize..10),
