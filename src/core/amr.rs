@@ -29,6 +29,7 @@ use super::relevance::{Changes, Relevance};
 use super::volume::Volume;
 
 mod pairs;
+pub mod slabs;
 pub mod tagging;
 
 /// Clustering parameters.
@@ -780,7 +781,9 @@ struct Ctx<'a> {
     volume: &'a Volume,
     relevance: &'a Relevance,
     /// How the levels that are not stored are tagged from the samples.
-    rule: tagging::SampleRule,
+    rule: &'a tagging::SampleRule,
+    /// The finest level's tags by slabs (bit path only).
+    slabs: Option<slabs::SlabTags<'a>>,
     opts: AmrOptions,
     reuse: Option<(&'a CacheState, Changes)>,
 }
@@ -823,11 +826,18 @@ pub fn build_cached(
         .as_ref()
         .filter(|s| same_opts(&s.opts, &opts) && s.pyramid == key)
         .and_then(|s| relevance.changes(&s.relevance).map(|c| (s, c)));
+    let rule = tagging::SampleRule::new(relevance);
+    let slabs = rule
+        .gaps
+        .as_deref()
+        .filter(|_| slabs::pay(pyramid, relevance))
+        .and_then(|gaps| slabs::SlabTags::new(pyramid, volume, relevance, gaps));
     let ctx = Ctx {
         pyramid,
         volume,
         relevance,
-        rule: tagging::SampleRule::new(relevance),
+        rule: &rule,
+        slabs,
         opts,
         reuse,
     };
@@ -991,7 +1001,16 @@ fn refine(
     let level = &pyramid.levels[l];
     let t = Instant::now();
     let tagger = |l: usize, region: CellBox| {
-        tagging::Tagger::new(pyramid, ctx.volume, ctx.relevance, &ctx.rule, l, region)
+        let slabs = ctx.slabs.as_ref();
+        tagging::Tagger::new(
+            pyramid,
+            ctx.volume,
+            ctx.relevance,
+            ctx.rule,
+            slabs,
+            l,
+            region,
+        )
     };
     // A level read from the samples tags its region at the next level instead, which
     // reads the same samples once for both levels.

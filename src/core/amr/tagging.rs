@@ -13,8 +13,10 @@
 //! At the finest level, colormaps with few runs of irrelevant codes (a threshold, a
 //! band: [`SampleRule`]) skip the labels: each sample gives one bit per run (outside
 //! it or not), and the window ORs are shifts and ORs of whole words. That drops the
-//! table lookup per sample, which was most of the tagging time.
+//! table lookup per sample, which was most of the tagging time. On dense data the bit
+//! path reads its samples a slab at a time in address order instead ([`SlabTags`]).
 
+use super::slabs::SlabTags;
 use crate::core::brick::CellBox;
 use crate::core::pyramid::Pyramid;
 use crate::core::relevance::{Relevance, SAMPLE_RELEVANT};
@@ -95,6 +97,8 @@ pub struct Tagger<'a> {
     relevance: &'a Relevance,
     labels: Option<&'a [u16]>,
     gaps: Option<&'a [[u16; 2]]>,
+    /// The finest level's tags by slabs, when the bit path computes them that way.
+    slabs: Option<&'a SlabTags<'a>>,
     l: usize,
     region: CellBox,
     /// Labelled sample layers (z, labels of the region's sample rectangle) still needed.
@@ -120,6 +124,7 @@ impl<'a> Tagger<'a> {
         volume: &'a Volume,
         relevance: &'a Relevance,
         rule: &'a SampleRule,
+        slabs: Option<&'a SlabTags<'a>>,
         l: usize,
         region: CellBox,
     ) -> Self {
@@ -132,6 +137,7 @@ impl<'a> Tagger<'a> {
             relevance,
             labels: rule.labels.as_deref().filter(|_| direct),
             gaps: rule.gaps.as_deref().filter(|_| direct),
+            slabs: slabs.filter(|_| direct),
             l,
             region,
             cache: Vec::new(),
@@ -163,6 +169,9 @@ impl<'a> Tagger<'a> {
             return;
         }
         if let Some(gaps) = self.gaps.filter(|_| level.scale == [1; 3]) {
+            if let Some(slabs) = self.slabs {
+                return slabs.layer(&r, k, out);
+            }
             return self.bit_layer(gaps, k, out);
         }
         let Some(labels) = self.labels else {
@@ -345,9 +354,15 @@ fn keep_layers<T>(
 }
 
 /// Bit `x` of `out` set when sample `start + x` lies outside `gap`, for the samples of
-/// `bytes.len()` (a scratch row of that length).
+/// `bytes.len()` (a scratch row of that length); the bits past them are cleared.
 #[inline]
-fn outside_bits(data: &VoxelData, start: usize, gap: [u16; 2], bytes: &mut [u8], out: &mut [u64]) {
+pub(super) fn outside_bits(
+    data: &VoxelData,
+    start: usize,
+    gap: [u16; 2],
+    bytes: &mut [u8],
+    out: &mut [u64],
+) {
     #[cfg(target_arch = "x86_64")]
     if let VoxelData::U8(d) = data
         && gap[0] <= 255
@@ -355,6 +370,7 @@ fn outside_bits(data: &VoxelData, start: usize, gap: [u16; 2], bytes: &mut [u8],
         return outside_bits_u8(d, start, bytes.len(), gap, out);
     }
     outside_row(data, start, gap, bytes);
+    out.fill(0);
     pack(bytes, out);
 }
 
@@ -468,7 +484,7 @@ impl Layers {
         let w = words(n);
         let a = (sub.lo[0] - self.region.lo[0]) as usize;
         for (jj, o) in out.chunks_mut(w).enumerate() {
-            bits_from(self.row(sub.lo[1] + jj as u32, k), a, n, o);
+            bits_at(self.row(sub.lo[1] + jj as u32, k), 0, a, n, o);
         }
     }
 
@@ -573,16 +589,23 @@ fn layer_runs<F: FnMut(usize, &mut [u64], &mut [u64])>(
     }
 }
 
-/// Bits `a .. a + n` of `row` into `out` from bit 0 (the tail bits cleared).
+/// Bits `a .. a + n` of a row, of which `row` holds the words from word `w0` on, into
+/// `out` from bit 0: bits outside `row` read 0, the tail bits are cleared.
 #[inline]
-fn bits_from(row: &[u64], a: usize, n: usize, out: &mut [u64]) {
+pub fn bits_at(row: &[u64], w0: usize, a: usize, n: usize, out: &mut [u64]) {
+    let word = |q: usize| {
+        q.checked_sub(w0)
+            .and_then(|i| row.get(i))
+            .copied()
+            .unwrap_or(0)
+    };
     let (q, s) = (a / 64, a % 64);
     for (i, o) in out.iter_mut().enumerate() {
-        let lo = row.get(q + i).copied().unwrap_or(0);
+        let lo = word(q + i);
         *o = if s == 0 {
             lo
         } else {
-            lo >> s | row.get(q + i + 1).copied().unwrap_or(0) << (64 - s)
+            lo >> s | word(q + i + 1) << (64 - s)
         };
     }
     if let Some(last) = out.last_mut().filter(|_| !n.is_multiple_of(64)) {
@@ -604,7 +627,7 @@ fn compact_pairs(x: u64) -> u64 {
 /// Hints the cache lines of samples `start .. start + n` into the cache (a no-op off
 /// x86-64).
 #[inline]
-fn prefetch(data: &VoxelData, start: usize, n: usize) {
+pub(super) fn prefetch(data: &VoxelData, start: usize, n: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
@@ -863,7 +886,7 @@ mod tests {
             let region = CellBox::new([0; 3], p.levels[l].dims);
             let [sx, sy, _] = region.size().map(|n| n as usize);
             let len = words(sx) * sy;
-            let tagger = || Tagger::new(&p, &v, &rel, &rule, l, region);
+            let tagger = || Tagger::new(&p, &v, &rel, &rule, None, l, region);
             let mut whole = vec![0u64; len * region.size()[2] as usize];
             let mut t = tagger();
             for (kk, layer) in whole.chunks_mut(len).enumerate() {
@@ -881,15 +904,17 @@ mod tests {
 
         /// The bit path (at most two runs of irrelevant codes: a threshold, a band, all
         /// but a band, or none) equals the range test at the finest level for any region,
-        /// on u8 and u16.
+        /// on u8 and u16, region by region and by slabs ([`SlabTags`]; rows of several
+        /// words, stored scales that do not divide 64).
         #[test]
         fn bit_path_equals_the_range_test(
-            dims in (2usize..40, 2usize..20, 2usize..10),
+            dims in (2usize..150, 2usize..20, 2usize..10),
             seed in 0u64..1_000_000,
             wide in proptest::bool::ANY,
             shape in 0u8..5,
+            factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 2], [2, 2, 3]]),
         ) {
-            let (v, p, _, mut rnd) = random_case(dims, seed, wide as u8, [2; 3], false, false);
+            let (v, p, _, mut rnd) = random_case(dims, seed, wide as u8, factor, false, false);
             // Visible above or below a threshold, in a band, all but a band, everywhere.
             let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
             let band = a.min(b)..=a.max(b);
@@ -914,15 +939,22 @@ mod tests {
             let region = random_region(p.levels[l].dims, &mut rnd);
             let (lo, hi) = (region.lo, region.hi);
             let [sx, sy, _] = region.size().map(|n| n as usize);
-            let mut t = Tagger::new(&p, &v, &rel, &rule, l, region);
-            let mut out = vec![!0u64; sy * words(sx)];
-            for k in lo[2]..hi[2] {
-                t.layer(k, &mut out);
-                let want = rel.tags(&p, &v, l, &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]));
-                for jj in 0..sy {
-                    for ii in 0..words(sx) * 64 {
-                        let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
-                        proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}", ii, jj, k);
+            let gaps = rule.gaps.as_deref().expect("checked");
+            // Not gated by density ([`super::super::slabs::pay`]): always checked.
+            let slabs = SlabTags::new(&p, &v, &rel, gaps);
+            proptest::prop_assert!(slabs.is_some(), "the finest level is not stored");
+            for by_slabs in [None, slabs.as_ref()] {
+                let mut t = Tagger::new(&p, &v, &rel, &rule, by_slabs, l, region);
+                let mut out = vec![!0u64; sy * words(sx)];
+                for k in lo[2]..hi[2] {
+                    t.layer(k, &mut out);
+                    let want = rel.tags(&p, &v, l, &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]));
+                    for jj in 0..sy {
+                        for ii in 0..words(sx) * 64 {
+                            let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                            let slabs = by_slabs.is_some();
+                            proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}, slabs {}", ii, jj, k, slabs);
+                        }
                     }
                 }
             }
@@ -949,7 +981,7 @@ mod tests {
                 let region = random_region(p.levels[l].dims, &mut rnd);
                 let (lo, hi) = (region.lo, region.hi);
                 let [sx, sy, _] = region.size().map(|n| n as usize);
-                let mut t = Tagger::new(&p, &v, &rel, &rule, l, region);
+                let mut t = Tagger::new(&p, &v, &rel, &rule, None, l, region);
                 let mut out = vec![0u64; sy * words(sx)];
                 for k in lo[2]..hi[2] {
                     out.fill(0);
@@ -999,7 +1031,7 @@ mod tests {
                     [0, 1, 2].map(|a| (hi[a] * f[a]).min(next.dims[a])),
                 );
                 let layers = Layers::new(child, || {
-                    let mut t = Tagger::new(&p, &v, &rel, &rule, l + 1, child);
+                    let mut t = Tagger::new(&p, &v, &rel, &rule, None, l + 1, child);
                     move |k, out: &mut [u64]| t.layer(k, out)
                 });
                 let check = |b: &CellBox, l: usize, fill: &dyn Fn(u32, &mut [u64])| -> Result<(), proptest::test_runner::TestCaseError> {
