@@ -86,3 +86,62 @@ fn explicit_seed_flags_select_the_seed_rule() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `bench --json` states the model's inputs with each row, so the model can be refitted
+/// on real rows: its prediction is the file's coefficients applied to them. No frames
+/// (`--frames 0`), so no device is needed.
+#[test]
+fn bench_rows_state_the_inputs_of_their_prediction() {
+    let dir = std::env::temp_dir().join(format!("sv-benchterms-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("bench.json");
+    let run = sparsevol(
+        &[
+            "bench",
+            "--datasets",
+            "molecule",
+            "--scale",
+            "0.3",
+            "--methods",
+            "full,octree:16,amr",
+            "--repeat",
+            "1",
+            "--edits",
+            "2",
+            "--frames",
+            "0",
+            "--json",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let m = &v["cost_model"];
+    let c = |k: &str| m[k].as_f64().unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        let f = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} missing"));
+        let (fragments, edges) = (f("predicted_fragments"), f("predicted_edge_pixels"));
+        assert!(fragments > 0.0 && edges > 0.0, "{r}");
+        let want = c("c_brick") * f("bricks")
+            + c("c_poly") * r["slice"]["polygons"].as_f64().unwrap()
+            + c("c_frag") * fragments
+            + c("c_edge") * edges;
+        let got = f("predicted_frame_ms");
+        assert!(
+            (got - want).abs() <= 1e-9 * want.max(1.0),
+            "{got} vs {want}"
+        );
+    }
+    // The full volume's fragments exceed any bricking's (it covers every cell).
+    let frag = |i: usize| rows[i]["predicted_fragments"].as_f64().unwrap();
+    assert!(frag(0) > frag(1) && frag(0) > frag(2));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -229,12 +229,9 @@ fn bench_rows(
             let rel = Relevance::new(&tf, &pyramid, volume.spacing(), o.alpha_thres);
             let cov = bricking::coverage(&pyramid, &volume, &rel, &p.tree);
             let bricks = p.tree.bricks.len();
-            let predicted = model.predict(
-                bricks as u64,
-                geo.polygons as u64,
-                seen.fragments(cov.covered_cells),
-                seen.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells))),
-            );
+            let fragments = seen.fragments(cov.covered_cells);
+            let edges = seen.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells)));
+            let predicted = model.predict(bricks as u64, geo.polygons as u64, fragments, edges);
             pb.finish_and_clear();
             measured.push(CpuColumns {
                 label,
@@ -246,12 +243,15 @@ fn bench_rows(
                 slice_ms,
                 cov,
                 predicted,
+                fragments,
+                edges,
             });
         }
         for m in &measured {
             let (label, o, p, geo, cov) = (m.label, &m.o, &m.p, &m.geo, &m.cov);
             let (incremental_ms, threshold_ms) = (m.incremental_ms, m.threshold_ms);
             let (slice_ms, predicted) = (m.slice_ms, m.predicted);
+            let (fragments, edges) = (m.fragments, m.edges);
             let bricks = p.tree.bricks.len();
             let pb = spinner(&format!("{name}: {label}, frames"));
             let frame_ms = match ctx {
@@ -270,7 +270,10 @@ fn bench_rows(
                 "pyramid_bytes": pyramid.bytes(),
                 "timings_ms": { "pyramid": pyramid_ms, "relevance": p.timings.relevance, "cluster": p.timings.cluster, "pack": p.timings.pack, "prepare": p.timings.total(), "incremental": incremental_ms, "incremental_threshold": threshold_ms, "slice": slice_ms },
                 "slice": { "slices": geo.slices, "polygons": geo.polygons, "vertices": geo.vertices },
-                "predicted_frame_ms": predicted, "frame_ms": frame_ms, "peak_rss_mib": rss,
+                "predicted_frame_ms": predicted,
+                // The model's inputs beside bricks and polygons, to refit it on real rows.
+                "predicted_fragments": fragments, "predicted_edge_pixels": edges,
+                "frame_ms": frame_ms, "peak_rss_mib": rss,
                 "amr": p.amr_counters,
                 "repeat": args.repeat,
             });
@@ -304,6 +307,9 @@ struct CpuColumns<'a> {
     slice_ms: f64,
     cov: bricking::Coverage,
     predicted: f64,
+    /// Estimated fragments and outline pixels of the frame (the model's inputs).
+    fragments: f64,
+    edges: f64,
 }
 
 /// Median milliseconds of a colormap change along `edits` (each after the one before,
