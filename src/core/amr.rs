@@ -19,7 +19,7 @@
 //! - else bisect the longest axis (ties: lower axis), if admissible; else accept.
 
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use super::brick::{BrickTree, CellBox, Node};
@@ -782,17 +782,28 @@ struct Ctx<'a> {
     relevance: &'a Relevance,
     /// How the levels that are not stored are tagged from the samples.
     rule: &'a tagging::SampleRule,
-    /// The finest level's tags by slabs (bit path only).
-    slabs: Option<slabs::SlabTags<'a>>,
+    /// The finest level's tags by slabs (bit path on dense data only), decided when
+    /// the finest level is first tagged: an edit that re-tags none of it pays nothing.
+    slabs: OnceLock<Option<slabs::SlabTags<'a>>>,
     opts: AmrOptions,
     reuse: Option<(&'a CacheState, Changes)>,
 }
 
-impl Ctx<'_> {
+impl<'a> Ctx<'a> {
     fn lookup(&self, l: u32, key: &CellBox, range: impl FnOnce() -> [u16; 2]) -> Option<Arc<Sub>> {
         let (state, changes) = self.reuse.as_ref()?;
         let sub = state.entries.get(&(l, *key))?;
         (!changes.affects(range())).then(|| sub.clone())
+    }
+
+    fn slabs(&self) -> Option<&slabs::SlabTags<'a>> {
+        self.slabs
+            .get_or_init(|| {
+                let gaps = self.rule.gaps.as_deref()?;
+                slabs::pay(self.pyramid, self.relevance).then_some(())?;
+                slabs::SlabTags::new(self.pyramid, self.volume, self.relevance, gaps)
+            })
+            .as_ref()
     }
 }
 
@@ -827,17 +838,12 @@ pub fn build_cached(
         .filter(|s| same_opts(&s.opts, &opts) && s.pyramid == key)
         .and_then(|s| relevance.changes(&s.relevance).map(|c| (s, c)));
     let rule = tagging::SampleRule::new(relevance);
-    let slabs = rule
-        .gaps
-        .as_deref()
-        .filter(|_| slabs::pay(pyramid, relevance))
-        .and_then(|gaps| slabs::SlabTags::new(pyramid, volume, relevance, gaps));
     let ctx = Ctx {
         pyramid,
         volume,
         relevance,
         rule: &rule,
-        slabs,
+        slabs: OnceLock::new(),
         opts,
         reuse,
     };
@@ -1001,7 +1007,9 @@ fn refine(
     let level = &pyramid.levels[l];
     let t = Instant::now();
     let tagger = |l: usize, region: CellBox| {
-        let slabs = ctx.slabs.as_ref();
+        let slabs = (l + 1 == pyramid.levels.len())
+            .then(|| ctx.slabs())
+            .flatten();
         tagging::Tagger::new(
             pyramid,
             ctx.volume,

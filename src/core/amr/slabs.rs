@@ -25,19 +25,18 @@ use std::sync::OnceLock;
 pub const MIN_DENSITY: f64 = 0.1;
 
 /// Whether slabs pay for `relevance`: extents waste little when the finest stored
-/// level's cells are dense enough, measured by the next coarser level (an eighth of the
-/// cells to test, its relevant fraction about twice the stored one's).
+/// level's cells are dense enough, measured by the next coarser level, whose relevant
+/// fraction is about twice the stored one's (it has an eighth of the cells).
 pub fn pay(pyramid: &Pyramid, relevance: &Relevance) -> bool {
     let Some(last) = pyramid.levels.iter().rposition(|l| !l.minmax.is_empty()) else {
         return false;
     };
     let coarser = &pyramid.levels[last.saturating_sub(1)];
-    let relevant = coarser
-        .minmax
-        .iter()
-        .filter(|m| relevance.test(**m))
-        .count();
-    relevant as f64 >= MIN_DENSITY * coarser.minmax.len() as f64
+    // Every 4th cell estimates the fraction well enough and keeps the test off the
+    // cost of a small colormap edit (vessels: 418 000 cells at that level).
+    let sampled = || coarser.minmax.iter().step_by(4);
+    let relevant = sampled().filter(|m| relevance.test(**m)).count();
+    relevant as f64 >= MIN_DENSITY * sampled().count() as f64
 }
 
 /// The finest level with stored entries.
