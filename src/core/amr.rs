@@ -275,29 +275,26 @@ impl TagGrid {
 
     /// Signatures of the two halves of `b` cut at plane `pos` on `axis`, given `sig`,
     /// those of `b`: on the cut axis they are parts of `sig`; on the others the smaller
-    /// half is scanned and the larger one is `sig` minus it.
-    fn halves(&self, b: &CellBox, sig: &Signatures, axis: usize, pos: u32) -> [Signatures; 2] {
+    /// half is scanned and the larger one is `sig` minus it, computed in `sig`'s place.
+    fn halves(&self, b: &CellBox, sig: Signatures, axis: usize, pos: u32) -> [Signatures; 2] {
         let p = (pos - b.lo[axis]) as usize;
         let (mut low, mut high) = (*b, *b);
         low.hi[axis] = pos;
         high.lo[axis] = pos;
         let low_is_small = low.volume() <= high.volume();
-        let (small, side) = if low_is_small { (low, 0) } else { (high, 1) };
-        let mut scanned = self.scan(&small, axis != 0);
-        let (lo_part, hi_part) = sig[axis].split_at(p);
-        let parts = [lo_part, hi_part];
-        scanned[axis] = parts[side].to_vec();
-        let other: Signatures = [0, 1, 2].map(|a| {
-            if a == axis {
-                parts[1 - side].to_vec()
-            } else {
-                sig[a]
-                    .iter()
-                    .zip(&scanned[a])
-                    .map(|(&n, &m)| n - m)
-                    .collect()
+        let mut scanned = self.scan(if low_is_small { &low } else { &high }, axis != 0);
+        let mut other = sig;
+        let upper = other[axis].split_off(p);
+        if low_is_small {
+            scanned[axis] = std::mem::replace(&mut other[axis], upper);
+        } else {
+            scanned[axis] = upper;
+        }
+        for a in (0..3).filter(|&a| a != axis) {
+            for (n, &m) in other[a].iter_mut().zip(&scanned[a]) {
+                *n -= m;
             }
-        });
+        }
         if low_is_small {
             [scanned, other]
         } else {
@@ -530,8 +527,7 @@ impl<'t> Clusterer<'t> {
         let (mut low, mut high) = (bx, bx);
         low.hi[axis] = pos;
         high.lo[axis] = pos;
-        let [ls, hs] = self.grid.halves(&bx, &sig, axis, pos);
-        drop(sig);
+        let [ls, hs] = self.grid.halves(&bx, sig, axis, pos);
         let high_least = least(&hs);
         let saved = self.counters;
         let l = self.cluster_cost(low, ls, w, limit.map(|_| cap - high_least));
@@ -590,8 +586,7 @@ impl<'t> Clusterer<'t> {
         let (mut low, mut high) = (bx, bx);
         low.hi[axis] = pos;
         high.lo[axis] = pos;
-        let [ls, hs] = self.grid.halves(&bx, &sig, axis, pos);
-        drop(sig);
+        let [ls, hs] = self.grid.halves(&bx, sig, axis, pos);
         match (
             self.cluster_efficiency(low, ls),
             self.cluster_efficiency(high, hs),
@@ -1374,7 +1369,7 @@ mod tests {
                         let (mut low, mut high) = (b, b);
                         low.hi[axis] = pos;
                         high.lo[axis] = pos;
-                        let got = g.halves(&b, &sig, axis, pos);
+                        let got = g.halves(&b, sig.clone(), axis, pos);
                         assert_eq!(got[0], g.signatures(&low), "{b:?} {axis} {pos}");
                         assert_eq!(got[1], g.signatures(&high), "{b:?} {axis} {pos}");
                     }
