@@ -198,3 +198,109 @@ fn local_edits_reuse_subtrees() {
         );
     }
 }
+
+/// Cost mode doubles its minimum cut extent on dense relevance
+/// (`amr::DENSE_FRACTION`). Windows of the colormap are made visible one by one until
+/// the density crosses the threshold. An edit on one side of it reuses the subtrees it
+/// cannot reach; the same kind of edit across it reuses none (they were clustered with
+/// the other extent), both ways, and every result equals scratch.
+#[test]
+fn dense_relevance_doubles_the_cut_extent_across_edits() {
+    use sparsevol::core::amr::{DENSE_FRACTION, density};
+    use sparsevol::core::relevance::Relevance;
+    // Smooth waves, codes 10–90 on the left, 150–250 on the right, 0 between: edits
+    // below 100 change the left's relevance and leave the right's boxes (away from the
+    // empty planes) to be reused.
+    let dims = [96usize, 40, 32];
+    let data = (0..dims.iter().product::<usize>())
+        .map(|n| {
+            let [i, j, k] = [n % dims[0], n / dims[0] % dims[1], n / (dims[0] * dims[1])];
+            let w = (i as f32 / 3.0).sin() * (j as f32 / 4.0).sin() * (k as f32 / 3.5).sin();
+            match i {
+                ..30 => (50.0 + 40.0 * w) as u8,
+                30..66 => 5,
+                _ => (200.0 + 50.0 * w) as u8,
+            }
+        })
+        .collect();
+    let v = Volume::new(dims, [1.0; 3], VoxelData::U8(data)).unwrap();
+    let pyr = Pyramid::build(
+        &v,
+        PyramidOptions {
+            min_extent: 2,
+            ..Default::default()
+        },
+        &|_, _| {},
+    )
+    .unwrap();
+    let opts = &strategies()[1];
+    let m = opts.amr.min_extent;
+    let density_of = |t: &[[f32; 4]]| {
+        let rel = Relevance::new(&tf(t), &pyr, v.spacing(), opts.alpha_thres);
+        density(&pyr, &rel)
+    };
+    // The right's crests visible, then the left's codes from the top down, 4 at a time,
+    // until the density crosses: `tables[n - 2]` → `tables[n - 1]` stays sparse,
+    // `tables[n - 1]` → `tables[n]` crosses, one more window stays dense.
+    let mut table = vec![[1.0, 1.0, 1.0, 0.0]; 256];
+    for e in &mut table[230..] {
+        e[3] = 0.4;
+    }
+    let mut tables = vec![table.clone()];
+    let mut c = 100;
+    while density_of(&table) < DENSE_FRACTION {
+        assert!(c > 4, "never dense");
+        c -= 4;
+        for e in &mut table[c..c + 4] {
+            e[3] = 0.4;
+        }
+        tables.push(table.clone());
+    }
+    let n = tables.len() - 1;
+    assert!(n >= 2, "dense after {n} windows");
+    let (sparse, before, after) = (&tables[n - 2], &tables[n - 1], &tables[n]);
+    // One more window: still dense.
+    let mut denser = after.clone();
+    for e in &mut denser[c - 4..c] {
+        e[3] = 0.4;
+    }
+    let change = |from: &[[f32; 4]], to: &[[f32; 4]], dense: bool| {
+        let mut cache = AmrCache::new();
+        bricking::prepare_cached(&v, &pyr, &tf(from), opts, &mut cache).unwrap();
+        let inc = bricking::prepare_cached(&v, &pyr, &tf(to), opts, &mut cache).unwrap();
+        let scratch = bricking::prepare(&v, &pyr, &tf(to), opts).unwrap();
+        assert_same(&inc, &scratch, "colormap change");
+        let c = inc.amr_counters.unwrap();
+        // The cache holds the extent it clustered with, which the next build compares.
+        assert_eq!(cache.min_extent(), Some(c.min_extent));
+        assert_eq!(c.density >= DENSE_FRACTION, dense, "{}", c.density);
+        assert_eq!(c.min_extent, if dense { 2 * m } else { m });
+        c.reused_cells
+    };
+    assert!(
+        change(sparse, before, false) > 0,
+        "a sparse edit reuses nothing"
+    );
+    assert!(
+        change(before, sparse, false) > 0,
+        "a sparse edit reuses nothing"
+    );
+    assert!(
+        change(after, &denser, true) > 0,
+        "a dense edit reuses nothing"
+    );
+    assert_eq!(
+        change(before, after, true),
+        0,
+        "reused across the threshold"
+    );
+    assert_eq!(
+        change(after, before, false),
+        0,
+        "reused across the threshold"
+    );
+    // The seed's rule keeps its extent whatever the density.
+    let seed = &strategies()[0];
+    let p = bricking::prepare(&v, &pyr, &tf(after), seed).unwrap();
+    assert_eq!(p.amr_counters.unwrap().min_extent, seed.amr.min_extent);
+}

@@ -188,6 +188,10 @@ pub fn run(args: StatsArgs) -> Result<()> {
     );
     if let Some(c) = &p.amr_counters {
         let levels = scene.pyramid.levels.len().min(c.levels.len());
+        println!(
+            "AMR cuts            min extent {} (relevant density {:.3})",
+            c.min_extent, c.density
+        );
         println!("AMR per level       cells inspected, CPU ms tagging / clustering");
         for (l, at) in c.levels[..levels].iter().enumerate() {
             println!(

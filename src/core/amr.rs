@@ -71,6 +71,42 @@ impl AmrOptions {
 /// Efficiency η of the coarse levels in cost mode.
 pub const COARSE_EFFICIENCY: f32 = 0.85;
 
+/// [`density`] from which cost-model clustering doubles its minimum cut extent `m`.
+/// Dense relevance makes large bricks; the thin cuts that `m` allows there seldom pay,
+/// and searching them was most of a colormap change. Measured on the built-in data sets
+/// (densities: neurons 0.011, vessels 0.059, molecule 0.21, brain 0.39), frames drawn
+/// interleaved on lavapipe, as a fraction of the full volume's, with `m` 4 → 8: brain
+/// 0.573 → 0.573, neurons 0.022 → 0.022, molecule 0.227 → 0.233, vessels 0.095 →
+/// 0.114; brain's colormap change fell from 40.5 to 24.0 ms (threshold edit 52.4 →
+/// 24.2 ms).
+pub const DENSE_FRACTION: f64 = 0.3;
+
+/// The relevant fraction of the cells one level coarser than the finest stored one
+/// (every 13th cell tested, a stride unlikely to beat with a structure's period: enough
+/// for an estimate, and cheap beside a small colormap edit), 0 without stored levels.
+/// What the bricking's choices for dense data go by.
+pub fn density(pyramid: &Pyramid, relevance: &Relevance) -> f64 {
+    let Some(last) = pyramid.levels.iter().rposition(|l| !l.minmax.is_empty()) else {
+        return 0.0;
+    };
+    let coarser = &pyramid.levels[last.saturating_sub(1)];
+    let sampled = || coarser.minmax.iter().step_by(13);
+    let relevant = sampled().filter(|m| relevance.test(**m)).count();
+    relevant as f64 / sampled().count().max(1) as f64
+}
+
+/// The options clustering runs with for `density`: the cost model's `m` doubled on
+/// dense data ([`DENSE_FRACTION`]); the seed's rule as given.
+fn effective(opts: AmrOptions, density: f64) -> AmrOptions {
+    match opts.cost {
+        Some(_) if density >= DENSE_FRACTION => AmrOptions {
+            min_extent: 2 * opts.min_extent,
+            ..opts
+        },
+        _ => opts,
+    }
+}
+
 /// What a cut chose and why (exposed for tests and diagnostics).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CutKind {
@@ -96,6 +132,10 @@ pub struct AmrCounters {
     /// Merges of the cost post-pass: subtrees into their bounding box, then
     /// face-sharing pairs across a cut (module `pairs`).
     pub merges: u32,
+    /// The minimum cut extent clustering ran with (cost mode doubles the given one on
+    /// dense data, [`DENSE_FRACTION`]) and the [`density`] that decided it.
+    pub min_extent: u32,
+    pub density: f64,
     /// The inspected cells and times per pyramid level, coarsest first (levels past
     /// [`MAX_COUNTED_LEVELS`] add to the last); JSON lists the levels up to the finest
     /// one visited.
@@ -681,6 +721,9 @@ impl std::ops::AddAssign for AmrCounters {
         self.cluster_ms += o.cluster_ms;
         self.reused_cells += o.reused_cells;
         self.merges += o.merges;
+        // Set once per build, not summed.
+        self.min_extent = self.min_extent.max(o.min_extent);
+        self.density = self.density.max(o.density);
         for (a, b) in self.levels.iter_mut().zip(&o.levels) {
             a.inspected_cells += b.inspected_cells;
             a.relevance_ms += b.relevance_ms;
@@ -759,6 +802,12 @@ impl AmrCache {
     pub fn clear(&mut self) {
         self.state = None;
     }
+
+    /// The minimum cut extent the held hierarchy was clustered with (what a next build
+    /// must also run with to reuse it); `None` when none is held.
+    pub fn min_extent(&self) -> Option<u32> {
+        self.state.as_ref().map(|s| s.opts.min_extent)
+    }
 }
 
 fn pyramid_key(p: &Pyramid) -> (Vec<[u32; 3]>, u64) {
@@ -777,9 +826,10 @@ struct Ctx<'a> {
     relevance: &'a Relevance,
     /// How the levels that are not stored are tagged from the samples.
     rule: &'a tagging::SampleRule,
-    /// The finest level's tags by slabs (bit path on dense data only), decided when
-    /// the finest level is first tagged: an edit that re-tags none of it pays nothing.
+    /// The finest level's tags by slabs (bit path on dense data only), made when the
+    /// finest level is first tagged: an edit that re-tags none of it pays nothing.
     slabs: OnceLock<Option<slabs::SlabTags<'a>>>,
+    density: f64,
     opts: AmrOptions,
     reuse: Option<(&'a CacheState, Changes)>,
 }
@@ -795,7 +845,7 @@ impl<'a> Ctx<'a> {
         self.slabs
             .get_or_init(|| {
                 let gaps = self.rule.gaps.as_deref()?;
-                slabs::pay(self.pyramid, self.relevance).then_some(())?;
+                (self.density >= slabs::MIN_DENSITY).then_some(())?;
                 slabs::SlabTags::new(self.pyramid, self.volume, self.relevance, gaps)
             })
             .as_ref()
@@ -827,6 +877,8 @@ pub fn build_cached(
     let domain = CellBox::new([0; 3], coarsest.dims);
     let root_range = pyramid.range(volume, 0, &domain);
     let key = pyramid_key(pyramid);
+    let density = density(pyramid, relevance);
+    let opts = effective(opts, density);
     let prev = cache.state.take();
     let reuse = prev
         .as_ref()
@@ -839,6 +891,7 @@ pub fn build_cached(
         relevance,
         rule: &rule,
         slabs: OnceLock::new(),
+        density,
         opts,
         reuse,
     };
@@ -852,6 +905,8 @@ pub fn build_cached(
         ),
         _ => refine(&ctx, 0, domain, None),
     };
+    counters.min_extent = opts.min_extent;
+    counters.density = density;
     let mut tree = BrickTree {
         levels: pyramid.levels.len() as u32,
         ..Default::default()

@@ -18,26 +18,12 @@ use crate::core::relevance::Relevance;
 use crate::core::volume::Volume;
 use std::sync::OnceLock;
 
-/// Relevant fraction of the cells one level coarser than the finest stored one from
-/// which slabs are used. Measured on the built-in data sets (fractions there: neurons
-/// 0.011, vessels 0.059, molecule 0.21, brain 0.40): region by region was faster on
-/// neurons and vessels, slabs on brain (colormap change 61 → 52 ms).
+/// [`super::density`] (the relevant fraction one level coarser than the finest stored
+/// one, about twice the stored level's) from which slabs are used: extents waste little
+/// when the stored cells are dense enough. Measured on the built-in data sets
+/// (densities: neurons 0.011, vessels 0.059, molecule 0.21, brain 0.39): region by
+/// region was faster on neurons and vessels, slabs on brain (colormap change 61 → 52 ms).
 pub const MIN_DENSITY: f64 = 0.1;
-
-/// Whether slabs pay for `relevance`: extents waste little when the finest stored
-/// level's cells are dense enough, measured by the next coarser level, whose relevant
-/// fraction is about twice the stored one's (it has an eighth of the cells).
-pub fn pay(pyramid: &Pyramid, relevance: &Relevance) -> bool {
-    let Some(last) = pyramid.levels.iter().rposition(|l| !l.minmax.is_empty()) else {
-        return false;
-    };
-    let coarser = &pyramid.levels[last.saturating_sub(1)];
-    // Every 4th cell estimates the fraction well enough and keeps the test off the
-    // cost of a small colormap edit (vessels: 418 000 cells at that level).
-    let sampled = || coarser.minmax.iter().step_by(4);
-    let relevant = sampled().filter(|m| relevance.test(**m)).count();
-    relevant as f64 >= MIN_DENSITY * sampled().count() as f64
-}
 
 /// The finest level with stored entries.
 fn finest_stored(pyramid: &Pyramid) -> Option<&Level> {
