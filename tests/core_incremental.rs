@@ -79,6 +79,15 @@ fn edit(t: &mut [[f32; 4]], r: &mut Rng) {
     }
 }
 
+/// The pyramid of `v`, down to 2-cell levels (small volumes get several levels).
+fn pyramid(v: &Volume) -> Pyramid {
+    let opts = PyramidOptions {
+        min_extent: 2,
+        ..Default::default()
+    };
+    Pyramid::build(v, opts, &|_, _| {}).unwrap()
+}
+
 fn tf(table: &[[f32; 4]]) -> TransferFunction {
     TransferFunction::from_table((0.0, 255.0), table.to_vec(), Interpolation::Linear)
 }
@@ -121,7 +130,7 @@ proptest! {
     fn incremental_equals_scratch(seed in 0u64..100_000, steps in 2usize..7) {
         let mut r = Rng(seed);
         let v = volume([34, 29, 23], seed);
-        let pyr = Pyramid::build(&v, PyramidOptions { min_extent: 2, ..Default::default() }, &|_, _| {}).unwrap();
+        let pyr = pyramid(&v);
         for opts in strategies() {
             let mut table = base_table(&mut r);
             let mut cache = AmrCache::new();
@@ -141,15 +150,7 @@ proptest! {
 #[test]
 fn local_edits_reuse_subtrees() {
     let v = volume([48, 40, 32], 3);
-    let pyr = Pyramid::build(
-        &v,
-        PyramidOptions {
-            min_extent: 2,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+    let pyr = pyramid(&v);
     let mut r = Rng(11);
     for opts in strategies() {
         let table = base_table(&mut r);
@@ -224,15 +225,7 @@ fn dense_relevance_doubles_the_cut_extent_across_edits() {
         })
         .collect();
     let v = Volume::new(dims, [1.0; 3], VoxelData::U8(data)).unwrap();
-    let pyr = Pyramid::build(
-        &v,
-        PyramidOptions {
-            min_extent: 2,
-            ..Default::default()
-        },
-        &|_, _| {},
-    )
-    .unwrap();
+    let pyr = pyramid(&v);
     let opts = &strategies()[1];
     let m = opts.amr.min_extent;
     let density_of = |t: &[[f32; 4]]| {
