@@ -37,7 +37,8 @@ pub mod tagging;
 pub struct AmrOptions {
     /// Accept a box when tagged cells / cells ≥ this (η).
     pub efficiency: f32,
-    /// Minimum extent `m` of a box side created by a cut, in cells of the level.
+    /// Minimum extent `m` of a box side created by a cut, in cells of the level (cost
+    /// mode doubles it on dense relevance, [`DENSE_FRACTION`]).
     pub min_extent: u32,
     /// The frame-cost model's weights. `None`: the seed's rule (accept at efficiency
     /// η). `Some`: a box is accepted when its cost as one brick is at most the cost of
@@ -58,7 +59,8 @@ impl Default for AmrOptions {
 }
 
 impl AmrOptions {
-    /// Cost-model clustering with weights `w` and minimum cut extent `m`.
+    /// Cost-model clustering with weights `w` and minimum cut extent `m` (`2m` where the
+    /// relevance is dense, [`DENSE_FRACTION`]; [`AmrCounters::min_extent`] tells which).
     pub fn cost_model(w: BoxCost, m: u32) -> Self {
         AmrOptions {
             efficiency: 1.0,
