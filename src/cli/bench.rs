@@ -159,11 +159,27 @@ pub fn run(args: BenchArgs) -> Result<()> {
         unsafe { c.destroy() };
     }
     let rows = result?;
+    let fit = prediction_fit(&rows);
+    if let Some(f) = &fit {
+        println!(
+            "\npredicted / measured frame: median {:.2} over {} rows; scaled by it, {} within \
+             10 % (median error {:.1} %){}",
+            f.scale,
+            f.rows,
+            f.within_10pct,
+            100.0 * f.median_error,
+            if (f.scale - 1.0).abs() > 0.15 {
+                "; `sparsevol calibrate` measures this device's coefficients"
+            } else {
+                ""
+            }
+        );
+    }
     if let Some(dir) = &args.plots {
         write_plots(dir, &rows)?;
     }
     if let Some(path) = &args.json {
-        let out = json!({ "cost_model": model, "rows": rows });
+        let out = json!({ "cost_model": model, "prediction": fit, "rows": rows });
         let text = serde_json::to_string_pretty(&out)?;
         sparsevol::core::output::write_atomic(path, |w| {
             use std::io::Write;
@@ -171,6 +187,44 @@ pub fn run(args: BenchArgs) -> Result<()> {
         })?;
     }
     Ok(())
+}
+
+/// How the cost model's predicted frames compare with the measured ones: the model's
+/// coefficients belong to one device (built-in ones to the machine they were measured
+/// on), so its scale can be off while it still ranks the strategies right.
+#[derive(Debug, serde::Serialize)]
+struct PredictionFit {
+    /// Rows with a measured frame.
+    rows: usize,
+    /// Median of predicted / measured (the upper one of an even count, as [`median`]).
+    scale: f64,
+    /// Rows within 10 % of the measured frame once the prediction is divided by `scale`.
+    within_10pct: usize,
+    /// Median relative error after that division.
+    median_error: f64,
+}
+
+/// [`PredictionFit`] of the rows that have a measured frame; `None` without any.
+fn prediction_fit(rows: &[Value]) -> Option<PredictionFit> {
+    let mut ratios: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| Some(r["predicted_frame_ms"].as_f64()? / r["frame_ms"].as_f64()?))
+        .filter(|q| q.is_finite() && *q > 0.0)
+        .collect();
+    if ratios.is_empty() {
+        return None;
+    }
+    let scale = median(&mut ratios.clone());
+    let mut errors: Vec<f64> = ratios
+        .iter_mut()
+        .map(|q| (*q / scale - 1.0).abs())
+        .collect();
+    Some(PredictionFit {
+        rows: errors.len(),
+        scale,
+        within_10pct: errors.iter().filter(|&&e| e < 0.1).count(),
+        median_error: median(&mut errors),
+    })
 }
 
 /// Measures every data set × strategy and prints the Markdown rows.
@@ -452,4 +506,28 @@ fn write_plots(dir: &std::path::Path, rows: &[Value]) -> Result<()> {
         })?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The scale is the median ratio; errors are counted after dividing by it; rows
+    /// without a frame are left out.
+    #[test]
+    fn prediction_fit_scales_by_the_median_ratio() {
+        let row = |p: f64, m: Option<f64>| json!({ "predicted_frame_ms": p, "frame_ms": m });
+        let rows = [
+            row(20.0, Some(10.0)),
+            row(42.0, Some(20.0)),
+            row(60.0, Some(30.0)),
+            row(100.0, Some(25.0)),
+            row(5.0, None),
+        ];
+        let f = prediction_fit(&rows).unwrap();
+        assert_eq!(f.rows, 4);
+        assert!((f.scale - 2.1).abs() < 1e-9, "{}", f.scale);
+        assert_eq!(f.within_10pct, 3);
+        assert!(prediction_fit(&rows[4..]).is_none());
+    }
 }
