@@ -214,11 +214,8 @@ fn prediction_fit(rows: &[Value]) -> Option<PredictionFit> {
     if ratios.is_empty() {
         return None;
     }
-    let scale = median(&mut ratios.clone());
-    let mut errors: Vec<f64> = ratios
-        .iter_mut()
-        .map(|q| (*q / scale - 1.0).abs())
-        .collect();
+    let scale = median(&mut ratios);
+    let mut errors: Vec<f64> = ratios.iter().map(|q| (q / scale - 1.0).abs()).collect();
     Some(PredictionFit {
         rows: errors.len(),
         scale,

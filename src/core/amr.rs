@@ -88,13 +88,23 @@ pub const DENSE_FRACTION: f64 = 0.3;
 /// for an estimate, and cheap beside a small colormap edit), 0 without stored levels.
 /// What the bricking's choices for dense data go by.
 pub fn density(pyramid: &Pyramid, relevance: &Relevance) -> f64 {
-    let Some(last) = pyramid.levels.iter().rposition(|l| !l.minmax.is_empty()) else {
+    let Some(last) = finest_stored(pyramid) else {
         return 0.0;
     };
     let coarser = &pyramid.levels[last.saturating_sub(1)];
-    let sampled = || coarser.minmax.iter().step_by(13);
-    let relevant = sampled().filter(|m| relevance.test(**m)).count();
-    relevant as f64 / sampled().count().max(1) as f64
+    let (tested, relevant) = coarser
+        .minmax
+        .iter()
+        .step_by(13)
+        .fold((0usize, 0usize), |(n, r), m| {
+            (n + 1, r + relevance.test(*m) as usize)
+        });
+    relevant as f64 / tested.max(1) as f64
+}
+
+/// The index of the finest level with stored entries.
+fn finest_stored(pyramid: &Pyramid) -> Option<usize> {
+    pyramid.levels.iter().rposition(|l| !l.minmax.is_empty())
 }
 
 /// The options clustering runs with for `density`: the cost model's `m` doubled on

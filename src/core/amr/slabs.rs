@@ -25,11 +25,6 @@ use std::sync::OnceLock;
 /// region was faster on neurons and vessels, slabs on brain (colormap change 61 → 52 ms).
 pub const MIN_DENSITY: f64 = 0.1;
 
-/// The finest level with stored entries.
-fn finest_stored(pyramid: &Pyramid) -> Option<&Level> {
-    pyramid.levels.iter().rev().find(|l| !l.minmax.is_empty())
-}
-
 /// The finest level's tags over the relevant cells of the finest stored level.
 pub struct SlabTags<'a> {
     volume: &'a Volume,
@@ -71,7 +66,7 @@ impl<'a> SlabTags<'a> {
         if pyramid.finest().is_stored() {
             return None;
         }
-        let stored = finest_stored(pyramid)?;
+        let stored = &pyramid.levels[super::finest_stored(pyramid)?];
         let cells = pyramid.finest().dims.map(|n| n as usize);
         let slabs = (0..stored.dims[2]).map(|_| OnceLock::new()).collect();
         Some(SlabTags {

@@ -940,7 +940,7 @@ mod tests {
             let (lo, hi) = (region.lo, region.hi);
             let [sx, sy, _] = region.size().map(|n| n as usize);
             let gaps = rule.gaps.as_deref().expect("checked");
-            // Not gated by density ([`super::super::slabs::pay`]): always checked.
+            // Whatever the density (`amr::slabs::MIN_DENSITY` gates them in builds).
             let slabs = SlabTags::new(&p, &v, &rel, gaps);
             proptest::prop_assert!(slabs.is_some(), "the finest level is not stored");
             for by_slabs in [None, slabs.as_ref()] {
