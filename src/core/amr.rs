@@ -112,7 +112,7 @@ fn finest_stored(pyramid: &Pyramid) -> Option<usize> {
 fn effective(opts: AmrOptions, density: f64) -> AmrOptions {
     match opts.cost {
         Some(_) if density >= DENSE_FRACTION => AmrOptions {
-            min_extent: 2 * opts.min_extent,
+            min_extent: opts.min_extent.saturating_mul(2),
             ..opts
         },
         _ => opts,
