@@ -32,6 +32,22 @@ impl Rng {
 
 /// Random soft blobs in a u8 volume: structure at several sizes, like sparse data.
 fn blob_volume(dims: [usize; 3], blobs: usize, seed: u64) -> Volume {
+    let data = blob_field(dims, blobs, seed)
+        .iter()
+        .map(|&v| v as u8)
+        .collect();
+    Volume::new(dims, [1.0, 1.5, 0.8], VoxelData::U8(data)).unwrap()
+}
+
+/// The same blobs in f32, values not rounded (simulation output): the bit path reads
+/// them through the pyramid's codes.
+fn blob_volume_f32(dims: [usize; 3], blobs: usize, seed: u64) -> Volume {
+    let data = blob_field(dims, blobs, seed);
+    Volume::new(dims, [1.0, 1.5, 0.8], VoxelData::F32(data)).unwrap()
+}
+
+/// The blobs' values in 0..255.
+fn blob_field(dims: [usize; 3], blobs: usize, seed: u64) -> Vec<f32> {
     let mut r = Rng(seed);
     let centres: Vec<([f32; 3], f32)> = (0..blobs)
         .map(|_| {
@@ -39,7 +55,7 @@ fn blob_volume(dims: [usize; 3], blobs: usize, seed: u64) -> Volume {
             (c, r.range(1.0, 6.0))
         })
         .collect();
-    let mut data = vec![0u8; dims.iter().product()];
+    let mut data = vec![0f32; dims.iter().product()];
     for k in 0..dims[2] {
         for j in 0..dims[1] {
             for i in 0..dims[0] {
@@ -51,11 +67,11 @@ fn blob_volume(dims: [usize; 3], blobs: usize, seed: u64) -> Volume {
                         (-d2 / (rad * rad)).exp()
                     })
                     .fold(0.0, f32::max);
-                data[i + dims[0] * (j + dims[1] * k)] = (v * 255.0) as u8;
+                data[i + dims[0] * (j + dims[1] * k)] = v * 255.0;
             }
         }
     }
-    Volume::new(dims, [1.0, 1.5, 0.8], VoxelData::U8(data)).unwrap()
+    data
 }
 
 /// The min/max pyramid of `v`, stopping before levels shorter than `min_extent`.
@@ -160,8 +176,13 @@ fn assert_bricks_disjoint_and_inside(tree: &BrickTree, cells: [u32; 3]) {
 
 #[test]
 fn every_relevant_cell_in_exactly_one_brick() {
-    for seed in 0..6 {
-        let v = blob_volume([41, 33, 29], 6, seed);
+    for (seed, float) in (0..6).flat_map(|s| [(s, false), (s, true)]) {
+        let v = if float {
+            blob_volume_f32([41, 33, 29], 6, seed)
+        } else {
+            blob_volume([41, 33, 29], 6, seed)
+        };
+        let label = format!("{seed}{}", if float { " f32" } else { "" });
         let pyr = pyramid(&v, 2);
         let tf = step_tf(60.0 + 20.0 * seed as f32);
         let rel = Relevance::new(&tf, &pyr, v.spacing(), 0.03);
@@ -170,21 +191,21 @@ fn every_relevant_cell_in_exactly_one_brick() {
             let cov = bricking::coverage(&pyr, &v, &rel, &p.tree);
             assert!(
                 cov.relevant_cells > 0,
-                "seed {seed}: no relevant cells, test is vacuous"
+                "seed {label}: no relevant cells, test is vacuous"
             );
             assert_eq!(
                 cov.uncovered_relevant_cells, 0,
-                "seed {seed} {:?}",
+                "seed {label} {:?}",
                 opts.method
             );
-            assert_eq!(cov.overlapping_cells, 0, "seed {seed} {:?}", opts.method);
+            assert_eq!(cov.overlapping_cells, 0, "seed {label} {:?}", opts.method);
             assert_bricks_disjoint_and_inside(&p.tree, pyr.finest().dims);
             if opts.method == Method::Amr
                 || (opts.method == Method::Octree && opts.octree.merge_ratio >= 0.5)
             {
                 assert!(
                     cov.covered_cells < cov.cells,
-                    "seed {seed} {:?}: sparse data covered whole",
+                    "seed {label} {:?}: sparse data covered whole",
                     opts.method
                 );
             }

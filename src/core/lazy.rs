@@ -121,12 +121,11 @@ impl<'a> LazyVolume<'a> {
     pub fn relevant_chunks(&self, tf: &TransferFunction, alpha_thres: f32) -> Vec<usize> {
         let ix = &*self.index;
         let codec = pyramid::codec_for(ix.voxel_type, ix.range);
-        let inv = 1.0 / codec.scale;
         let code = |r: [f32; 2]| -> [u16; 2] {
             match ix.voxel_type {
                 VoxelType::F32 => [
-                    ((r[0] - codec.offset) * inv).clamp(0.0, 65535.0).floor() as u16,
-                    ((r[1] - codec.offset) * inv).clamp(0.0, 65535.0).ceil() as u16,
+                    codec.position(r[0]).floor() as u16,
+                    codec.position(r[1]).ceil() as u16,
                 ],
                 _ => [r[0] as u16, r[1] as u16],
             }

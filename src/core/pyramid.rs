@@ -24,6 +24,15 @@ impl Codec {
     pub fn value(&self, code: u16) -> f32 {
         self.offset + code as f32 * self.scale
     }
+
+    /// Where a float sample lies on the code scale, clamped to it: its codes are
+    /// `floor ..= ceil` of this (the minimum rounded down, the maximum up). The one
+    /// formula for every reader of f32 samples (the pyramid and the tagging's bit path
+    /// must agree on each sample).
+    #[inline]
+    pub fn position(&self, x: f32) -> f32 {
+        ((x - self.offset) * (1.0 / self.scale)).clamp(0.0, 65535.0)
+    }
 }
 
 /// One level: `dims` cells, each standing for `scale` finest cells per axis (partial at
@@ -415,9 +424,8 @@ fn fold_row(data: &VoxelData, codec: Codec, start: usize, lo: &mut [u16], hi: &m
             }
         }
         VoxelData::F32(v) => {
-            let inv = 1.0 / codec.scale;
             for ((l, h), &x) in rows.zip(&v[start..start + n]) {
-                let t = ((x - codec.offset) * inv).clamp(0.0, 65535.0);
+                let t = codec.position(x);
                 *l = (*l).min(t.floor() as u16);
                 *h = (*h).max(t.ceil() as u16);
             }

@@ -442,12 +442,11 @@ impl Resident {
         let nc = ix.dims.map(|n| n - 1);
         let ch = ix.chunk;
         let s = scale.map(|v| v as usize);
-        let inv = 1.0 / codec.scale;
         let code = |r: [f32; 2]| -> [u16; 2] {
             match ix.voxel_type {
                 VoxelType::F32 => [
-                    ((r[0] - codec.offset) * inv).clamp(0.0, 65535.0).floor() as u16,
-                    ((r[1] - codec.offset) * inv).clamp(0.0, 65535.0).ceil() as u16,
+                    codec.position(r[0]).floor() as u16,
+                    codec.position(r[1]).ceil() as u16,
                 ],
                 _ => [r[0] as u16, r[1] as u16],
             }

@@ -13,7 +13,7 @@
 
 use super::tagging::{bits_at, outside_bits, prefetch, words};
 use crate::core::brick::CellBox;
-use crate::core::pyramid::{Level, Pyramid};
+use crate::core::pyramid::{Codec, Level, Pyramid};
 use crate::core::relevance::Relevance;
 use crate::core::volume::Volume;
 use std::sync::OnceLock;
@@ -28,6 +28,8 @@ pub const MIN_DENSITY: f64 = 0.1;
 /// The finest level's tags over the relevant cells of the finest stored level.
 pub struct SlabTags<'a> {
     volume: &'a Volume,
+    /// The codes of float samples.
+    codec: Codec,
     relevance: &'a Relevance,
     /// The runs of irrelevant codes ([`super::tagging::SampleRule::gaps`]).
     gaps: &'a [[u16; 2]],
@@ -71,6 +73,7 @@ impl<'a> SlabTags<'a> {
         let slabs = (0..stored.dims[2]).map(|_| OnceLock::new()).collect();
         Some(SlabTags {
             volume,
+            codec: pyramid.codec,
             relevance,
             gaps,
             stored,
@@ -172,7 +175,14 @@ impl<'a> SlabTags<'a> {
                     }
                     for (g, &gap) in self.gaps.iter().enumerate() {
                         let at = offsets[jz] + (yy * planes + g) * w;
-                        outside_bits(data, start, gap, &mut bytes, &mut cur[at..at + w]);
+                        outside_bits(
+                            data,
+                            self.codec,
+                            start,
+                            gap,
+                            &mut bytes,
+                            &mut cur[at..at + w],
+                        );
                     }
                 }
             }

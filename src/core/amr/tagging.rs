@@ -8,17 +8,21 @@
 //! 16-bit lanes, with no per-cell range lookup. The window test is separable: labels
 //! are merged along z, then y, then x with [`merge`] (equal labels stay, different ones
 //! become the marker), each pass a loop over a row that the compiler vectorises. Float
-//! data (whose codes are ranges) takes the `[min, max]` path through [`Pyramid::cells`].
+//! data (whose codes are ranges) takes the `[min, max]` path through [`Pyramid::cells`]
+//! there.
 //!
 //! At the finest level, colormaps with few runs of irrelevant codes (a threshold, a
 //! band: [`SampleRule`]) skip the labels: each sample gives one bit per run (outside
 //! it or not), and the window ORs are shifts and ORs of whole words. That drops the
-//! table lookup per sample, which was most of the tagging time. On dense data the bit
-//! path reads its samples a slab at a time in address order instead ([`SlabTags`]).
+//! table lookup per sample, which was most of the tagging time. Float samples take it
+//! too (a sample's codes lie inside a run iff its position on the code scale does,
+//! [`Codec::position`]): their colormap changes were 4–9× those of u8 data before. On
+//! dense data the bit path reads its samples a slab at a time in address order instead
+//! ([`SlabTags`]).
 
 use super::slabs::SlabTags;
 use crate::core::brick::CellBox;
-use crate::core::pyramid::Pyramid;
+use crate::core::pyramid::{Codec, Pyramid};
 use crate::core::relevance::{Relevance, SAMPLE_RELEVANT};
 use crate::core::volume::{Volume, VoxelData};
 
@@ -128,14 +132,16 @@ impl<'a> Tagger<'a> {
         l: usize,
         region: CellBox,
     ) -> Self {
-        // Gaps and labels read the samples directly: float data and chunk-backed volumes
-        // (whose samples live in chunks, `Volume::resident`) take the range path.
-        let direct = !matches!(volume.data(), VoxelData::F32(_)) && volume.resident().is_none();
+        // Gaps and labels read the samples directly: chunk-backed volumes (whose samples
+        // live in chunks, `Volume::resident`) take the range path, and so does float data
+        // where gaps do not apply (labels index codes, which f32 samples are not).
+        let direct = volume.resident().is_none();
+        let integer = !matches!(volume.data(), VoxelData::F32(_));
         Tagger {
             pyramid,
             volume,
             relevance,
-            labels: rule.labels.as_deref().filter(|_| direct),
+            labels: rule.labels.as_deref().filter(|_| direct && integer),
             gaps: rule.gaps.as_deref().filter(|_| direct),
             slabs: slabs.filter(|_| direct),
             l,
@@ -296,7 +302,14 @@ impl Tagger<'_> {
                     prefetch(self.volume.data(), start + plane, width);
                 }
                 for (row, &gap) in rows.chunks_mut(ws).zip(gaps) {
-                    outside_bits(self.volume.data(), start, gap, bytes, row);
+                    outside_bits(
+                        self.volume.data(),
+                        self.pyramid.codec,
+                        start,
+                        gap,
+                        bytes,
+                        row,
+                    );
                 }
             }
             self.bit_cache.push((z, bits));
@@ -354,10 +367,12 @@ fn keep_layers<T>(
 }
 
 /// Bit `x` of `out` set when sample `start + x` lies outside `gap`, for the samples of
-/// `bytes.len()` (a scratch row of that length); the bits past them are cleared.
+/// `bytes.len()` (a scratch row of that length); the bits past them are cleared. A
+/// float sample's codes are those `codec` gives it in the pyramid ([`outside_row`]).
 #[inline]
 pub(super) fn outside_bits(
     data: &VoxelData,
+    codec: Codec,
     start: usize,
     gap: [u16; 2],
     bytes: &mut [u8],
@@ -369,7 +384,7 @@ pub(super) fn outside_bits(
     {
         return outside_bits_u8(d, start, bytes.len(), gap, out);
     }
-    outside_row(data, start, gap, bytes);
+    outside_row(data, codec, start, gap, bytes);
     out.fill(0);
     pack(bytes, out);
 }
@@ -420,9 +435,12 @@ fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &m
 }
 
 /// `out[x] = 1` when sample `start + x` lies outside `[lo, hi]`: a wrapping difference
-/// compared once, so that the loop vectorises.
+/// compared once, so that the loop vectorises. A float sample stands for the codes
+/// `floor(t) ..= ceil(t)` of its position `t` on `codec`'s scale (as the pyramid folds
+/// it), which lie inside the run iff `lo <= t <= hi`: `t` is computed as the pyramid
+/// computes it, so both agree on every sample.
 #[inline]
-fn outside_row(data: &VoxelData, start: usize, [lo, hi]: [u16; 2], out: &mut [u8]) {
+fn outside_row(data: &VoxelData, codec: Codec, start: usize, [lo, hi]: [u16; 2], out: &mut [u8]) {
     let n = out.len();
     match data {
         // u8 data holds no code above 255: a run up there holds no sample.
@@ -438,7 +456,13 @@ fn outside_row(data: &VoxelData, start: usize, [lo, hi]: [u16; 2], out: &mut [u8
                 *o = (v.wrapping_sub(lo) > hi - lo) as u8;
             }
         }
-        VoxelData::F32(_) => unreachable!("float data takes the range path"),
+        VoxelData::F32(d) => {
+            let (lo, hi) = (lo as f32, hi as f32);
+            for (o, &x) in out.iter_mut().zip(&d[start..start + n]) {
+                let t = codec.position(x);
+                *o = !(lo <= t && t <= hi) as u8;
+            }
+        }
     }
 }
 
@@ -720,10 +744,14 @@ mod tests {
                 for start in [0, 3, 300, samples.len() - n, samples.len() - n - 1] {
                     let mut bytes = vec![0u8; n];
                     let mut want = vec![0u64; words(n)];
-                    outside_row(&data, start, gap, &mut bytes);
+                    let codec = Codec {
+                        offset: 0.0,
+                        scale: 1.0,
+                    };
+                    outside_row(&data, codec, start, gap, &mut bytes);
                     pack(&bytes, &mut want);
                     let mut got = vec![!0u64; words(n)];
-                    outside_bits(&data, start, gap, &mut bytes, &mut got);
+                    outside_bits(&data, codec, start, gap, &mut bytes, &mut got);
                     assert_eq!(got, want, "gap {gap:?} n {n} start {start}");
                 }
             }
@@ -904,17 +932,18 @@ mod tests {
 
         /// The bit path (at most two runs of irrelevant codes: a threshold, a band, all
         /// but a band, or none) equals the range test at the finest level for any region,
-        /// on u8 and u16, region by region and by slabs ([`SlabTags`]; rows of several
-        /// words, stored scales that do not divide 64).
+        /// on u8, u16 and f32 (whose samples the pyramid quantises), region by region and
+        /// by slabs ([`SlabTags`]; rows of several words, stored scales that do not
+        /// divide 64).
         #[test]
         fn bit_path_equals_the_range_test(
             dims in (2usize..150, 2usize..20, 2usize..10),
             seed in 0u64..1_000_000,
-            wide in proptest::bool::ANY,
+            kind in 0u8..3,
             shape in 0u8..5,
             factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 2], [2, 2, 3]]),
         ) {
-            let (v, p, _, mut rnd) = random_case(dims, seed, wide as u8, factor, false, false);
+            let (v, p, _, mut rnd) = random_case(dims, seed, kind, factor, false, false);
             // Visible above or below a threshold, in a band, all but a band, everywhere.
             let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
             let band = a.min(b)..=a.max(b);
@@ -955,6 +984,77 @@ mod tests {
                             let slabs = by_slabs.is_some();
                             proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}, slabs {}", ii, jj, k, slabs);
                         }
+                    }
+                }
+            }
+        }
+
+        /// f32 samples on and next to the edges of the runs of irrelevant codes (a
+        /// sample's codes are floor..=ceil of its position on the code scale): the bit
+        /// path equals the range test there, where rounding decides.
+        #[test]
+        fn f32_bit_path_equals_the_range_test_at_code_edges(
+            dims in (2usize..70, 2usize..12, 2usize..8),
+            seed in 0u64..1_000_000,
+            shape in 0u8..3,
+        ) {
+            let mut st = seed;
+            let mut rnd = move || {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (st >> 33) as f32 / (1u64 << 31) as f32
+            };
+            // Samples spanning exactly 0..=65535, so that the codes are the values.
+            let top = 65535.0f32;
+            let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
+            let band = a.min(b)..=a.max(b);
+            let table: Vec<[f32; 4]> = (0..32)
+                .map(|i| {
+                    let on = match shape {
+                        0 => i >= a,
+                        1 => band.contains(&i),
+                        _ => !band.contains(&i),
+                    };
+                    [1.0, 1.0, 1.0, if on { 0.2 } else { 0.0 }]
+                })
+                .collect();
+            let tf = TransferFunction::from_table((0.0, top), table, Interpolation::Linear);
+            let codec = Codec { offset: 0.0, scale: 1.0 };
+            let edges: Vec<f32> = Relevance::for_codes(&tf, codec, 65535, [1.0; 3], 0.03)
+                .gaps(MAX_GAPS)
+                .unwrap_or_default()
+                .iter()
+                .flat_map(|g| [g[0] as f32, g[1] as f32])
+                .collect();
+            let n = dims.0 * dims.1 * dims.2;
+            let mut data: Vec<f32> = (0..n)
+                .map(|_| match edges.get((rnd() * edges.len() as f32) as usize) {
+                    Some(&e) if rnd() < 0.8 => {
+                        let d = [-1.0, -0.5, -0.25, 0.0, 0.25, 0.5, 1.0][(rnd() * 7.0) as usize % 7];
+                        (e + d).clamp(0.0, top)
+                    }
+                    _ => rnd() * top,
+                })
+                .collect();
+            (data[0], data[n - 1]) = (0.0, top);
+            let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], VoxelData::F32(data)).unwrap();
+            let options = PyramidOptions { min_extent: 1, ..Default::default() };
+            let p = Pyramid::build(&v, options, &|_, _| {}).unwrap();
+            proptest::prop_assert_eq!(p.codec, codec);
+            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let rule = SampleRule::new(&rel);
+            proptest::prop_assert!(rule.gaps.is_some(), "two runs at most");
+            let l = p.levels.len() - 1;
+            let region = CellBox::new([0; 3], p.levels[l].dims);
+            let [sx, sy, sz] = region.size().map(|n| n as usize);
+            let mut t = Tagger::new(&p, &v, &rel, &rule, None, l, region);
+            let mut out = vec![0u64; sy * words(sx)];
+            for k in 0..sz as u32 {
+                t.layer(k, &mut out);
+                let want = rel.tags(&p, &v, l, &CellBox::new([0, 0, k], [sx as u32, sy as u32, k + 1]));
+                for jj in 0..sy {
+                    for ii in 0..sx {
+                        let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                        proptest::prop_assert_eq!(got, want[jj * sx + ii], "cell {} {} {}", ii, jj, k);
                     }
                 }
             }
