@@ -2,23 +2,23 @@
 //! [`super::TagGrid`] is built from.
 //!
 //! Stored levels test their `[min, max]` entries. Levels that are not stored (the finest
-//! ones) are read from the samples; for integer data every sample is first mapped to
-//! its label ([`Relevance::sample_labels`]), and a cell is irrelevant iff all samples of
-//! its window carry one label other than [`SAMPLE_RELEVANT`] — equality compares on
-//! 16-bit lanes, with no per-cell range lookup. The window test is separable: labels
-//! are merged along z, then y, then x with [`merge`] (equal labels stay, different ones
-//! become the marker), each pass a loop over a row that the compiler vectorises. Float
-//! data (whose codes are ranges) takes the `[min, max]` path through [`Pyramid::cells`]
-//! there.
+//! ones) are read from the samples; every sample is first mapped to its label
+//! ([`Relevance::sample_labels`]), and a cell is irrelevant iff all samples of its window
+//! carry one label other than [`SAMPLE_RELEVANT`] — equality compares on 16-bit lanes,
+//! with no per-cell range lookup. The window test is separable: labels are merged along
+//! z, then y, then x with [`merge`] (equal labels stay, different ones become the
+//! marker), each pass a loop over a row that the compiler vectorises. A float sample,
+//! whose codes are a range (the floor and ceiling of its position on the code scale,
+//! [`Codec::position`]), is labelled as a window of those two codes. Chunk-backed
+//! volumes take the `[min, max]` path through [`Pyramid::cells`].
 //!
 //! At the finest level, colormaps with few runs of irrelevant codes (a threshold, a
 //! band: [`SampleRule`]) skip the labels: each sample gives one bit per run (outside
 //! it or not), and the window ORs are shifts and ORs of whole words. That drops the
-//! table lookup per sample, which was most of the tagging time. Float samples take it
-//! too (a sample's codes lie inside a run iff its position on the code scale does,
-//! [`Codec::position`]): their colormap changes were 4–9× those of u8 data before. On
-//! dense data the bit path reads its samples a slab at a time in address order instead
-//! ([`SlabTags`]).
+//! table lookup per sample, which was most of the tagging time. A float sample's codes
+//! lie inside a run iff its position does. (Float data took the `[min, max]` path
+//! before, its colormap changes 4–9× those of u8 data.) On dense data the bit path reads
+//! its samples a slab at a time in address order instead ([`SlabTags`]).
 
 use super::slabs::SlabTags;
 use crate::core::brick::CellBox;
@@ -133,15 +133,13 @@ impl<'a> Tagger<'a> {
         region: CellBox,
     ) -> Self {
         // Gaps and labels read the samples directly: chunk-backed volumes (whose samples
-        // live in chunks, `Volume::resident`) take the range path, and so does float data
-        // where gaps do not apply (labels index codes, which f32 samples are not).
+        // live in chunks, `Volume::resident`) take the range path.
         let direct = volume.resident().is_none();
-        let integer = !matches!(volume.data(), VoxelData::F32(_));
         Tagger {
             pyramid,
             volume,
             relevance,
-            labels: rule.labels.as_deref().filter(|_| direct && integer),
+            labels: rule.labels.as_deref().filter(|_| direct),
             gaps: rule.gaps.as_deref().filter(|_| direct),
             slabs: slabs.filter(|_| direct),
             l,
@@ -215,7 +213,7 @@ impl<'a> Tagger<'a> {
                 if ahead {
                     prefetch(self.volume.data(), start + plane, width);
                 }
-                label_row(self.volume.data(), labels, start, row);
+                label_row(self.volume.data(), self.pyramid.codec, labels, start, row);
             }
             self.cache.push((z, lab));
         }
@@ -673,9 +671,11 @@ pub(super) fn prefetch(data: &VoxelData, start: usize, n: usize) {
     let _ = (data, start, n);
 }
 
-/// Labels of `row.len()` samples from `start`.
+/// Labels of `row.len()` samples from `start`. A float sample stands for its codes
+/// `floor(t)` and `ceil(t)` ([`Codec::position`]), whose merged label is the one a window
+/// holding both would get: the window rule then applies to the codes of all its samples.
 #[inline]
-fn label_row(data: &VoxelData, labels: &[u16], start: usize, row: &mut [u16]) {
+fn label_row(data: &VoxelData, codec: Codec, labels: &[u16], start: usize, row: &mut [u16]) {
     let n = row.len();
     match data {
         VoxelData::U8(d) => {
@@ -688,7 +688,12 @@ fn label_row(data: &VoxelData, labels: &[u16], start: usize, row: &mut [u16]) {
                 *o = labels[x as usize];
             }
         }
-        VoxelData::F32(_) => unreachable!("float data takes the range path"),
+        VoxelData::F32(d) => {
+            for (o, &x) in row.iter_mut().zip(&d[start..start + n]) {
+                let t = codec.position(x);
+                *o = merge(labels[t.floor() as usize], labels[t.ceil() as usize]);
+            }
+        }
     }
 }
 
@@ -991,7 +996,7 @@ mod tests {
 
         /// f32 samples on and next to the edges of the runs of irrelevant codes (a
         /// sample's codes are floor..=ceil of its position on the code scale): the bit
-        /// path equals the range test there, where rounding decides.
+        /// path and the labels equal the range test there, where rounding decides.
         #[test]
         fn f32_bit_path_equals_the_range_test_at_code_edges(
             dims in (2usize..70, 2usize..12, 2usize..8),
@@ -1041,36 +1046,45 @@ mod tests {
             let p = Pyramid::build(&v, options, &|_, _| {}).unwrap();
             proptest::prop_assert_eq!(p.codec, codec);
             let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
-            let rule = SampleRule::new(&rel);
-            proptest::prop_assert!(rule.gaps.is_some(), "two runs at most");
+            let bits = SampleRule::new(&rel);
+            proptest::prop_assert!(bits.gaps.is_some(), "two runs at most");
+            // Labels exist unless nearly every code is relevant (no gaps to label).
+            let labels = SampleRule { gaps: None, ..SampleRule::new(&rel) };
+            let gaps = bits.gaps.as_deref().unwrap_or_default();
+            proptest::prop_assert!(labels.labels.is_some() || gaps.is_empty());
             let l = p.levels.len() - 1;
             let region = CellBox::new([0; 3], p.levels[l].dims);
             let [sx, sy, sz] = region.size().map(|n| n as usize);
-            let mut t = Tagger::new(&p, &v, &rel, &rule, None, l, region);
-            let mut out = vec![0u64; sy * words(sx)];
-            for k in 0..sz as u32 {
-                t.layer(k, &mut out);
-                let want = rel.tags(&p, &v, l, &CellBox::new([0, 0, k], [sx as u32, sy as u32, k + 1]));
-                for jj in 0..sy {
-                    for ii in 0..sx {
-                        let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
-                        proptest::prop_assert_eq!(got, want[jj * sx + ii], "cell {} {} {}", ii, jj, k);
+            for (path, rule) in [("bits", &bits), ("labels", &labels)] {
+                if rule.gaps.is_none() && rule.labels.is_none() {
+                    continue;
+                }
+                let mut t = Tagger::new(&p, &v, &rel, rule, None, l, region);
+                let mut out = vec![0u64; sy * words(sx)];
+                for k in 0..sz as u32 {
+                    t.layer(k, &mut out);
+                    let want = rel.tags(&p, &v, l, &CellBox::new([0, 0, k], [sx as u32, sy as u32, k + 1]));
+                    for jj in 0..sy {
+                        for ii in 0..sx {
+                            let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                            proptest::prop_assert_eq!(got, want[jj * sx + ii], "{} cell {} {} {}", path, ii, jj, k);
+                        }
                     }
                 }
             }
         }
 
         /// Label and bit tagging equal the range test at every level, stored or not,
-        /// for any region and colormap, on u8 and u16 data.
+        /// for any region and colormap, on u8, u16 and f32 data.
         #[test]
         fn layers_equal_the_range_test(
             dims in (2usize..20, 2usize..20, 2usize..12),
             seed in 0u64..1_000_000,
-            wide in proptest::bool::ANY,
+            kind in 0u8..3,
             nearest in proptest::bool::ANY,
             ramps in proptest::bool::ANY,
         ) {
-            let (v, p, rel, mut rnd) = random_case(dims, seed, wide as u8, [2; 3], nearest, ramps);
+            let (v, p, rel, mut rnd) = random_case(dims, seed, kind, [2; 3], nearest, ramps);
             let mut rule = SampleRule::new(&rel);
             proptest::prop_assert!(rule.labels.is_some());
             if seed % 2 == 0 {
@@ -1112,8 +1126,7 @@ mod tests {
             factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 4]]),
             nearest in proptest::bool::ANY,
         ) {
-            // u16 and f32 (the range path), and factors other than 2 (the generic
-            // x reduction).
+            // u16 and f32, and factors other than 2 (the generic x reduction).
             let (v, p, rel, mut rnd) = random_case(dims, seed, kind, factor, nearest, seed % 3 == 0);
             let rule = SampleRule::new(&rel);
             let pick = |d: [u32; 3], rnd: &mut dyn FnMut() -> f32| {
