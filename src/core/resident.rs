@@ -453,6 +453,21 @@ impl Resident {
         };
         // The fill codes of incomplete chunks, once per call.
         let fill: Vec<[u16; 2]> = ix.cells.iter().map(|&r| code(r)).collect();
+        if s == [1, 1, 1] {
+            let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
+                self.finest_layer(region, region.lo[2] as usize + kk, &code, &fill, dst)
+            };
+            if parallel {
+                out.par_chunks_mut(layer)
+                    .enumerate()
+                    .for_each(|(kk, dst)| one_layer(kk, dst));
+            } else {
+                for (kk, dst) in out.chunks_mut(layer).enumerate() {
+                    one_layer(kk, dst);
+                }
+            }
+            return out;
+        }
         let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
             let k = region.lo[2] as usize + kk;
             for jj in 0..sy {
@@ -509,6 +524,76 @@ impl Resident {
             }
         }
         out
+    }
+}
+
+impl Resident {
+    /// [`Resident::cell_codes`] of layer `k` of `region` at the finest level, a row at a
+    /// time: a finest cell lies in one chunk, so a run of complete chunks along a row
+    /// reads its samples as four sample rows (the cells' windows), folded per column
+    /// and then pairwise; cells of an incomplete chunk get its fill. Per cell, the
+    /// general rule read its eight samples through four row lookups (sparse-tubes'
+    /// colormap change spent most of its time there).
+    fn finest_layer(
+        &self,
+        region: &CellBox,
+        k: usize,
+        code: &impl Fn([f32; 2]) -> [u16; 2],
+        fill: &[[u16; 2]],
+        dst: &mut [[u16; 2]],
+    ) {
+        let ix = &*self.index;
+        let ch = ix.chunk;
+        let [x0, x1] = [region.lo[0] as usize, region.hi[0] as usize];
+        let sx = x1 - x0;
+        let (mut lo, mut hi) = (vec![0f32; sx + 1], vec![0f32; sx + 1]);
+        for (jj, row) in dst.chunks_mut(sx).enumerate() {
+            let j = region.lo[1] as usize + jj;
+            let chunk = |x: usize| ix.linear([x / ch[0], j / ch[1], k / ch[2]]);
+            let mut a = x0;
+            while a < x1 {
+                let next = |x: usize| ((x / ch[0] + 1) * ch[0]).min(x1);
+                let c = chunk(a);
+                if !self.complete[c] {
+                    let b = next(a);
+                    row[a - x0..b - x0].fill(fill[c]);
+                    a = b;
+                    continue;
+                }
+                // Cells a .. b in complete chunks: samples a ..= b of rows j, j + 1 in
+                // layers k, k + 1 (resident: a complete chunk's upper neighbours are).
+                let mut b = next(a);
+                while b < x1 && self.complete[chunk(b)] {
+                    b = next(b);
+                }
+                let n = b - a + 1;
+                lo[..n].fill(f32::INFINITY);
+                hi[..n].fill(f32::NEG_INFINITY);
+                for (y, z) in [(j, k), (j + 1, k), (j, k + 1), (j + 1, k + 1)] {
+                    self.row(a, y, z, n, |off, seg| {
+                        let (l, h) = (&mut lo[off..], &mut hi[off..]);
+                        let mut take = |q: usize, x: f32| {
+                            l[q] = l[q].min(x);
+                            h[q] = h[q].max(x);
+                        };
+                        match seg {
+                            Seg::U8(v) => {
+                                v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
+                            }
+                            Seg::U16(v) => {
+                                v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
+                            }
+                            Seg::F32(v) => v.iter().enumerate().for_each(|(q, &x)| take(q, x)),
+                            Seg::Absent(m, f) => (0..m).for_each(|q| take(q, f)),
+                        }
+                    });
+                }
+                for (q, d) in row[a - x0..b - x0].iter_mut().enumerate() {
+                    *d = code([lo[q].min(lo[q + 1]), hi[q].max(hi[q + 1])]);
+                }
+                a = b;
+            }
+        }
     }
 }
 
