@@ -392,15 +392,7 @@ fn from_samples(
             }
         }
     };
-    if parallel {
-        out.par_chunks_mut(layer)
-            .enumerate()
-            .for_each(|(kk, dst)| one_layer(kk, dst));
-    } else {
-        for (kk, dst) in out.chunks_mut(layer).enumerate() {
-            one_layer(kk, dst);
-        }
-    }
+    for_each_layer(&mut out, layer, parallel, one_layer);
     out
 }
 
@@ -429,6 +421,25 @@ fn fold_row(data: &VoxelData, codec: Codec, start: usize, lo: &mut [u16], hi: &m
                 *l = (*l).min(t.floor() as u16);
                 *h = (*h).max(t.ceil() as u16);
             }
+        }
+    }
+}
+
+/// Calls `f(kk, layer)` for each layer (`layer` entries) of `out`, in parallel over
+/// layers when `parallel`.
+pub(crate) fn for_each_layer<T: Send>(
+    out: &mut [T],
+    layer: usize,
+    parallel: bool,
+    f: impl Fn(usize, &mut [T]) + Sync,
+) {
+    if parallel {
+        out.par_chunks_mut(layer)
+            .enumerate()
+            .for_each(|(kk, dst)| f(kk, dst));
+    } else {
+        for (kk, dst) in out.chunks_mut(layer).enumerate() {
+            f(kk, dst);
         }
     }
 }

@@ -23,12 +23,10 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use rayon::prelude::*;
-
 use super::brick::CellBox;
 use super::chunkindex::ChunkIndex;
 use super::error::{Error, Result};
-use super::pyramid::Codec;
+use super::pyramid::{Codec, for_each_layer};
 use super::volume::{VoxelData, VoxelType};
 
 /// Some chunks of a chunked volume, held in memory.
@@ -454,18 +452,9 @@ impl Resident {
         // The fill codes of incomplete chunks, once per call.
         let fill: Vec<[u16; 2]> = ix.cells.iter().map(|&r| code(r)).collect();
         if s == [1, 1, 1] {
-            let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
+            for_each_layer(&mut out, layer, parallel, |kk, dst| {
                 self.finest_layer(region, region.lo[2] as usize + kk, &code, &fill, dst)
-            };
-            if parallel {
-                out.par_chunks_mut(layer)
-                    .enumerate()
-                    .for_each(|(kk, dst)| one_layer(kk, dst));
-            } else {
-                for (kk, dst) in out.chunks_mut(layer).enumerate() {
-                    one_layer(kk, dst);
-                }
-            }
+            });
             return out;
         }
         let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
@@ -514,15 +503,7 @@ impl Resident {
                 }
             }
         };
-        if parallel {
-            out.par_chunks_mut(layer)
-                .enumerate()
-                .for_each(|(kk, dst)| one_layer(kk, dst));
-        } else {
-            for (kk, dst) in out.chunks_mut(layer).enumerate() {
-                one_layer(kk, dst);
-            }
-        }
+        for_each_layer(&mut out, layer, parallel, one_layer);
         out
     }
 }

@@ -858,6 +858,26 @@ mod tests {
         (v, p, rel, rnd)
     }
 
+    /// A 32-entry colormap visible above (`shape` 0) or below (1) a random threshold,
+    /// in a random band (2), all but a band (3), or everywhere (4): at most two runs of
+    /// irrelevant codes.
+    fn shaped_table(shape: u8, rnd: &mut impl FnMut() -> f32) -> Vec<[f32; 4]> {
+        let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
+        let band = a.min(b)..=a.max(b);
+        (0..32)
+            .map(|i| {
+                let on = match shape {
+                    0 => i >= a,
+                    1 => i <= a,
+                    2 => band.contains(&i),
+                    3 => !band.contains(&i),
+                    _ => true,
+                };
+                [1.0, 1.0, 1.0, if on { 0.2 } else { 0.0 }]
+            })
+            .collect()
+    }
+
     /// A random non-empty box of a level of `d` cells.
     fn random_region(d: [u32; 3], rnd: &mut impl FnMut() -> f32) -> CellBox {
         let lo = [0, 1, 2].map(|a| (rnd() * d[a] as f32) as u32 % d[a]);
@@ -949,21 +969,7 @@ mod tests {
             factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 2], [2, 2, 3]]),
         ) {
             let (v, p, _, mut rnd) = random_case(dims, seed, kind, factor, false, false);
-            // Visible above or below a threshold, in a band, all but a band, everywhere.
-            let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
-            let band = a.min(b)..=a.max(b);
-            let table: Vec<[f32; 4]> = (0..32)
-                .map(|i| {
-                    let on = match shape {
-                        0 => i >= a,
-                        1 => i <= a,
-                        2 => band.contains(&i),
-                        3 => !band.contains(&i),
-                        _ => true,
-                    };
-                    [1.0, 1.0, 1.0, if on { 0.2 } else { 0.0 }]
-                })
-                .collect();
+            let table = shaped_table(shape, &mut rnd);
             let (lo, hi) = v.range();
             let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, Interpolation::Linear);
             let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
@@ -1001,7 +1007,7 @@ mod tests {
         fn f32_bit_path_equals_the_range_test_at_code_edges(
             dims in (2usize..70, 2usize..12, 2usize..8),
             seed in 0u64..1_000_000,
-            shape in 0u8..3,
+            shape in proptest::sample::select(vec![0u8, 2, 3]),
         ) {
             let mut st = seed;
             let mut rnd = move || {
@@ -1010,18 +1016,7 @@ mod tests {
             };
             // Samples spanning exactly 0..=65535, so that the codes are the values.
             let top = 65535.0f32;
-            let (a, b) = ((rnd() * 32.0) as usize, (rnd() * 32.0) as usize);
-            let band = a.min(b)..=a.max(b);
-            let table: Vec<[f32; 4]> = (0..32)
-                .map(|i| {
-                    let on = match shape {
-                        0 => i >= a,
-                        1 => band.contains(&i),
-                        _ => !band.contains(&i),
-                    };
-                    [1.0, 1.0, 1.0, if on { 0.2 } else { 0.0 }]
-                })
-                .collect();
+            let table = shaped_table(shape, &mut rnd);
             let tf = TransferFunction::from_table((0.0, top), table, Interpolation::Linear);
             let codec = Codec { offset: 0.0, scale: 1.0 };
             let edges: Vec<f32> = Relevance::for_codes(&tf, codec, 65535, [1.0; 3], 0.03)
