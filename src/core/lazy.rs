@@ -121,15 +121,7 @@ impl<'a> LazyVolume<'a> {
     pub fn relevant_chunks(&self, tf: &TransferFunction, alpha_thres: f32) -> Vec<usize> {
         let ix = &*self.index;
         let codec = pyramid::codec_for(ix.voxel_type, ix.range);
-        let code = |r: [f32; 2]| -> [u16; 2] {
-            match ix.voxel_type {
-                VoxelType::F32 => [
-                    codec.position(r[0]).floor() as u16,
-                    codec.position(r[1]).ceil() as u16,
-                ],
-                _ => [r[0] as u16, r[1] as u16],
-            }
-        };
+        let code = |r: [f32; 2]| codec.codes(ix.voxel_type, r);
         let top = code([ix.range.1; 2])[1];
         let rel = Relevance::for_codes(tf, codec, top, self.spacing(), alpha_thres);
         (0..ix.len())

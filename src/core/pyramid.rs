@@ -33,6 +33,19 @@ impl Codec {
     pub fn position(&self, x: f32) -> f32 {
         ((x - self.offset) * (1.0 / self.scale)).clamp(0.0, 65535.0)
     }
+
+    /// The codes of a `[min, max]` range of samples of `voxel_type` (data units): the
+    /// values themselves for integers, the positions rounded outwards for floats.
+    #[inline]
+    pub fn codes(&self, voxel_type: VoxelType, [lo, hi]: [f32; 2]) -> [u16; 2] {
+        match voxel_type {
+            VoxelType::F32 => [
+                self.position(lo).floor() as u16,
+                self.position(hi).ceil() as u16,
+            ],
+            _ => [lo as u16, hi as u16],
+        }
+    }
 }
 
 /// One level: `dims` cells, each standing for `scale` finest cells per axis (partial at

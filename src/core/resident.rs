@@ -440,15 +440,7 @@ impl Resident {
         let nc = ix.dims.map(|n| n - 1);
         let ch = ix.chunk;
         let s = scale.map(|v| v as usize);
-        let code = |r: [f32; 2]| -> [u16; 2] {
-            match ix.voxel_type {
-                VoxelType::F32 => [
-                    codec.position(r[0]).floor() as u16,
-                    codec.position(r[1]).ceil() as u16,
-                ],
-                _ => [r[0] as u16, r[1] as u16],
-            }
-        };
+        let code = |r: [f32; 2]| codec.codes(ix.voxel_type, r);
         // The fill codes of incomplete chunks, once per call.
         let fill: Vec<[u16; 2]> = ix.cells.iter().map(|&r| code(r)).collect();
         if s == [1, 1, 1] {
@@ -506,9 +498,7 @@ impl Resident {
         for_each_layer(&mut out, layer, parallel, one_layer);
         out
     }
-}
 
-impl Resident {
     /// [`Resident::cell_codes`] of layer `k` of `region` at the finest level, a row at a
     /// time: a finest cell lies in one chunk, so a run of complete chunks along a row
     /// reads its samples as four sample rows (the cells' windows), folded per column
