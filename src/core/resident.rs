@@ -441,8 +441,9 @@ impl Resident {
         let ch = ix.chunk;
         let s = scale.map(|v| v as usize);
         let code = |r: [f32; 2]| codec.codes(ix.voxel_type, r);
-        // The fill codes of incomplete chunks, once per call.
-        let fill: Vec<[u16; 2]> = ix.cells.iter().map(|&r| code(r)).collect();
+        // The fill codes of an incomplete chunk, when met (a layer of a small region
+        // meets few chunks: converting all of them per call was most of the tagging).
+        let fill = |c: usize| code(ix.cells[c]);
         if s == [1, 1, 1] {
             for_each_layer(&mut out, layer, parallel, |kk, dst| {
                 self.finest_layer(region, region.lo[2] as usize + kk, &code, &fill, dst)
@@ -464,7 +465,7 @@ impl Resident {
                     if (0..3).all(|a| (f_hi[a] - 1) / ch[a] == d0[a]) {
                         let di = ix.linear(d0);
                         if !self.complete[di] {
-                            dst[jj * sx + ii] = fill[di];
+                            dst[jj * sx + ii] = fill(di);
                             continue;
                         }
                     }
@@ -484,7 +485,7 @@ impl Resident {
                                     let part = self.sample_range(lo, hi);
                                     r = [r[0].min(part[0]), r[1].max(part[1])];
                                 } else {
-                                    let f = fill[di];
+                                    let f = fill(di);
                                     filled = [filled[0].min(f[0]), filled[1].max(f[1])];
                                 }
                             }
@@ -510,7 +511,7 @@ impl Resident {
         region: &CellBox,
         k: usize,
         code: &impl Fn([f32; 2]) -> [u16; 2],
-        fill: &[[u16; 2]],
+        fill: &impl Fn(usize) -> [u16; 2],
         dst: &mut [[u16; 2]],
     ) {
         let ix = &*self.index;
@@ -527,7 +528,7 @@ impl Resident {
                 let c = chunk(a);
                 if !self.complete[c] {
                     let b = next(a);
-                    row[a - x0..b - x0].fill(fill[c]);
+                    row[a - x0..b - x0].fill(fill(c));
                     a = b;
                     continue;
                 }
