@@ -346,6 +346,81 @@ impl Resident {
         }
     }
 
+    /// Samples `x0 ..= x1` of row (y, z) into `out` (resized, of the samples' type) for
+    /// the finest cells `x0 .. x1` of rows `js` and layers `ks` (those that read this
+    /// row): the samples of each chunk column where one of those cells' chunks is
+    /// complete, which are resident. The others, read only by cells of incomplete
+    /// chunks (whose tags are their chunk's fill, [`Resident::incomplete_runs`]), are
+    /// left at 0 unread, so that a miss still means a loader bug.
+    pub fn cells_row(
+        &self,
+        [x0, x1]: [usize; 2],
+        [y, z]: [usize; 2],
+        js: std::ops::Range<usize>,
+        ks: std::ops::Range<usize>,
+        out: &mut VoxelData,
+    ) {
+        let n = x1 - x0 + 1;
+        match out {
+            VoxelData::U8(v) => v.resize(n, 0),
+            VoxelData::U16(v) => v.resize(n, 0),
+            VoxelData::F32(v) => v.resize(n, 0.0),
+        }
+        if js.is_empty() || ks.is_empty() || x1 <= x0 {
+            return;
+        }
+        let ix = &*self.index;
+        let ch = ix.chunk;
+        let cys = js.start / ch[1]..=(js.end - 1) / ch[1];
+        let czs = ks.start / ch[2]..=(ks.end - 1) / ch[2];
+        for cx in x0 / ch[0]..=(x1 - 1) / ch[0] {
+            let needed = czs
+                .clone()
+                .any(|cz| cys.clone().any(|cy| self.complete[ix.linear([cx, cy, cz])]));
+            if !needed {
+                continue;
+            }
+            let a = (cx * ch[0]).max(x0);
+            let b = ((cx + 1) * ch[0]).min(x1);
+            self.row(a, y, z, b - a + 1, |off, seg| {
+                let at = a - x0 + off;
+                match (&mut *out, seg) {
+                    (VoxelData::U8(o), Seg::U8(v)) => o[at..at + v.len()].copy_from_slice(v),
+                    (VoxelData::U16(o), Seg::U16(v)) => o[at..at + v.len()].copy_from_slice(v),
+                    (VoxelData::F32(o), Seg::F32(v)) => o[at..at + v.len()].copy_from_slice(v),
+                    (VoxelData::U8(o), Seg::Absent(m, f)) => o[at..at + m].fill(f as u8),
+                    (VoxelData::U16(o), Seg::Absent(m, f)) => o[at..at + m].fill(f as u16),
+                    (VoxelData::F32(o), Seg::Absent(m, f)) => o[at..at + m].fill(f),
+                    _ => unreachable!("a chunk holds samples of the volume's type"),
+                }
+            });
+        }
+    }
+
+    /// Calls `f(a, b, codes)` for each run `a .. b` of the finest cells `x0 .. x1` of
+    /// row `j`, layer `k` that lie in one incomplete chunk, with that chunk's fill codes
+    /// (what [`Resident::cell_codes`] gives them).
+    pub fn incomplete_runs(
+        &self,
+        codec: Codec,
+        [x0, x1]: [usize; 2],
+        [j, k]: [usize; 2],
+        mut f: impl FnMut(usize, usize, [u16; 2]),
+    ) {
+        let ix = &*self.index;
+        let ch = ix.chunk;
+        let mut a = x0;
+        while a < x1 {
+            let cx = a / ch[0];
+            let b = ((cx + 1) * ch[0]).min(x1);
+            let c = ix.linear([cx, j / ch[1], k / ch[2]]);
+            if !self.complete[c] {
+                f(a, b, codec.codes(ix.voxel_type, ix.cells[c]));
+            }
+            a = b;
+        }
+    }
+
     /// As [`super::Volume::write_texels`]: the samples of the box `lo .. lo + size` as
     /// GPU texels, float data normalised over `range`.
     pub fn write_texels(

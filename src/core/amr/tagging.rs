@@ -9,8 +9,11 @@
 //! z, then y, then x with [`merge`] (equal labels stay, different ones become the
 //! marker), each pass a loop over a row that the compiler vectorises. A float sample,
 //! whose codes are a range (the floor and ceiling of its position on the code scale,
-//! [`Codec::position`]), is labelled as a window of those two codes. Chunk-backed
-//! volumes take the `[min, max]` path through [`Pyramid::cells`].
+//! [`Codec::position`]), is labelled as a window of those two codes. A chunk-backed
+//! volume's finest level takes the same paths over sample rows copied out of its held
+//! chunks, and the cells of its incomplete chunks get their chunk's fill
+//! ([`Resident::cells_row`], [`Resident::incomplete_runs`]); its coarser levels, whose
+//! cells may span incomplete chunks, take the `[min, max]` path ([`Pyramid::cells`]).
 //!
 //! At the finest level, colormaps with few runs of irrelevant codes (a threshold, a
 //! band: [`SampleRule`]) skip the labels: each sample gives one bit per run (outside
@@ -24,7 +27,8 @@ use super::slabs::SlabTags;
 use crate::core::brick::CellBox;
 use crate::core::pyramid::{Codec, Pyramid};
 use crate::core::relevance::{Relevance, SAMPLE_RELEVANT};
-use crate::core::volume::{Volume, VoxelData};
+use crate::core::resident::Resident;
+use crate::core::volume::{Volume, VoxelData, VoxelType};
 
 /// Words of a bit-packed row of `n` cells.
 #[inline]
@@ -118,6 +122,11 @@ pub struct Tagger<'a> {
     /// rectangle), for the bit path, and buffers of those left behind.
     bit_cache: Vec<(usize, Vec<u64>)>,
     bit_spare: Vec<Vec<u64>>,
+    /// The held chunks of a chunk-backed volume, whose finest level's sample rows are
+    /// copied into `row` ([`Resident::cells_row`]) before the bit or label path reads
+    /// them.
+    resident: Option<&'a Resident>,
+    row: VoxelData,
 }
 
 impl<'a> Tagger<'a> {
@@ -132,16 +141,15 @@ impl<'a> Tagger<'a> {
         l: usize,
         region: CellBox,
     ) -> Self {
-        // Gaps and labels read the samples directly: chunk-backed volumes (whose samples
-        // live in chunks, `Volume::resident`) take the range path.
-        let direct = volume.resident().is_none();
+        // Slabs read the samples in address order: not those of a chunk-backed volume.
+        let resident = volume.resident();
         Tagger {
             pyramid,
             volume,
             relevance,
-            labels: rule.labels.as_deref().filter(|_| direct),
-            gaps: rule.gaps.as_deref().filter(|_| direct),
-            slabs: slabs.filter(|_| direct),
+            labels: rule.labels.as_deref(),
+            gaps: rule.gaps.as_deref(),
+            slabs: slabs.filter(|_| resident.is_none()),
             l,
             region,
             cache: Vec::new(),
@@ -151,6 +159,12 @@ impl<'a> Tagger<'a> {
             bytes: Vec::new(),
             bit_cache: Vec::new(),
             bit_spare: Vec::new(),
+            resident,
+            row: match volume.voxel_type() {
+                VoxelType::U8 => VoxelData::U8(Vec::new()),
+                VoxelType::U16 => VoxelData::U16(Vec::new()),
+                VoxelType::F32 => VoxelData::F32(Vec::new()),
+            },
         }
     }
 
@@ -178,7 +192,10 @@ impl<'a> Tagger<'a> {
             }
             return self.bit_layer(gaps, k, out);
         }
-        let Some(labels) = self.labels else {
+        // A chunk-backed volume's coarser cells may span incomplete chunks: the range
+        // path's rule ([`Resident::cell_codes`]).
+        let direct = self.resident.is_none() || level.scale == [1; 3];
+        let Some(labels) = self.labels.filter(|_| direct) else {
             let b = CellBox::new([r.lo[0], r.lo[1], k], [r.hi[0], r.hi[1], k + 1]);
             let cells = self.pyramid.cells(self.volume, self.l, &b);
             for jj in 0..sy {
@@ -207,13 +224,21 @@ impl<'a> Tagger<'a> {
             let plane = dims[0] * dims[1];
             let ahead = z + 1 < dims[2] && z < r.hi[2] as usize * s[2];
             for (yy, row) in lab.chunks_mut(width).enumerate() {
-                let start = self.volume.index(x0, y0 + yy, z);
+                let (data, start) = match self.resident {
+                    Some(res) => {
+                        let (y, cells) = (y0 + yy, cell_span(&r, 1));
+                        let (js, ks) = (cells(y), cell_span(&r, 2)(z));
+                        res.cells_row([x0, x1], [y, z], js, ks, &mut self.row);
+                        (&self.row, 0)
+                    }
+                    None => (self.volume.data(), self.volume.index(x0, y0 + yy, z)),
+                };
                 // The rows of a small region are short and a plane apart, which the
                 // hardware prefetchers miss: ask for the next layer's row now.
-                if ahead {
-                    prefetch(self.volume.data(), start + plane, width);
+                if ahead && self.resident.is_none() {
+                    prefetch(data, start + plane, width);
                 }
-                label_row(self.volume.data(), self.pyramid.codec, labels, start, row);
+                label_row(data, self.pyramid.codec, labels, start, row);
             }
             self.cache.push((z, lab));
         }
@@ -249,9 +274,24 @@ impl<'a> Tagger<'a> {
                     *t = (label == SAMPLE_RELEVANT) as u8;
                 }
             }
+            if let Some(res) = self.resident {
+                // Finest cells of incomplete chunks: their chunk's fill.
+                let (x, jk) = ([r.lo[0] as usize, r.hi[0] as usize], [j, k as usize]);
+                res.incomplete_runs(self.pyramid.codec, x, jk, |a, b, codes| {
+                    let tag = self.relevance.test(codes) as u8;
+                    self.bytes[a - x[0]..b - x[0]].fill(tag);
+                });
+            }
             pack(&self.bytes, &mut out[jj * wx..(jj + 1) * wx]);
         }
     }
+}
+
+/// The finest cells of `region` along `axis` whose windows read sample `s`: `s - 1`
+/// and `s`, clipped to the region.
+fn cell_span(region: &CellBox, axis: usize) -> impl Fn(usize) -> std::ops::Range<usize> {
+    let (lo, hi) = (region.lo[axis] as usize, region.hi[axis] as usize);
+    move |s| s.saturating_sub(1).max(lo)..(s + 1).min(hi)
 }
 
 /// The samples that the windows of `region`'s cells at a level of `scale` span, per
@@ -294,20 +334,21 @@ impl Tagger<'_> {
             let plane = dims[0] * dims[1];
             let ahead = z + 1 < dims[2] && z < r.hi[2] as usize;
             for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
-                let start = self.volume.index(x0, y0 + yy, z);
+                let (data, start) = match self.resident {
+                    Some(res) => {
+                        let (y, js) = (y0 + yy, cell_span(&r, 1)(y0 + yy));
+                        let ks = cell_span(&r, 2)(z);
+                        res.cells_row([x0, x1], [y, z], js, ks, &mut self.row);
+                        (&self.row, 0)
+                    }
+                    None => (self.volume.data(), self.volume.index(x0, y0 + yy, z)),
+                };
                 // Rows a plane apart escape the hardware prefetchers (as for labels).
-                if ahead {
-                    prefetch(self.volume.data(), start + plane, width);
+                if ahead && self.resident.is_none() {
+                    prefetch(data, start + plane, width);
                 }
                 for (row, &gap) in rows.chunks_mut(ws).zip(gaps) {
-                    outside_bits(
-                        self.volume.data(),
-                        self.pyramid.codec,
-                        start,
-                        gap,
-                        bytes,
-                        row,
-                    );
+                    outside_bits(data, self.pyramid.codec, start, gap, bytes, row);
                 }
             }
             self.bit_cache.push((z, bits));
@@ -343,6 +384,25 @@ impl Tagger<'_> {
             if !sx.is_multiple_of(64) {
                 row[wx - 1] &= (1u64 << (sx % 64)) - 1;
             }
+            if let Some(res) = self.resident {
+                // Finest cells of incomplete chunks: their chunk's fill.
+                let (x, jk) = ([r.lo[0] as usize, r.hi[0] as usize], [y0 + jj, k as usize]);
+                res.incomplete_runs(self.pyramid.codec, x, jk, |a, b, codes| {
+                    set_bits(row, a - x[0], b - x[0], self.relevance.test(codes));
+                });
+            }
+        }
+    }
+}
+
+/// Sets bits `a .. b` of `words` to `on`.
+fn set_bits(words: &mut [u64], a: usize, b: usize, on: bool) {
+    for i in a..b {
+        let (w, m) = (i / 64, 1u64 << (i % 64));
+        if on {
+            words[w] |= m;
+        } else {
+            words[w] &= !m;
         }
     }
 }
@@ -1067,6 +1127,70 @@ mod tests {
                     }
                 }
             }
+        }
+
+        /// A chunk-backed volume with a random part of its chunks held (whole, by faces
+        /// or not at all): the finest level's bit and label paths, which copy the rows
+        /// of held chunks and give the cells of incomplete chunks their fill, equal the
+        /// range path's rule for that volume ([`Resident::cell_codes`]), on u8, u16 and
+        /// f32 data, and read no sample of an absent chunk.
+        #[test]
+        fn chunk_backed_finest_tags_equal_the_range_path(
+            dims in (2usize..70, 2usize..16, 2usize..10),
+            chunk in (2usize..9, 2usize..9, 2usize..9),
+            seed in 0u64..1_000_000,
+            kind in 0u8..3,
+            ramps in proptest::bool::ANY,
+        ) {
+            use crate::core::chunked::{ChunkSource, VolumeChunks};
+            use crate::core::chunkindex::ChunkIndex;
+            use crate::core::resident::{Faces, Held};
+            use std::sync::Arc;
+            let (v, _, _, mut rnd) = random_case(dims, seed, kind, [2; 3], false, ramps);
+            let src = VolumeChunks::new(&v, [chunk.0, chunk.1, chunk.2], "tags");
+            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+            let held = (0..ix.len())
+                .map(|c| {
+                    let (cc, r) = (ix.coords(c), rnd());
+                    let d = src.read_chunk(cc).unwrap();
+                    (r < 0.75).then(|| match r < 0.5 {
+                        true => Held::Full(Arc::new(d)),
+                        false => Held::Faces(Arc::new(Faces::of(&d, src.chunk_box(cc).1))),
+                    })
+                })
+                .collect();
+            let res = Arc::new(Resident::new(ix.clone(), held).unwrap());
+            let rv = Volume::from_resident(res.clone(), src.world_from_voxel()).unwrap();
+            let options = PyramidOptions { min_extent: 1, ..Default::default() };
+            let p = Pyramid::build(&rv, options, &|_, _| {}).unwrap();
+            let (lo, hi) = v.range();
+            let table: Vec<[f32; 4]> = match ramps {
+                // At most two runs: the bit path.
+                true => shaped_table((rnd() * 4.0) as u8, &mut rnd),
+                // Many runs: the labels.
+                false => (0..32).map(|i| [1.0, 1.0, 1.0, if i % 3 == 1 { 0.2 } else { 0.0 }]).collect(),
+            };
+            let tf = TransferFunction::from_table((lo, hi.max(lo + 1.0)), table, Interpolation::Linear);
+            let rel = Relevance::new(&tf, &p, rv.spacing(), 0.03);
+            let rule = SampleRule::new(&rel);
+            proptest::prop_assert_eq!(rule.gaps.is_some(), ramps);
+            let l = p.levels.len() - 1;
+            let region = random_region(p.levels[l].dims, &mut rnd);
+            let (lo, hi) = (region.lo, region.hi);
+            let [sx, sy, _] = region.size().map(|n| n as usize);
+            let mut t = Tagger::new(&p, &rv, &rel, &rule, None, l, region);
+            let mut out = vec![!0u64; sy * words(sx)];
+            for k in lo[2]..hi[2] {
+                t.layer(k, &mut out);
+                let want = rel.tags(&p, &rv, l, &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]));
+                for jj in 0..sy {
+                    for ii in 0..words(sx) * 64 {
+                        let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                        proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}", ii, jj, k);
+                    }
+                }
+            }
+            proptest::prop_assert_eq!(res.misses(), 0, "a sample of an absent chunk was read");
         }
 
         /// Label and bit tagging equal the range test at every level, stored or not,
