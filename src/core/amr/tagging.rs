@@ -224,15 +224,8 @@ impl<'a> Tagger<'a> {
             let plane = dims[0] * dims[1];
             let ahead = z + 1 < dims[2] && z < r.hi[2] as usize * s[2];
             for (yy, row) in lab.chunks_mut(width).enumerate() {
-                let (data, start) = match self.resident {
-                    Some(res) => {
-                        let (y, cells) = (y0 + yy, cell_span(&r, 1));
-                        let (js, ks) = (cells(y), cell_span(&r, 2)(z));
-                        res.cells_row([x0, x1], [y, z], js, ks, &mut self.row);
-                        (&self.row, 0)
-                    }
-                    None => (self.volume.data(), self.volume.index(x0, y0 + yy, z)),
-                };
+                let at = [x0, x1, y0 + yy, z];
+                let (data, start) = sample_row(self.volume, &r, at, &mut self.row);
                 // The rows of a small region are short and a plane apart, which the
                 // hardware prefetchers miss: ask for the next layer's row now.
                 if ahead && self.resident.is_none() {
@@ -287,11 +280,24 @@ impl<'a> Tagger<'a> {
     }
 }
 
-/// The finest cells of `region` along `axis` whose windows read sample `s`: `s - 1`
-/// and `s`, clipped to the region.
-fn cell_span(region: &CellBox, axis: usize) -> impl Fn(usize) -> std::ops::Range<usize> {
-    let (lo, hi) = (region.lo[axis] as usize, region.hi[axis] as usize);
-    move |s| s.saturating_sub(1).max(lo)..(s + 1).min(hi)
+/// Samples `x0 ..= x1` of row (y, z) that the finest cells of `region` read, as the
+/// samples and the index of the first: the volume's own, or a chunk-backed volume's
+/// copied into `buffer` ([`Resident::cells_row`]).
+fn sample_row<'v>(
+    volume: &'v Volume,
+    region: &CellBox,
+    [x0, x1, y, z]: [usize; 4],
+    buffer: &'v mut VoxelData,
+) -> (&'v VoxelData, usize) {
+    let Some(res) = volume.resident() else {
+        return (volume.data(), volume.index(x0, y, z));
+    };
+    // The cells whose windows read sample s along an axis: s - 1 and s, in the region.
+    let cells = |a: usize, s: usize| {
+        s.saturating_sub(1).max(region.lo[a] as usize)..(s + 1).min(region.hi[a] as usize)
+    };
+    res.cells_row([x0, x1], [y, z], cells(1, y), cells(2, z), buffer);
+    (buffer, 0)
 }
 
 /// The samples that the windows of `region`'s cells at a level of `scale` span, per
@@ -334,15 +340,8 @@ impl Tagger<'_> {
             let plane = dims[0] * dims[1];
             let ahead = z + 1 < dims[2] && z < r.hi[2] as usize;
             for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
-                let (data, start) = match self.resident {
-                    Some(res) => {
-                        let (y, js) = (y0 + yy, cell_span(&r, 1)(y0 + yy));
-                        let ks = cell_span(&r, 2)(z);
-                        res.cells_row([x0, x1], [y, z], js, ks, &mut self.row);
-                        (&self.row, 0)
-                    }
-                    None => (self.volume.data(), self.volume.index(x0, y0 + yy, z)),
-                };
+                let at = [x0, x1, y0 + yy, z];
+                let (data, start) = sample_row(self.volume, &r, at, &mut self.row);
                 // Rows a plane apart escape the hardware prefetchers (as for labels).
                 if ahead && self.resident.is_none() {
                     prefetch(data, start + plane, width);
