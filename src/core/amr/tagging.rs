@@ -394,15 +394,19 @@ impl Tagger<'_> {
     }
 }
 
-/// Sets bits `a .. b` of `words` to `on`.
+/// Sets bits `a .. b` of `words` to `on`, a word's part at a time.
 fn set_bits(words: &mut [u64], a: usize, b: usize, on: bool) {
-    for i in a..b {
-        let (w, m) = (i / 64, 1u64 << (i % 64));
+    let mut i = a;
+    while i < b {
+        let (w, o) = (i / 64, i % 64);
+        let n = (64 - o).min(b - i);
+        let m = (!0u64 >> (64 - n)) << o;
         if on {
             words[w] |= m;
         } else {
             words[w] &= !m;
         }
+        i += n;
     }
 }
 
@@ -839,6 +843,28 @@ mod tests {
             for i in 0..words(n) * 64 {
                 let want = bits.get(i).copied().unwrap_or(0) as u64;
                 assert_eq!(out[i / 64] >> (i % 64) & 1, want, "n {n} bit {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn set_bits_equals_bit_by_bit() {
+        for (a, b) in [
+            (0, 0),
+            (0, 1),
+            (3, 64),
+            (63, 65),
+            (0, 128),
+            (5, 190),
+            (64, 129),
+        ] {
+            for on in [false, true] {
+                let mut got = vec![if on { 0 } else { !0u64 }; 3];
+                set_bits(&mut got, a, b, on);
+                for i in 0..192 {
+                    let bit = got[i / 64] >> (i % 64) & 1 == 1;
+                    assert_eq!(bit, (a..b).contains(&i) == on, "{a}..{b} {on} bit {i}");
+                }
             }
         }
     }
