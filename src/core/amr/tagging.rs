@@ -1162,7 +1162,7 @@ mod tests {
         #[test]
         fn chunk_backed_finest_tags_equal_the_range_path(
             dims in (2usize..70, 2usize..16, 2usize..10),
-            chunk in (2usize..9, 2usize..9, 2usize..9),
+            chunk in (1usize..9, 1usize..9, 1usize..9),
             seed in 0u64..1_000_000,
             kind in 0u8..3,
             ramps in proptest::bool::ANY,
