@@ -971,6 +971,41 @@ mod tests {
         CellBox::new(lo, hi)
     }
 
+    /// The first cell (i, j, k of `region`, level coordinates) whose tag from `t`
+    /// differs from the range test's ([`Relevance::tags`]), or a set bit past a row's
+    /// cells; every word is set beforehand, so that a bit left unwritten shows.
+    fn first_mismatch(
+        t: &mut Tagger,
+        p: &Pyramid,
+        v: &Volume,
+        rel: &Relevance,
+        l: usize,
+        region: CellBox,
+    ) -> Option<[u32; 3]> {
+        let (lo, hi) = (region.lo, region.hi);
+        let [sx, sy, _] = region.size().map(|n| n as usize);
+        let mut out = vec![!0u64; sy * words(sx)];
+        for k in lo[2]..hi[2] {
+            out.fill(!0);
+            t.layer(k, &mut out);
+            let want = rel.tags(
+                p,
+                v,
+                l,
+                &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]),
+            );
+            for jj in 0..sy {
+                for ii in 0..words(sx) * 64 {
+                    let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
+                    if got != (ii < sx && want[jj * sx + ii]) {
+                        return Some([lo[0] + ii as u32, lo[1] + jj as u32, k]);
+                    }
+                }
+            }
+        }
+        None
+    }
+
     #[test]
     fn layer_runs_visit_every_layer_once_with_its_pair() {
         for (layers, run_cells, paired) in
@@ -1062,26 +1097,14 @@ mod tests {
             proptest::prop_assert!(rule.gaps.is_some(), "two runs at most");
             let l = p.levels.len() - 1;
             let region = random_region(p.levels[l].dims, &mut rnd);
-            let (lo, hi) = (region.lo, region.hi);
-            let [sx, sy, _] = region.size().map(|n| n as usize);
             let gaps = rule.gaps.as_deref().expect("checked");
             // Whatever the density (`amr::slabs::MIN_DENSITY` gates them in builds).
             let slabs = SlabTags::new(&p, &v, &rel, gaps);
             proptest::prop_assert!(slabs.is_some(), "the finest level is not stored");
             for by_slabs in [None, slabs.as_ref()] {
                 let mut t = Tagger::new(&p, &v, &rel, &rule, by_slabs, l, region);
-                let mut out = vec![!0u64; sy * words(sx)];
-                for k in lo[2]..hi[2] {
-                    t.layer(k, &mut out);
-                    let want = rel.tags(&p, &v, l, &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]));
-                    for jj in 0..sy {
-                        for ii in 0..words(sx) * 64 {
-                            let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
-                            let slabs = by_slabs.is_some();
-                            proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}, slabs {}", ii, jj, k, slabs);
-                        }
-                    }
-                }
+                let bad = first_mismatch(&mut t, &p, &v, &rel, l, region);
+                proptest::prop_assert_eq!(bad, None, "slabs {}", by_slabs.is_some());
             }
         }
 
@@ -1134,23 +1157,13 @@ mod tests {
             proptest::prop_assert!(labels.labels.is_some() || gaps.is_empty());
             let l = p.levels.len() - 1;
             let region = CellBox::new([0; 3], p.levels[l].dims);
-            let [sx, sy, sz] = region.size().map(|n| n as usize);
             for (path, rule) in [("bits", &bits), ("labels", &labels)] {
                 if rule.gaps.is_none() && rule.labels.is_none() {
                     continue;
                 }
                 let mut t = Tagger::new(&p, &v, &rel, rule, None, l, region);
-                let mut out = vec![0u64; sy * words(sx)];
-                for k in 0..sz as u32 {
-                    t.layer(k, &mut out);
-                    let want = rel.tags(&p, &v, l, &CellBox::new([0, 0, k], [sx as u32, sy as u32, k + 1]));
-                    for jj in 0..sy {
-                        for ii in 0..sx {
-                            let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
-                            proptest::prop_assert_eq!(got, want[jj * sx + ii], "{} cell {} {} {}", path, ii, jj, k);
-                        }
-                    }
-                }
+                let bad = first_mismatch(&mut t, &p, &v, &rel, l, region);
+                proptest::prop_assert_eq!(bad, None, "{}", path);
             }
         }
 
@@ -1201,20 +1214,8 @@ mod tests {
             proptest::prop_assert_eq!(rule.gaps.is_some(), ramps);
             let l = p.levels.len() - 1;
             let region = random_region(p.levels[l].dims, &mut rnd);
-            let (lo, hi) = (region.lo, region.hi);
-            let [sx, sy, _] = region.size().map(|n| n as usize);
             let mut t = Tagger::new(&p, &rv, &rel, &rule, None, l, region);
-            let mut out = vec![!0u64; sy * words(sx)];
-            for k in lo[2]..hi[2] {
-                t.layer(k, &mut out);
-                let want = rel.tags(&p, &rv, l, &CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]));
-                for jj in 0..sy {
-                    for ii in 0..words(sx) * 64 {
-                        let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
-                        proptest::prop_assert_eq!(got, ii < sx && want[jj * sx + ii], "cell {} {} {}", ii, jj, k);
-                    }
-                }
-            }
+            proptest::prop_assert_eq!(first_mismatch(&mut t, &p, &rv, &rel, l, region), None);
             proptest::prop_assert_eq!(res.misses(), 0, "a sample of an absent chunk was read");
         }
 
@@ -1237,26 +1238,9 @@ mod tests {
             }
             for l in 0..p.levels.len() {
                 let region = random_region(p.levels[l].dims, &mut rnd);
-                let (lo, hi) = (region.lo, region.hi);
-                let [sx, sy, _] = region.size().map(|n| n as usize);
                 let mut t = Tagger::new(&p, &v, &rel, &rule, None, l, region);
-                let mut out = vec![0u64; sy * words(sx)];
-                for k in lo[2]..hi[2] {
-                    out.fill(0);
-                    t.layer(k, &mut out);
-                    let b = CellBox::new([lo[0], lo[1], k], [hi[0], hi[1], k + 1]);
-                    let want = rel.tags(&p, &v, l, &b);
-                    for jj in 0..sy {
-                        for ii in 0..sx {
-                            let got = out[jj * words(sx) + ii / 64] >> (ii % 64) & 1 == 1;
-                            proptest::prop_assert_eq!(got, want[jj * sx + ii], "level {} cell {} {} {}", l, ii, jj, k);
-                        }
-                        // Tail bits stay clear.
-                        if sx % 64 != 0 {
-                            proptest::prop_assert_eq!(out[jj * words(sx) + sx / 64] >> (sx % 64), 0);
-                        }
-                    }
-                }
+                let bad = first_mismatch(&mut t, &p, &v, &rel, l, region);
+                proptest::prop_assert_eq!(bad, None, "level {}", l);
             }
         }
 
