@@ -59,15 +59,27 @@ impl Relevance {
         let d = spacing.iter().map(|s| s * s).sum::<f32>().sqrt();
         let d0 = tf.unit_distance(spacing);
         let thres = tf.table_alpha_threshold(alpha_thres, d, d0);
+        use rayon::prelude::*;
         let top = top as usize;
-        let relevant_point: Vec<bool> = (0..=top)
-            .map(|c| tf.max_alpha(codec.value(c as u16), codec.value(c as u16)) > thres)
+        // Per code: its value, and the unit interval above it, from each code's table
+        // position computed once (values grow with codes, so positions do). The 65 536
+        // codes of u16 and f32 data took 5 ms of every colormap change on one thread.
+        let at: Vec<f32> = (0..top + 1)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|c| tf.position(codec.value(c as u16)))
             .collect();
+        let relevant = |a: usize, b: usize| tf.max_alpha_between(at[a], at[b]) > thres;
+        let (relevant_point, unit): (Vec<bool>, Vec<bool>) = (0..top + 1)
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|c| (relevant(c, c), c < top && relevant(c, c + 1)))
+            .unzip();
         let mut relevant_units = Vec::with_capacity(top + 1);
         let mut n = 0u32;
         relevant_units.push(0);
-        for c in 0..top {
-            n += (tf.max_alpha(codec.value(c as u16), codec.value(c as u16 + 1)) > thres) as u32;
+        for &u in &unit[..top] {
+            n += u as u32;
             relevant_units.push(n);
         }
         Relevance {

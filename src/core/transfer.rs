@@ -216,7 +216,12 @@ impl TransferFunction {
     /// The largest opacity the colormap takes on the value range `[vmin, vmax]`, in O(1):
     /// the interpolated ends and a sparse-table max over the entries strictly between.
     pub fn max_alpha(&self, vmin: f32, vmax: f32) -> f32 {
-        let (a, b) = (self.position(vmin), self.position(vmax.max(vmin)));
+        self.max_alpha_between(self.position(vmin), self.position(vmax.max(vmin)))
+    }
+
+    /// [`TransferFunction::max_alpha`] between table positions `a <= b`
+    /// ([`TransferFunction::position`]), for callers that reuse positions.
+    pub fn max_alpha_between(&self, a: f32, b: f32) -> f32 {
         match self.interpolation {
             Interpolation::Nearest => self.alpha_max.max(a.round() as usize, b.round() as usize),
             Interpolation::Linear => {
