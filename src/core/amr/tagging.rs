@@ -440,10 +440,13 @@ pub(super) fn outside_bits(
     out: &mut [u64],
 ) {
     #[cfg(target_arch = "x86_64")]
-    if let VoxelData::U8(d) = data
-        && gap[0] <= 255
-    {
-        return outside_bits_u8(d, start, bytes.len(), gap, out);
+    match data {
+        VoxelData::U8(d) if gap[0] <= 255 => {
+            return outside_bits_u8(d, start, bytes.len(), gap, out);
+        }
+        VoxelData::U16(d) => return outside_bits_u16(d, start, bytes.len(), gap, out),
+        VoxelData::F32(d) => return outside_bits_f32(d, codec, start, bytes.len(), gap, out),
+        _ => {}
     }
     outside_row(data, codec, start, gap, bytes);
     out.fill(0);
@@ -484,6 +487,111 @@ fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &m
                     _mm_loadu_si128(tail.as_ptr() as *const __m128i)
                 };
                 word |= (!inside(v) & 0xffff) << (16 * q);
+            }
+            let valid = n.saturating_sub(64 * w).min(64);
+            *o = if valid == 64 {
+                word
+            } else {
+                word & ((1u64 << valid) - 1)
+            };
+        }
+    }
+}
+
+/// Eight samples of `d` from `at` (zeros past its end) as one vector.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn load8<T: Copy + Default>(d: &[T], at: usize) -> [T; 8] {
+    let mut v = [T::default(); 8];
+    let rest = d.get(at..).unwrap_or_default();
+    let n = rest.len().min(8);
+    v[..n].copy_from_slice(&rest[..n]);
+    v
+}
+
+/// [`outside_bits`] for u16 samples, as [`outside_bits_u8`] does for u8: 16 samples
+/// make 16 bits through two compares, a pack and a mask move.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn outside_bits_u16(d: &[u16], start: usize, n: usize, [lo, hi]: [u16; 2], out: &mut [u64]) {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 8 samples inside `d`
+    // (`at + 8 <= d.len()`) or a local copy.
+    unsafe {
+        let (vlo, vspan) = (_mm_set1_epi16(lo as i16), _mm_set1_epi16((hi - lo) as i16));
+        let load = |at: usize| {
+            if at + 8 <= d.len() {
+                _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+            } else {
+                _mm_loadu_si128(load8(d, at).as_ptr() as *const __m128i)
+            }
+        };
+        // Lanes inside the gap: x - lo <= span (unsigned) iff x - lo - span saturates
+        // to 0.
+        let inside = |v: __m128i| {
+            let x = _mm_subs_epu16(_mm_sub_epi16(v, vlo), vspan);
+            _mm_cmpeq_epi16(x, _mm_setzero_si128())
+        };
+        for (w, o) in out.iter_mut().enumerate() {
+            let mut word = 0u64;
+            for q in 0..4 {
+                if 64 * w + 16 * q >= n {
+                    break;
+                }
+                let at = start + 64 * w + 16 * q;
+                let both = _mm_packs_epi16(inside(load(at)), inside(load(at + 8)));
+                word |= (!_mm_movemask_epi8(both) as u64 & 0xffff) << (16 * q);
+            }
+            let valid = n.saturating_sub(64 * w).min(64);
+            *o = if valid == 64 {
+                word
+            } else {
+                word & ((1u64 << valid) - 1)
+            };
+        }
+    }
+}
+
+/// [`outside_bits`] for f32 samples: positions on the code scale as
+/// [`Codec::position`] computes them (the same operations, four lanes at once, so the
+/// same values), inside the gap iff `lo <= t <= hi`, four bits per mask move.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn outside_bits_f32(
+    d: &[f32],
+    codec: Codec,
+    start: usize,
+    n: usize,
+    [lo, hi]: [u16; 2],
+    out: &mut [u64],
+) {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 4 samples inside `d`
+    // (`at + 4 <= d.len()`) or a local copy.
+    unsafe {
+        let (offset, inv) = (_mm_set1_ps(codec.offset), _mm_set1_ps(1.0 / codec.scale));
+        let (top, zero) = (_mm_set1_ps(65535.0), _mm_setzero_ps());
+        let (vlo, vhi) = (_mm_set1_ps(lo as f32), _mm_set1_ps(hi as f32));
+        let inside = |at: usize| {
+            let x = if at + 4 <= d.len() {
+                _mm_loadu_ps(d.as_ptr().add(at))
+            } else {
+                _mm_loadu_ps(load8(d, at).as_ptr())
+            };
+            // No sample is NaN (`Volume` refuses them), so max/min clamp as `clamp`.
+            let t = _mm_min_ps(
+                _mm_max_ps(_mm_mul_ps(_mm_sub_ps(x, offset), inv), zero),
+                top,
+            );
+            _mm_movemask_ps(_mm_and_ps(_mm_cmple_ps(vlo, t), _mm_cmple_ps(t, vhi))) as u64
+        };
+        for (w, o) in out.iter_mut().enumerate() {
+            let mut word = 0u64;
+            for q in 0..16 {
+                if 64 * w + 4 * q >= n {
+                    break;
+                }
+                word |= (!inside(start + 64 * w + 4 * q) & 0xf) << (4 * q);
             }
             let valid = n.saturating_sub(64 * w).min(64);
             *o = if valid == 64 {
@@ -799,28 +907,55 @@ mod tests {
                 (st >> 56) as u8
             })
             .collect();
-        let data = VoxelData::U8(samples.clone());
-        for gap in [
+        let unit = Codec {
+            offset: 0.0,
+            scale: 1.0,
+        };
+        // u16 and f32 samples spread over many codes; f32 positions land between codes
+        // and on them (a scale of 1/4), and are clamped at both ends.
+        let cases = [
+            (VoxelData::U8(samples.clone()), unit),
+            (
+                VoxelData::U16(
+                    samples
+                        .iter()
+                        .map(|&v| v as u16 * 251 + v as u16 % 7)
+                        .collect(),
+                ),
+                unit,
+            ),
+            (
+                VoxelData::F32(samples.iter().map(|&v| v as f32 * 0.37 - 20.0).collect()),
+                Codec {
+                    offset: -3.0,
+                    scale: 0.25,
+                },
+            ),
+        ];
+        let gaps = [
             [0u16, 0],
             [0, 90],
             [40, 200],
             [255, 255],
             [250, 300],
             [0, 255],
-        ] {
-            for n in 1..=200usize {
-                for start in [0, 3, 300, samples.len() - n, samples.len() - n - 1] {
-                    let mut bytes = vec![0u8; n];
-                    let mut want = vec![0u64; words(n)];
-                    let codec = Codec {
-                        offset: 0.0,
-                        scale: 1.0,
-                    };
-                    outside_row(&data, codec, start, gap, &mut bytes);
-                    pack(&bytes, &mut want);
-                    let mut got = vec![!0u64; words(n)];
-                    outside_bits(&data, codec, start, gap, &mut bytes, &mut got);
-                    assert_eq!(got, want, "gap {gap:?} n {n} start {start}");
+            [300, 40000],
+            [0, 65535],
+            [65535, 65535],
+        ];
+        for (data, codec) in &cases {
+            for gap in gaps {
+                for n in 1..=200usize {
+                    for start in [0, 3, 300, samples.len() - n, samples.len() - n - 1] {
+                        let mut bytes = vec![0u8; n];
+                        let mut want = vec![0u64; words(n)];
+                        outside_row(data, *codec, start, gap, &mut bytes);
+                        pack(&bytes, &mut want);
+                        let mut got = vec![!0u64; words(n)];
+                        outside_bits(data, *codec, start, gap, &mut bytes, &mut got);
+                        let ty = data.voxel_type();
+                        assert_eq!(got, want, "{ty} gap {gap:?} n {n} start {start}");
+                    }
                 }
             }
         }
