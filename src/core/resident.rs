@@ -415,7 +415,7 @@ impl Resident {
             let b = ((cx + 1) * ch[0]).min(x1);
             let c = ix.linear([cx, j / ch[1], k / ch[2]]);
             if !self.complete[c] {
-                f(a, b, codec.codes(ix.voxel_type, ix.cells[c]));
+                f(a, b, self.fill_codes(codec, c));
             }
             a = b;
         }
@@ -511,132 +511,151 @@ impl Resident {
         if layer == 0 {
             return out;
         }
-        let ix = &*self.index;
-        let nc = ix.dims.map(|n| n - 1);
-        let ch = ix.chunk;
         let s = scale.map(|v| v as usize);
-        let code = |r: [f32; 2]| codec.codes(ix.voxel_type, r);
-        // The fill codes of an incomplete chunk, when met (a layer of a small region
-        // meets few chunks: converting all of them per call was most of the tagging).
-        let fill = |c: usize| code(ix.cells[c]);
-        if s == [1, 1, 1] {
-            for_each_layer(&mut out, layer, parallel, |kk, dst| {
-                self.finest_layer(region, region.lo[2] as usize + kk, &code, &fill, dst)
-            });
-            return out;
-        }
-        let one_layer = |kk: usize, dst: &mut [[u16; 2]]| {
-            let k = region.lo[2] as usize + kk;
-            for jj in 0..sy {
-                let j = region.lo[1] as usize + jj;
-                for ii in 0..sx {
-                    let i = region.lo[0] as usize + ii;
-                    // Finest cells of this cell: f_lo .. f_hi per axis.
-                    let f_lo = [i * s[0], j * s[1], k * s[2]];
-                    let f_hi: [usize; 3] = std::array::from_fn(|a| (f_lo[a] + s[a]).min(nc[a]));
-                    // Finest cells inside one incomplete chunk (the common case in
-                    // the dark): that chunk's range, no sample read.
-                    let d0: [usize; 3] = std::array::from_fn(|a| f_lo[a] / ch[a]);
-                    if (0..3).all(|a| (f_hi[a] - 1) / ch[a] == d0[a]) {
-                        let di = ix.linear(d0);
-                        if !self.complete[di] {
-                            dst[jj * sx + ii] = fill(di);
-                            continue;
-                        }
-                    }
-                    let mut r = [f32::INFINITY, f32::NEG_INFINITY];
-                    let mut filled = [u16::MAX, 0];
-                    for dz in f_lo[2] / ch[2]..=(f_hi[2] - 1) / ch[2] {
-                        for dy in f_lo[1] / ch[1]..=(f_hi[1] - 1) / ch[1] {
-                            for dx in f_lo[0] / ch[0]..=(f_hi[0] - 1) / ch[0] {
-                                let d = [dx, dy, dz];
-                                let di = ix.linear(d);
-                                if self.complete[di] {
-                                    // The part's cells span samples lo ..= hi.
-                                    let lo: [usize; 3] =
-                                        std::array::from_fn(|a| f_lo[a].max(d[a] * ch[a]));
-                                    let hi: [usize; 3] =
-                                        std::array::from_fn(|a| f_hi[a].min((d[a] + 1) * ch[a]));
-                                    let part = self.sample_range(lo, hi);
-                                    r = [r[0].min(part[0]), r[1].max(part[1])];
-                                } else {
-                                    let f = fill(di);
-                                    filled = [filled[0].min(f[0]), filled[1].max(f[1])];
-                                }
-                            }
-                        }
-                    }
-                    let c = if r[0] <= r[1] { code(r) } else { [u16::MAX, 0] };
-                    dst[jj * sx + ii] = [c[0].min(filled[0]), c[1].max(filled[1])];
-                }
-            }
-        };
-        for_each_layer(&mut out, layer, parallel, one_layer);
+        for_each_layer(&mut out, layer, parallel, |kk, dst| {
+            self.layer_codes(codec, s, region, region.lo[2] as usize + kk, dst)
+        });
         out
     }
 
-    /// [`Resident::cell_codes`] of layer `k` of `region` at the finest level, a row at a
-    /// time: a finest cell lies in one chunk, so a run of complete chunks along a row
-    /// reads its samples as four sample rows (the cells' windows), folded per column
-    /// and then pairwise; cells of an incomplete chunk get its fill. Per cell, the
-    /// general rule read its eight samples through four row lookups (sparse-tubes'
-    /// colormap change spent most of its time there).
-    fn finest_layer(
+    /// The code of an incomplete chunk `c`'s cells: its cell range from the index.
+    #[inline]
+    fn fill_codes(&self, codec: Codec, c: usize) -> [u16; 2] {
+        codec.codes(self.index.voxel_type, self.index.cells[c])
+    }
+
+    /// The rule for one cell (i, j, k) of a level of `scale`: the union of the sample
+    /// ranges of its finest cells in complete chunks and of the fills of the others.
+    fn cell_rule(&self, codec: Codec, s: [usize; 3], [i, j, k]: [usize; 3]) -> [u16; 2] {
+        let ix = &*self.index;
+        let nc = ix.dims.map(|n| n - 1);
+        let ch = ix.chunk;
+        // Finest cells of this cell: f_lo .. f_hi per axis.
+        let f_lo = [i * s[0], j * s[1], k * s[2]];
+        let f_hi: [usize; 3] = std::array::from_fn(|a| (f_lo[a] + s[a]).min(nc[a]));
+        let mut r = [f32::INFINITY, f32::NEG_INFINITY];
+        let mut filled = [u16::MAX, 0];
+        for dz in f_lo[2] / ch[2]..=(f_hi[2] - 1) / ch[2] {
+            for dy in f_lo[1] / ch[1]..=(f_hi[1] - 1) / ch[1] {
+                for dx in f_lo[0] / ch[0]..=(f_hi[0] - 1) / ch[0] {
+                    let d = [dx, dy, dz];
+                    let di = ix.linear(d);
+                    if self.complete[di] {
+                        // The part's cells span samples lo ..= hi.
+                        let lo: [usize; 3] = std::array::from_fn(|a| f_lo[a].max(d[a] * ch[a]));
+                        let hi: [usize; 3] =
+                            std::array::from_fn(|a| f_hi[a].min((d[a] + 1) * ch[a]));
+                        let part = self.sample_range(lo, hi);
+                        r = [r[0].min(part[0]), r[1].max(part[1])];
+                    } else {
+                        let f = self.fill_codes(codec, di);
+                        filled = [filled[0].min(f[0]), filled[1].max(f[1])];
+                    }
+                }
+            }
+        }
+        let c = if r[0] <= r[1] {
+            codec.codes(ix.voxel_type, r)
+        } else {
+            [u16::MAX, 0]
+        };
+        [c[0].min(filled[0]), c[1].max(filled[1])]
+    }
+
+    /// [`Resident::cell_codes`] of layer `k` of `region` at a level of `scale`, a row
+    /// at a time. A cell whose finest cells lie in one chunk (every cell of the finest
+    /// level, most of a coarser one when the scale divides the chunk shape) gets that
+    /// chunk's fill if it is incomplete; runs of such cells in complete chunks read the
+    /// sample rows of their windows once, folded per column and then per cell (the rule
+    /// read each cell's window through a row lookup per sample row: most of a
+    /// chunk-backed pyramid's build). Cells across chunk borders take
+    /// [`Resident::cell_rule`].
+    fn layer_codes(
         &self,
+        codec: Codec,
+        s: [usize; 3],
         region: &CellBox,
         k: usize,
-        code: &impl Fn([f32; 2]) -> [u16; 2],
-        fill: &impl Fn(usize) -> [u16; 2],
         dst: &mut [[u16; 2]],
     ) {
         let ix = &*self.index;
+        let nc = ix.dims.map(|n| n - 1);
         let ch = ix.chunk;
+        // Finest cells f0 .. f1 of cell i along axis a, and whether one chunk holds them.
+        let span = |a: usize, i: usize| (i * s[a], ((i + 1) * s[a]).min(nc[a]));
+        let within = |a: usize, i: usize| {
+            let (f0, f1) = span(a, i);
+            f0 / ch[a] == (f1 - 1) / ch[a]
+        };
         let [x0, x1] = [region.lo[0] as usize, region.hi[0] as usize];
-        let sx = x1 - x0;
-        let (mut lo, mut hi) = (vec![0f32; sx + 1], vec![0f32; sx + 1]);
-        for (jj, row) in dst.chunks_mut(sx).enumerate() {
+        let width = span(0, x1 - 1).1 - x0 * s[0] + 1;
+        let (mut lo, mut hi) = (vec![0f32; width], vec![0f32; width]);
+        let (zs, z_within) = (span(2, k), within(2, k));
+        for (jj, row) in dst.chunks_mut(x1 - x0).enumerate() {
             let j = region.lo[1] as usize + jj;
-            let chunk = |x: usize| ix.linear([x / ch[0], j / ch[1], k / ch[2]]);
+            if !(z_within && within(1, j)) {
+                for (ii, d) in row.iter_mut().enumerate() {
+                    *d = self.cell_rule(codec, s, [x0 + ii, j, k]);
+                }
+                continue;
+            }
+            let ys = span(1, j);
+            let chunk = |i: usize| ix.linear([i * s[0] / ch[0], ys.0 / ch[1], zs.0 / ch[2]]);
             let mut a = x0;
             while a < x1 {
-                let next = |x: usize| ((x / ch[0] + 1) * ch[0]).min(x1);
-                let c = chunk(a);
-                if !self.complete[c] {
-                    let b = next(a);
-                    row[a - x0..b - x0].fill(fill(c));
-                    a = b;
+                if !within(0, a) {
+                    row[a - x0] = self.cell_rule(codec, s, [a, j, k]);
+                    a += 1;
                     continue;
                 }
-                // Cells a .. b in complete chunks: samples a ..= b of rows j, j + 1 in
-                // layers k, k + 1 (resident: a complete chunk's upper neighbours are).
-                let mut b = next(a);
-                while b < x1 && self.complete[chunk(b)] {
-                    b = next(b);
+                let c = chunk(a);
+                if !self.complete[c] {
+                    let f = self.fill_codes(codec, c);
+                    while a < x1 && within(0, a) && chunk(a) == c {
+                        row[a - x0] = f;
+                        a += 1;
+                    }
+                    continue;
                 }
-                let n = b - a + 1;
+                // Cells a .. b, each inside a complete chunk: samples of their windows
+                // (a complete chunk's upper neighbours are resident).
+                let mut b = a;
+                while b < x1 && within(0, b) && self.complete[chunk(b)] {
+                    b += 1;
+                }
+                let xa = span(0, a).0;
+                let n = span(0, b - 1).1 - xa + 1;
                 lo[..n].fill(f32::INFINITY);
                 hi[..n].fill(f32::NEG_INFINITY);
-                for (y, z) in [(j, k), (j + 1, k), (j, k + 1), (j + 1, k + 1)] {
-                    self.row(a, y, z, n, |off, seg| {
-                        let (l, h) = (&mut lo[off..], &mut hi[off..]);
-                        let mut take = |q: usize, x: f32| {
-                            l[q] = l[q].min(x);
-                            h[q] = h[q].max(x);
-                        };
-                        match seg {
-                            Seg::U8(v) => {
-                                v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
+                for z in zs.0..=zs.1 {
+                    for y in ys.0..=ys.1 {
+                        self.row(xa, y, z, n, |off, seg| {
+                            let (l, h) = (&mut lo[off..], &mut hi[off..]);
+                            let mut take = |q: usize, x: f32| {
+                                l[q] = l[q].min(x);
+                                h[q] = h[q].max(x);
+                            };
+                            match seg {
+                                Seg::U8(v) => {
+                                    v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
+                                }
+                                Seg::U16(v) => {
+                                    v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
+                                }
+                                Seg::F32(v) => v.iter().enumerate().for_each(|(q, &x)| take(q, x)),
+                                Seg::Absent(m, f) => (0..m).for_each(|q| take(q, f)),
                             }
-                            Seg::U16(v) => {
-                                v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
-                            }
-                            Seg::F32(v) => v.iter().enumerate().for_each(|(q, &x)| take(q, x)),
-                            Seg::Absent(m, f) => (0..m).for_each(|q| take(q, f)),
-                        }
-                    });
+                        });
+                    }
                 }
-                for (q, d) in row[a - x0..b - x0].iter_mut().enumerate() {
-                    *d = code([lo[q].min(lo[q + 1]), hi[q].max(hi[q + 1])]);
+                for (i, d) in (a..b).zip(&mut row[a - x0..b - x0]) {
+                    let (f0, f1) = span(0, i);
+                    let (l, h) = (&lo[f0 - xa..=f1 - xa], &hi[f0 - xa..=f1 - xa]);
+                    let r = [
+                        l.iter().copied().fold(f32::INFINITY, f32::min),
+                        h.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                    ];
+                    *d = codec.codes(ix.voxel_type, r);
                 }
                 a = b;
             }
@@ -658,5 +677,79 @@ impl super::raycast::field::Voxels for Resident {
         let j = (n / d[0]) % d[1];
         let k = n / (d[0] * d[1]);
         self.value(i, j, k)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::chunked::{ChunkSource, VolumeChunks};
+    use crate::core::chunkindex::ChunkIndex;
+    use crate::core::volume::Volume;
+
+    proptest::proptest! {
+        /// The row-wise cell codes equal the per-cell rule at every scale, whether the
+        /// scale divides the chunk shape or not, with any part of the chunks held
+        /// (whole, by faces or not at all), on u8, u16 and f32 samples; no absent
+        /// sample is read.
+        #[test]
+        fn cell_codes_by_rows_equal_the_cell_rule(
+            dims in (2usize..40, 2usize..20, 2usize..12),
+            chunk in (1usize..9, 1usize..9, 1usize..9),
+            scale in (1u32..5, 1u32..5, 1u32..4),
+            seed in 0u64..1_000_000,
+            kind in 0u8..3,
+        ) {
+            let mut st = seed;
+            let mut rnd = move || {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (st >> 33) as f32 / (1u64 << 31) as f32
+            };
+            let n = dims.0 * dims.1 * dims.2;
+            let data = match kind {
+                0 => VoxelData::U8((0..n).map(|_| (rnd() * 255.0) as u8).collect()),
+                1 => VoxelData::U16((0..n).map(|_| (rnd() * 60000.0) as u16).collect()),
+                _ => VoxelData::F32((0..n).map(|_| rnd() * 1000.0 - 3.0).collect()),
+            };
+            let codec = match kind {
+                2 => Codec { offset: -3.0, scale: 1000.0 / 65535.0 },
+                _ => Codec { offset: 0.0, scale: 1.0 },
+            };
+            let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
+            let src = VolumeChunks::new(&v, [chunk.0, chunk.1, chunk.2], "rows");
+            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+            let held = (0..ix.len())
+                .map(|c| {
+                    let (cc, r) = (ix.coords(c), rnd());
+                    let d = src.read_chunk(cc).unwrap();
+                    (r < 0.75).then(|| match r < 0.5 {
+                        true => Held::Full(Arc::new(d)),
+                        false => Held::Faces(Arc::new(Faces::of(&d, src.chunk_box(cc).1))),
+                    })
+                })
+                .collect();
+            let res = Resident::new(ix.clone(), held).unwrap();
+            let s = [scale.0, scale.1, scale.2];
+            let level: [u32; 3] =
+                std::array::from_fn(|a| ((ix.dims[a] - 1) as u32).div_ceil(s[a]));
+            let lo: [u32; 3] = std::array::from_fn(|a| (rnd() * level[a] as f32) as u32 % level[a]);
+            let hi: [u32; 3] = std::array::from_fn(|a| {
+                lo[a] + 1 + (rnd() * (level[a] - lo[a]) as f32) as u32 % (level[a] - lo[a])
+            });
+            let region = CellBox::new(lo, hi);
+            let got = res.cell_codes(codec, s, &region, false);
+            let su = s.map(|v| v as usize);
+            let mut at = 0;
+            for k in lo[2]..hi[2] {
+                for j in lo[1]..hi[1] {
+                    for i in lo[0]..hi[0] {
+                        let want = res.cell_rule(codec, su, [i, j, k].map(|v| v as usize));
+                        proptest::prop_assert_eq!(got[at], want, "cell {} {} {}", i, j, k);
+                        at += 1;
+                    }
+                }
+            }
+            proptest::prop_assert_eq!(res.misses(), 0, "a sample of an absent chunk was read");
+        }
     }
 }
