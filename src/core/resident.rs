@@ -680,11 +680,31 @@ impl super::raycast::field::Voxels for Resident {
     }
 }
 
+/// A snapshot of `source`'s chunks, each held whole, by faces or not at all as `rnd`
+/// decides: what the tests of paths reading through incomplete chunks run on.
+#[cfg(test)]
+pub(crate) fn held_at_random(
+    source: &dyn super::chunked::ChunkSource,
+    rnd: &mut impl FnMut() -> f32,
+) -> Resident {
+    let index = Arc::new(ChunkIndex::build(source, &|_, _| {}).unwrap());
+    let held = (0..index.len())
+        .map(|c| {
+            let (cc, r) = (index.coords(c), rnd());
+            let d = source.read_chunk(cc).unwrap();
+            (r < 0.75).then(|| match r < 0.5 {
+                true => Held::Full(Arc::new(d)),
+                false => Held::Faces(Arc::new(Faces::of(&d, source.chunk_box(cc).1))),
+            })
+        })
+        .collect();
+    Resident::new(index, held).unwrap()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::chunked::{ChunkSource, VolumeChunks};
-    use crate::core::chunkindex::ChunkIndex;
+    use crate::core::chunked::VolumeChunks;
     use crate::core::volume::Volume;
 
     proptest::proptest! {
@@ -717,18 +737,8 @@ mod tests {
             };
             let v = Volume::new([dims.0, dims.1, dims.2], [1.0; 3], data).unwrap();
             let src = VolumeChunks::new(&v, [chunk.0, chunk.1, chunk.2], "rows");
-            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
-            let held = (0..ix.len())
-                .map(|c| {
-                    let (cc, r) = (ix.coords(c), rnd());
-                    let d = src.read_chunk(cc).unwrap();
-                    (r < 0.75).then(|| match r < 0.5 {
-                        true => Held::Full(Arc::new(d)),
-                        false => Held::Faces(Arc::new(Faces::of(&d, src.chunk_box(cc).1))),
-                    })
-                })
-                .collect();
-            let res = Resident::new(ix.clone(), held).unwrap();
+            let res = held_at_random(&src, &mut rnd);
+            let ix = &res.index;
             let s = [scale.0, scale.1, scale.2];
             let level: [u32; 3] =
                 std::array::from_fn(|a| ((ix.dims[a] - 1) as u32).div_ceil(s[a]));

@@ -453,60 +453,66 @@ pub(super) fn outside_bits(
     pack(bytes, out);
 }
 
+/// Writes `out` from `inside16(i)`, the inside-the-gap bits of samples `i .. i + 16` (`i`
+/// a multiple of 16 below `n`): a bit is set where its sample lies outside, and bits
+/// past `n` are cleared. What the mask-move paths below share.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn outside_words(n: usize, out: &mut [u64], inside16: impl Fn(usize) -> u64) {
+    for (w, o) in out.iter_mut().enumerate() {
+        let mut word = 0u64;
+        for q in 0..4 {
+            let i = 64 * w + 16 * q;
+            if i >= n {
+                break;
+            }
+            word |= (!inside16(i) & 0xffff) << (16 * q);
+        }
+        let valid = n.saturating_sub(64 * w).min(64);
+        *o = if valid == 64 {
+            word
+        } else {
+            word & ((1u64 << valid) - 1)
+        };
+    }
+}
+
+/// `N` samples of `d` from `at` (zeros past its end): what a vector load past the
+/// samples' end reads instead.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn tail<T: Copy + Default, const N: usize>(d: &[T], at: usize) -> [T; N] {
+    let mut v = [T::default(); N];
+    let rest = d.get(at..).unwrap_or_default();
+    let n = rest.len().min(N);
+    v[..n].copy_from_slice(&rest[..n]);
+    v
+}
+
 /// [`outside_bits`] for u8 samples, 16 compares and a mask move at a time (SSE2 is part
 /// of the x86-64 baseline): no byte row and no scalar tail, which on short rows (vessels'
-/// average 15 samples) cost as much as the compares. A load that would pass the
-/// samples' end reads a copy instead; bits past `n` are cleared.
+/// average 15 samples) cost as much as the compares.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &mut [u64]) {
     use std::arch::x86_64::*;
     let span = (hi.min(255) - lo) as u8;
     // SAFETY: SSE2 is in the x86-64 baseline; every load reads 16 bytes inside `d`
-    // (`at + 16 <= d.len()`) or inside the local copy.
+    // (`at + 16 <= d.len()`) or a local copy.
     unsafe {
         let (vlo, vspan) = (_mm_set1_epi8(lo as u8 as i8), _mm_set1_epi8(span as i8));
-        // Bits of 16 samples inside the gap: x - lo <= span (unsigned) iff min(x - lo,
-        // span) == x - lo.
-        let inside = |v: __m128i| {
+        outside_words(n, out, |i| {
+            let at = start + i;
+            let v = if at + 16 <= d.len() {
+                _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+            } else {
+                _mm_loadu_si128(tail::<u8, 16>(d, at).as_ptr() as *const __m128i)
+            };
+            // Inside the gap: x - lo <= span (unsigned) iff min(x - lo, span) == x - lo.
             let x = _mm_sub_epi8(v, vlo);
             _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, vspan), x)) as u16 as u64
-        };
-        for (w, o) in out.iter_mut().enumerate() {
-            let mut word = 0u64;
-            for q in 0..4 {
-                let at = start + 64 * w + 16 * q;
-                if 64 * w + 16 * q >= n {
-                    break;
-                }
-                let v = if at + 16 <= d.len() {
-                    _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
-                } else {
-                    let mut tail = [0u8; 16];
-                    tail[..d.len() - at].copy_from_slice(&d[at..]);
-                    _mm_loadu_si128(tail.as_ptr() as *const __m128i)
-                };
-                word |= (!inside(v) & 0xffff) << (16 * q);
-            }
-            let valid = n.saturating_sub(64 * w).min(64);
-            *o = if valid == 64 {
-                word
-            } else {
-                word & ((1u64 << valid) - 1)
-            };
-        }
+        });
     }
-}
-
-/// Eight samples of `d` from `at` (zeros past its end) as one vector.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-fn load8<T: Copy + Default>(d: &[T], at: usize) -> [T; 8] {
-    let mut v = [T::default(); 8];
-    let rest = d.get(at..).unwrap_or_default();
-    let n = rest.len().min(8);
-    v[..n].copy_from_slice(&rest[..n]);
-    v
 }
 
 /// [`outside_bits`] for u16 samples, as [`outside_bits_u8`] does for u8: 16 samples
@@ -519,36 +525,21 @@ fn outside_bits_u16(d: &[u16], start: usize, n: usize, [lo, hi]: [u16; 2], out: 
     // (`at + 8 <= d.len()`) or a local copy.
     unsafe {
         let (vlo, vspan) = (_mm_set1_epi16(lo as i16), _mm_set1_epi16((hi - lo) as i16));
-        let load = |at: usize| {
-            if at + 8 <= d.len() {
-                _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
-            } else {
-                _mm_loadu_si128(load8(d, at).as_ptr() as *const __m128i)
-            }
-        };
         // Lanes inside the gap: x - lo <= span (unsigned) iff x - lo - span saturates
         // to 0.
-        let inside = |v: __m128i| {
+        let inside = |at: usize| {
+            let v = if at + 8 <= d.len() {
+                _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+            } else {
+                _mm_loadu_si128(tail::<u16, 8>(d, at).as_ptr() as *const __m128i)
+            };
             let x = _mm_subs_epu16(_mm_sub_epi16(v, vlo), vspan);
             _mm_cmpeq_epi16(x, _mm_setzero_si128())
         };
-        for (w, o) in out.iter_mut().enumerate() {
-            let mut word = 0u64;
-            for q in 0..4 {
-                if 64 * w + 16 * q >= n {
-                    break;
-                }
-                let at = start + 64 * w + 16 * q;
-                let both = _mm_packs_epi16(inside(load(at)), inside(load(at + 8)));
-                word |= (!_mm_movemask_epi8(both) as u64 & 0xffff) << (16 * q);
-            }
-            let valid = n.saturating_sub(64 * w).min(64);
-            *o = if valid == 64 {
-                word
-            } else {
-                word & ((1u64 << valid) - 1)
-            };
-        }
+        outside_words(n, out, |i| {
+            let both = _mm_packs_epi16(inside(start + i), inside(start + i + 8));
+            _mm_movemask_epi8(both) as u16 as u64
+        });
     }
 }
 
@@ -576,7 +567,7 @@ fn outside_bits_f32(
             let x = if at + 4 <= d.len() {
                 _mm_loadu_ps(d.as_ptr().add(at))
             } else {
-                _mm_loadu_ps(load8(d, at).as_ptr())
+                _mm_loadu_ps(tail::<f32, 4>(d, at).as_ptr())
             };
             // No sample is NaN (`Volume` refuses them), so max/min clamp as `clamp`.
             let t = _mm_min_ps(
@@ -585,21 +576,9 @@ fn outside_bits_f32(
             );
             _mm_movemask_ps(_mm_and_ps(_mm_cmple_ps(vlo, t), _mm_cmple_ps(t, vhi))) as u64
         };
-        for (w, o) in out.iter_mut().enumerate() {
-            let mut word = 0u64;
-            for q in 0..16 {
-                if 64 * w + 4 * q >= n {
-                    break;
-                }
-                word |= (!inside(start + 64 * w + 4 * q) & 0xf) << (4 * q);
-            }
-            let valid = n.saturating_sub(64 * w).min(64);
-            *o = if valid == 64 {
-                word
-            } else {
-                word & ((1u64 << valid) - 1)
-            };
-        }
+        outside_words(n, out, |i| {
+            (0..4).fold(0, |m, q| m | inside(start + i + 4 * q) << (4 * q))
+        });
     }
 }
 
@@ -1316,23 +1295,10 @@ mod tests {
             ramps in proptest::bool::ANY,
         ) {
             use crate::core::chunked::{ChunkSource, VolumeChunks};
-            use crate::core::chunkindex::ChunkIndex;
-            use crate::core::resident::{Faces, Held};
             use std::sync::Arc;
             let (v, _, _, mut rnd) = random_case(dims, seed, kind, [2; 3], false, ramps);
             let src = VolumeChunks::new(&v, [chunk.0, chunk.1, chunk.2], "tags");
-            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
-            let held = (0..ix.len())
-                .map(|c| {
-                    let (cc, r) = (ix.coords(c), rnd());
-                    let d = src.read_chunk(cc).unwrap();
-                    (r < 0.75).then(|| match r < 0.5 {
-                        true => Held::Full(Arc::new(d)),
-                        false => Held::Faces(Arc::new(Faces::of(&d, src.chunk_box(cc).1))),
-                    })
-                })
-                .collect();
-            let res = Arc::new(Resident::new(ix.clone(), held).unwrap());
+            let res = Arc::new(crate::core::resident::held_at_random(&src, &mut rnd));
             let rv = Volume::from_resident(res.clone(), src.world_from_voxel()).unwrap();
             let options = PyramidOptions { min_extent: 1, ..Default::default() };
             let p = Pyramid::build(&rv, options, &|_, _| {}).unwrap();
