@@ -172,6 +172,19 @@ enum Seg<'a> {
     Absent(usize, f32),
 }
 
+impl Seg<'_> {
+    /// Calls `f(q, value)` for each sample `q` of the segment, in data units.
+    #[inline]
+    fn each(&self, mut f: impl FnMut(usize, f32)) {
+        match *self {
+            Seg::U8(v) => v.iter().enumerate().for_each(|(q, &x)| f(q, x as f32)),
+            Seg::U16(v) => v.iter().enumerate().for_each(|(q, &x)| f(q, x as f32)),
+            Seg::F32(v) => v.iter().enumerate().for_each(|(q, &x)| f(q, x)),
+            Seg::Absent(m, x) => (0..m).for_each(|q| f(q, x)),
+        }
+    }
+}
+
 impl Resident {
     /// The snapshot holding `chunks` (one entry per chunk of `index`, x fastest).
     /// Fails when the count, a chunk's sample count or its type disagrees with the index.
@@ -479,17 +492,10 @@ impl Resident {
     /// `[min, max]` of samples `lo ..= hi` (inclusive box), data units.
     fn sample_range(&self, lo: [usize; 3], hi: [usize; 3]) -> [f32; 2] {
         let mut r = [f32::INFINITY, f32::NEG_INFINITY];
-        let mut take = |x: f32| {
-            r[0] = r[0].min(x);
-            r[1] = r[1].max(x);
-        };
         for z in lo[2]..=hi[2] {
             for y in lo[1]..=hi[1] {
-                self.row(lo[0], y, z, hi[0] - lo[0] + 1, |_, seg| match seg {
-                    Seg::U8(v) => v.iter().for_each(|&x| take(x as f32)),
-                    Seg::U16(v) => v.iter().for_each(|&x| take(x as f32)),
-                    Seg::F32(v) => v.iter().for_each(|&x| take(x)),
-                    Seg::Absent(_, f) => take(f),
+                self.row(lo[0], y, z, hi[0] - lo[0] + 1, |_, seg| {
+                    seg.each(|_, x| r = [r[0].min(x), r[1].max(x)])
                 });
             }
         }
@@ -631,20 +637,10 @@ impl Resident {
                     for y in ys.0..=ys.1 {
                         self.row(xa, y, z, n, |off, seg| {
                             let (l, h) = (&mut lo[off..], &mut hi[off..]);
-                            let mut take = |q: usize, x: f32| {
+                            seg.each(|q, x| {
                                 l[q] = l[q].min(x);
                                 h[q] = h[q].max(x);
-                            };
-                            match seg {
-                                Seg::U8(v) => {
-                                    v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
-                                }
-                                Seg::U16(v) => {
-                                    v.iter().enumerate().for_each(|(q, &x)| take(q, x as f32))
-                                }
-                                Seg::F32(v) => v.iter().enumerate().for_each(|(q, &x)| take(q, x)),
-                                Seg::Absent(m, f) => (0..m).for_each(|q| take(q, f)),
-                            }
+                            });
                         });
                     }
                 }
