@@ -362,10 +362,21 @@ pub fn coefficients_path() -> Option<PathBuf> {
 }
 
 /// Least-squares fit of the coefficients `(c_brick, c_poly, c_frag, c_edge)` ≥ 0 to
-/// measured frames `([bricks, polygons, fragments, edges], ms)`. Coefficients that come
-/// out negative are fixed at zero and the rest refitted (a tiny non-negative least
-/// squares: every subset of free coefficients, the best non-negative solution kept).
+/// measured frames `([bricks, polygons, fragments, edges], ms)`, in relative error:
+/// timing noise grows with the frame, and fitted in milliseconds the few long frames
+/// (fragments) decided the per-brick and per-polygon terms, which only the short frames
+/// measure (on lavapipe, c_brick came out anywhere in 1–5.4 µs from run to run).
+/// Coefficients that come out negative are fixed at zero and the rest refitted (a tiny
+/// non-negative least squares: every subset of free coefficients, the best
+/// non-negative solution kept).
 pub fn fit(samples: &[([f64; 4], f64)]) -> Option<[f64; 4]> {
+    // Each frame divided by its own time: the fit then minimises Σ (predicted/ms − 1)².
+    let samples: Vec<([f64; 4], f64)> = samples
+        .iter()
+        .filter(|(_, ms)| *ms > 0.0)
+        .map(|(x, ms)| (x.map(|v| v / ms), 1.0))
+        .collect();
+    let samples = &samples[..];
     let mut best: Option<([f64; 4], f64)> = None;
     for mask in 1u8..16 {
         let free: Vec<usize> = (0..4).filter(|&i| mask >> i & 1 == 1).collect();
@@ -435,6 +446,41 @@ fn solve(mut a: Vec<Vec<f64>>) -> Option<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn one_noisy_long_frame_does_not_decide_the_small_terms() {
+        // Frames shaped as `calibrate`'s on lavapipe (7–550 ms), the longest 6 % slow.
+        let truth = [4e-3, 1e-3, 1.4e-5, 3e-5];
+        let x: [[f64; 4]; 14] = [
+            [512.0, 1595.0, 194104.0, 65133.0],
+            [512.0, 4799.0, 582312.0, 195400.0],
+            [2048.0, 6394.0, 776416.0, 260533.0],
+            [2048.0, 19197.0, 2329248.0, 781599.0],
+            [8192.0, 25605.0, 3105664.0, 1042132.0],
+            [8192.0, 76805.0, 9316992.0, 3126397.0],
+            [128.0, 797.0, 388208.0, 65133.0],
+            [128.0, 2399.0, 1164624.0, 195400.0],
+            [512.0, 3198.0, 1552832.0, 260533.0],
+            [512.0, 9600.0, 4658496.0, 781599.0],
+            [128.0, 1598.0, 3105664.0, 260533.0],
+            [128.0, 4799.0, 9316992.0, 781599.0],
+            [64.0, 1599.0, 12422655.0, 521066.0],
+            [64.0, 4799.0, 37267966.0, 1563199.0],
+        ];
+        let ms = |x: &[f64; 4]| (0..4).map(|i| truth[i] * x[i]).sum::<f64>();
+        let mut samples: Vec<_> = x.iter().map(|x| (*x, ms(x))).collect();
+        samples[13].1 *= 1.06;
+        let c = fit(&samples).unwrap();
+        // Fitted in milliseconds, the one slow frame moved c_poly by 61 % and c_edge by
+        // 65 %, and the other frames' predictions by up to 5.3 %.
+        for (i, name) in [(1, "c_poly"), (3, "c_edge")] {
+            assert!((c[i] / truth[i] - 1.0).abs() < 0.25, "{name}: {c:?}");
+        }
+        for x in &x[..13] {
+            let p: f64 = (0..4).map(|i| c[i] * x[i]).sum();
+            assert!((p / ms(x) - 1.0).abs() < 0.03, "{x:?}: {p} for {}", ms(x));
+        }
+    }
 
     #[test]
     fn fit_recovers_known_coefficients() {
