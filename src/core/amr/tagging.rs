@@ -177,8 +177,16 @@ impl<'a> Tagger<'a> {
         let level = &self.pyramid.levels[self.l];
         self.bytes.resize(sx, 0);
         if level.is_stored() {
+            let ahead = k + 1 < r.hi[2];
+            let layer = level.dims[0] as usize * level.dims[1] as usize;
             for jj in 0..sy {
                 let start = level.index(r.lo[0], r.lo[1] + jj as u32, k);
+                // The rows of a layer are a level's row apart and the layers far more:
+                // the next layer's row is asked for now (its loads were the stored
+                // levels' tagging's main stall).
+                if ahead {
+                    prefetch_slice(&level.minmax, start + layer, sx);
+                }
                 for (t, &m) in self.bytes.iter_mut().zip(&level.minmax[start..start + sx]) {
                     *t = self.relevance.test(m) as u8;
                 }
@@ -802,23 +810,43 @@ fn compact_pairs(x: u64) -> u64 {
 pub(super) fn prefetch(data: &VoxelData, start: usize, n: usize) {
     #[cfg(target_arch = "x86_64")]
     {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
         let (ptr, len, size) = match data {
             VoxelData::U8(d) => (d.as_ptr() as *const i8, d.len(), 1),
             VoxelData::U16(d) => (d.as_ptr() as *const i8, d.len() * 2, 2),
             VoxelData::F32(d) => (d.as_ptr() as *const i8, d.len() * 4, 4),
         };
-        let (a, b) = (start * size, ((start + n) * size).min(len));
-        let mut at = a;
-        while at < b {
-            // SAFETY: `at` lies inside the samples' allocation, and a prefetch only
-            // hints the cache (SSE is part of the x86-64 baseline).
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.add(at)) };
-            at = (at | 63) + 1;
-        }
+        prefetch_bytes(ptr, len, start * size, (start + n) * size);
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (data, start, n);
+}
+
+/// [`prefetch`] of entries `start .. start + n` of `items`.
+#[inline]
+fn prefetch_slice<T>(items: &[T], start: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let size = std::mem::size_of::<T>();
+        let len = std::mem::size_of_val(items);
+        let ptr = items.as_ptr() as *const i8;
+        prefetch_bytes(ptr, len, start * size, (start + n) * size);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (items, start, n);
+}
+
+/// Hints the cache lines of bytes `a .. b` (clamped to `len`) of the allocation at `ptr`.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn prefetch_bytes(ptr: *const i8, len: usize, a: usize, b: usize) {
+    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+    let mut at = a;
+    while at < b.min(len) {
+        // SAFETY: `at` lies inside the allocation of `len` bytes at `ptr`, and a
+        // prefetch only hints the cache (SSE is part of the x86-64 baseline).
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(ptr.add(at)) };
+        at = (at | 63) + 1;
+    }
 }
 
 /// Labels of `row.len()` samples from `start`. A float sample stands for its codes
