@@ -39,9 +39,20 @@ fn view_under_xvfb(args: &[&str]) -> std::process::Output {
 }
 
 fn render(out: &Path, size: &str, camera: &str, extra: &[&str]) -> image::RgbaImage {
+    render_of(&SOURCE, out, size, camera, extra)
+}
+
+/// `sparsevol render` of `source` (as [`render`]).
+fn render_of(
+    source: &[&str],
+    out: &Path,
+    size: &str,
+    camera: &str,
+    extra: &[&str],
+) -> image::RgbaImage {
     let o = Command::new(bin())
         .args(["render"])
-        .args(SOURCE)
+        .args(source)
         .args([
             "--size",
             size,
@@ -173,6 +184,80 @@ fn script_screenshots_equal_render_across_edits_and_resize() {
     assert!(rep["edit_latency_ms"]["p95"].as_f64().unwrap() > 0.0);
     assert_eq!(rep["validation_messages"].as_array().unwrap().len(), 0);
     assert_eq!(rep["screenshots"].as_array().unwrap().len(), 3);
+}
+
+/// A chunked source is viewed as `render` reads it, chunk by chunk: the screenshots
+/// before and after colormap edits equal `render` of the same source (which reads it
+/// lazily too), and the session read only some of its chunks (sparse-tubes at 512³:
+/// 512 chunks of 64³, about 340 of them needed).
+#[test]
+fn a_chunked_source_is_viewed_lazily_and_equals_render() {
+    let source = ["--dataset", "sparse-tubes", "--scale", "1"];
+    let d = dir("chunked");
+    let p = |n: &str| d.join(n).to_str().unwrap().to_string();
+    let script = format!(
+        "size 320 240\n\
+         camera 30 20 1.6\n\
+         slices 300\n\
+         wait 2\n\
+         screenshot {a}\n\
+         tf magma\n\
+         opacity 20000 65535 0.9\n\
+         wait 1\n\
+         screenshot {b}\n\
+         quit\n",
+        a = p("a.png"),
+        b = p("b.png"),
+    );
+    std::fs::write(d.join("s.txt"), script).unwrap();
+    let report = d.join("r.json");
+    let mut args: Vec<&str> = source.to_vec();
+    let (s, r) = (p("s.txt"), report.to_str().unwrap().to_string());
+    args.extend(["--validation", "--script", &s, "--report", &r]);
+    let o = view_under_xvfb(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "view failed:\n{stderr}");
+
+    let cases: [(&str, Vec<&str>); 2] = [
+        ("a.png", vec![]),
+        (
+            "b.png",
+            vec!["--tf", "magma", "--opacity", "20000:65535:0.9"],
+        ),
+    ];
+    let mut shots = Vec::new();
+    for (name, extra) in &cases {
+        let shot = image::open(d.join(name)).unwrap().to_rgba8();
+        let want = render_of(
+            &source,
+            &d.join(format!("ref-{name}")),
+            "320x240",
+            "30,20,1.6",
+            extra,
+        );
+        let db = psnr(&shot, &want).unwrap();
+        assert!(db >= 40.0, "{name}: {db:.1} dB against render {extra:?}");
+        assert!(
+            shot.pixels().any(|px| px.0[..3].iter().any(|&c| c > 40)),
+            "{name} is black"
+        );
+        shots.push(shot);
+    }
+    assert!(
+        psnr(&shots[0], &shots[1]).unwrap() < 35.0,
+        "the edit changed nothing"
+    );
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let read = rep["chunks_read"]
+        .as_u64()
+        .expect("a chunked session counts its reads");
+    assert!((1..512).contains(&read), "{read} of 512 chunks read: {rep}");
+    for e in rep["edits"].as_array().unwrap() {
+        assert!(e["error"].is_null(), "{e}");
+        assert!(e["bricks"].as_u64().unwrap() > 0, "{e}");
+    }
+    assert_eq!(rep["validation_messages"].as_array().unwrap().len(), 0);
 }
 
 /// `blend` switches live: each screenshot equals `render --blend` of the same camera

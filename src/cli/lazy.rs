@@ -16,6 +16,8 @@ use sparsevol::core::chunkindex::{ChunkIndex, IndexOrigin};
 use sparsevol::core::lazy::LazyVolume;
 use sparsevol::core::resident::Resident;
 use sparsevol::core::{Volume, budget};
+#[cfg(feature = "viewer")]
+use sparsevol::viewer::rebrick::ChunkedInput;
 
 use super::message::escape;
 use super::prepare::{BrickingArgs, Scene, spinner};
@@ -113,13 +115,7 @@ impl Chunked {
         let empty = self.empty_loaded()?;
         let options = args.options(&empty.volume)?;
         let popts = args.pyramid_options();
-        // The gate: the pyramid's stored levels plus the chunk budget's worth of
-        // samples at most (the loader refuses a colormap needing more).
-        let pyramid_bytes =
-            sparsevol::core::pyramid::Pyramid::estimated_bytes(self.index.dims, &popts);
-        budget::Estimate::default()
-            .with("pyramid", pyramid_bytes)
-            .check("preparing the pyramid of a chunked volume")?;
+        self.check_pyramid(&popts)?;
         let mut lazy = LazyVolume::new(&*self.source, self.index.clone(), self.budget)?;
         let pb = spinner("reading relevant chunks, pyramid, bricks");
         let t = Instant::now();
@@ -160,6 +156,33 @@ impl Chunked {
             dataset: self.dataset.clone(),
         };
         Ok((scene, loaded, Report(report)))
+    }
+}
+
+impl Chunked {
+    /// The memory gate: the pyramid's stored levels plus the chunk budget's worth of
+    /// samples at most (the loader refuses a colormap needing more).
+    fn check_pyramid(&self, popts: &sparsevol::core::pyramid::PyramidOptions) -> Result<()> {
+        let pyramid_bytes =
+            sparsevol::core::pyramid::Pyramid::estimated_bytes(self.index.dims, popts);
+        budget::Estimate::default()
+            .with("pyramid", pyramid_bytes)
+            .check("preparing the pyramid of a chunked volume")?;
+        Ok(())
+    }
+
+    #[cfg(feature = "viewer")]
+    /// The source for the viewer's re-bricking worker, which reads chunks as
+    /// colormaps need them (after the same memory gate as [`Chunked::prepare`]).
+    pub fn into_viewer_input(self, args: &BrickingArgs) -> Result<ChunkedInput> {
+        let pyramid = args.pyramid_options();
+        self.check_pyramid(&pyramid)?;
+        Ok(ChunkedInput {
+            source: self.source,
+            index: self.index,
+            budget: self.budget,
+            pyramid,
+        })
     }
 }
 

@@ -92,7 +92,13 @@ pub fn run(args: ViewArgs) -> Result<()> {
         .map(viewer::load_script)
         .transpose()?;
     viewer::check_display()?;
-    let loaded = args.source.load_for_upload(&args.bricking)?;
+    // A chunked source (OME-Zarr, sparse-tubes) is read as colormaps need it, so data
+    // beyond memory can be viewed; anything else is loaded whole.
+    let chunked = args.source.chunked()?;
+    let loaded = match &chunked {
+        Some(c) => c.empty_loaded()?,
+        None => args.source.load_for_upload(&args.bricking)?,
+    };
     let frame = super::args::view_frame(
         args.view.as_deref(),
         args.view_up.as_deref(),
@@ -109,9 +115,13 @@ pub fn run(args: ViewArgs) -> Result<()> {
     let mut bricking = args.bricking.clone();
     bricking.slices_hint = Some(args.slices);
     let options = bricking.options(&loaded.volume)?;
+    let chunked = chunked
+        .map(|c| c.into_viewer_input(&args.bricking))
+        .transpose()?;
     let desc = ViewerDesc {
         name: loaded.name.clone(),
         volume: Arc::new(loaded.volume),
+        chunked,
         tf,
         tf_spec: args.tf.tf.clone(),
         opacity,

@@ -22,7 +22,7 @@ use super::camera::{ViewCamera, slices_for};
 use super::error::{Result, ViewerError, VkExt};
 use super::host::Host;
 use super::panel::{self, Action, Hud, PanelState};
-use super::rebrick::{Rebricker, Request};
+use super::rebrick::{Bricked, Done, Rebricker, Request};
 use super::report::{EditReport, Report, percentiles};
 use super::scene::Scene;
 use super::script::{Command, Line};
@@ -77,9 +77,15 @@ struct ScriptState {
 
 pub(super) struct App {
     desc: ViewerDesc,
+    /// The volume the bricks are uploaded from: a chunked source's chunk-backed
+    /// snapshot changes with every brick set (dims, range and affine do not).
     volume: Arc<Volume>,
-    pyramid: Arc<Pyramid>,
+    /// The in-memory volume's pyramid (a chunked source's is rebuilt per colormap on
+    /// the worker).
+    pyramid: Option<Arc<Pyramid>>,
     rebricker: Rebricker,
+    /// Chunks read from a chunked source so far.
+    chunks_read: Option<u64>,
     log: ValidationLog,
     gpu: Option<Gpu>,
     egui_ctx: egui::Context,
@@ -110,8 +116,14 @@ pub(super) struct App {
 }
 
 impl App {
-    pub(super) fn new(desc: ViewerDesc, volume: Arc<Volume>, pyramid: Arc<Pyramid>) -> App {
+    /// The app for `desc` bricking `what`; `volume` is the in-memory volume, or a
+    /// chunked source's volume before any chunk is read.
+    pub(super) fn new(desc: ViewerDesc, volume: Arc<Volume>, what: Bricked) -> App {
         let hist = panel::histogram(&volume);
+        let (pyramid, chunks_read) = match &what {
+            Bricked::InMemory { pyramid, .. } => (Some(pyramid.clone()), None),
+            Bricked::Chunked(_) => (None, Some(0)),
+        };
         let panel = PanelState {
             tf: desc.tf_spec.clone(),
             file: String::new(),
@@ -125,8 +137,9 @@ impl App {
             alpha_curve: panel::alpha_curve(&desc.tf, volume.range()),
         };
         App {
-            rebricker: Rebricker::start(volume.clone(), pyramid.clone()),
+            rebricker: Rebricker::start(what),
             pyramid,
+            chunks_read,
             camera: ViewCamera::new(desc.orbit).in_frame(desc.frame),
             desc,
             volume,
@@ -221,13 +234,16 @@ impl App {
                 blend,
                 self.desc.options.alpha_thres,
             );
-            let first = crate::core::bricking::prepare(
-                &self.volume,
-                &self.pyramid,
-                &relevance,
-                &self.desc.options,
-            )
-            .map_err(ViewerError::from)
+            let first = match &self.pyramid {
+                Some(pyramid) => crate::core::bricking::prepare(
+                    &self.volume,
+                    pyramid,
+                    &relevance,
+                    &self.desc.options,
+                )
+                .map_err(ViewerError::from),
+                None => self.first_lazily(&mut scene),
+            }
             .and_then(|p| scene.apply(p, &self.desc.tf, self.desc.options.pack, blend));
             if let Err(e) = first {
                 scene.destroy();
@@ -312,6 +328,38 @@ impl App {
         Ok(())
     }
 
+    /// A chunked source's first brick set, waited for: the worker reads the chunks the
+    /// start colormap needs; the scene then uploads from them and the panel's histogram
+    /// is taken over them (chunks not read count at their fill value, the smallest
+    /// sample of their cells).
+    fn first_lazily(&mut self, scene: &mut Scene) -> Result<crate::core::bricking::Prepared> {
+        self.rebricker.submit(Request {
+            id: 0,
+            tf: self.desc.tf.clone(),
+            options: self.desc.options,
+            blend: self.desc.blend,
+        });
+        let done = self
+            .rebricker
+            .wait_for(0)
+            .ok_or_else(|| ViewerError::Window("the re-bricking worker ended".into()))?;
+        self.take_volume(&done);
+        scene.set_volume(self.volume.clone());
+        self.hist = panel::histogram(&self.volume);
+        Ok(done.prepared?)
+    }
+
+    /// Keeps the chunk-backed volume a brick set came with, if any: its bricks are
+    /// uploaded from it.
+    fn take_volume(&mut self, done: &Done) {
+        if let Some(v) = &done.volume {
+            self.volume = v.clone();
+        }
+        if self.chunks_read.is_some() {
+            self.chunks_read = Some(done.chunks_read);
+        }
+    }
+
     /// Submits the panel state as a re-brick request.
     fn submit_edit(&mut self, command: String) -> Result<()> {
         let tf = super::resolve_tf(&self.desc, &self.volume, &self.panel)?;
@@ -343,6 +391,7 @@ impl App {
         let Some(done) = self.rebricker.poll() else {
             return Ok(());
         };
+        self.take_volume(&done);
         let prepared = match done.prepared {
             Ok(p) => p,
             Err(e) => {
@@ -371,6 +420,7 @@ impl App {
             .scene
             .as_mut()
             .ok_or_else(|| ViewerError::Window("no scene".into()))?;
+        scene.set_volume(self.volume.clone());
         scene.apply(prepared, &done.tf, done.options.pack, done.blend)?;
         self.panel.alpha_curve = panel::alpha_curve(&done.tf, self.volume.range());
         scene.take_uploaded();
@@ -857,6 +907,7 @@ impl App {
                 })
                 .collect(),
             validation_messages: Vec::new(),
+            chunks_read: self.chunks_read,
         }
     }
 

@@ -42,7 +42,11 @@ pub use swapchain::PresentMode;
 pub struct ViewerDesc {
     /// Shown in the title.
     pub name: String,
+    /// The volume in memory, or a chunked source's volume before any chunk is read
+    /// (dims, range, affine), with `chunked` set.
     pub volume: Arc<Volume>,
+    /// A chunked source read lazily: every colormap reads the chunks it needs.
+    pub chunked: Option<rebrick::ChunkedInput>,
     /// The colormap to start with (`--tf`/`--opacity` resolved by the caller).
     pub tf: TransferFunction,
     /// The `--tf` it came from (`None`: the data set's own or the default ramp).
@@ -120,15 +124,22 @@ fn resolve_tf(
 }
 
 /// Opens the window and runs until it is closed or the script ends. Builds the
-/// min/max pyramid first (once). With validation on, the returned report's
-/// `validation_messages` must be empty for the session to count as clean.
-pub fn run(desc: ViewerDesc) -> Result<Report> {
+/// min/max pyramid first (once; a chunked source's per colormap, on the re-bricking
+/// worker). With validation on, the returned report's `validation_messages` must be
+/// empty for the session to count as clean.
+pub fn run(mut desc: ViewerDesc) -> Result<Report> {
     check_display()?;
     let event_loop = winit::event_loop::EventLoop::new()
         .map_err(|e| ViewerError::Window(format!("cannot open the display: {e}")))?;
     let volume = desc.volume.clone();
-    let pyramid = Arc::new(Pyramid::build(&volume, desc.pyramid, &|_, _| {})?);
-    let mut app = app::App::new(desc, volume, pyramid);
+    let what = match desc.chunked.take() {
+        Some(input) => rebrick::Bricked::Chunked(input),
+        None => rebrick::Bricked::InMemory {
+            pyramid: Arc::new(Pyramid::build(&volume, desc.pyramid, &|_, _| {})?),
+            volume: volume.clone(),
+        },
+    };
+    let mut app = app::App::new(desc, volume, what);
     let ran = event_loop.run_app(&mut app);
     let mut report = app.report();
     report.validation_messages = app.shutdown();

@@ -4,6 +4,10 @@
 //! as `render --blend` is, SPEC §12) while the window keeps drawing the current set. Requests
 //! that arrive while one is being prepared coalesce: only the newest waiting one runs
 //! next, the ones it replaced are reported as superseded by it.
+//!
+//! A chunked source ([`Bricked::Chunked`]) is read lazily, as `render` reads it: each
+//! change reads the chunks its colormap needs (`core::lazy`), builds the pyramid on
+//! them and hands back the chunk-backed volume its bricks are uploaded from.
 
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Condvar, Mutex};
@@ -14,8 +18,31 @@ use crate::core::Blend;
 use crate::core::amr::AmrCache;
 use crate::core::blend::relevance_colormap;
 use crate::core::bricking::{self, BrickingOptions, Prepared};
-use crate::core::pyramid::Pyramid;
-use crate::core::{TransferFunction, Volume};
+use crate::core::chunked::ChunkSource;
+use crate::core::chunkindex::ChunkIndex;
+use crate::core::lazy::LazyVolume;
+use crate::core::pyramid::{Pyramid, PyramidOptions};
+use crate::core::{Error, TransferFunction, Volume};
+
+/// What the worker bricks.
+pub enum Bricked {
+    /// A volume in memory with its pyramid, built once.
+    InMemory {
+        volume: Arc<Volume>,
+        pyramid: Arc<Pyramid>,
+    },
+    /// A chunked source whose chunks are read as colormaps need them.
+    Chunked(ChunkedInput),
+}
+
+/// A chunked source opened for lazy reading (its index built or read from its sidecar).
+pub struct ChunkedInput {
+    pub source: Box<dyn ChunkSource>,
+    pub index: Arc<ChunkIndex>,
+    /// Most bytes of decoded chunks held at once.
+    pub budget: u64,
+    pub pyramid: PyramidOptions,
+}
 
 /// One change to prepare.
 pub struct Request {
@@ -34,6 +61,11 @@ pub struct Done {
     pub options: BrickingOptions,
     pub blend: Blend,
     pub prepared: crate::core::Result<Prepared>,
+    /// A chunked source's chunk-backed volume holding what the bricks read (the
+    /// in-memory volume never changes: `None`).
+    pub volume: Option<Arc<Volume>>,
+    /// Chunks read from a chunked source so far (0 in memory).
+    pub chunks_read: u64,
     /// Wall time of the preparation, ms.
     pub wall_ms: f64,
 }
@@ -52,14 +84,17 @@ pub struct Rebricker {
 }
 
 impl Rebricker {
-    /// Starts the worker for `volume` and its `pyramid`.
-    pub fn start(volume: Arc<Volume>, pyramid: Arc<Pyramid>) -> Rebricker {
+    /// Starts the worker for `what`.
+    pub fn start(what: Bricked) -> Rebricker {
         let mailbox = Arc::new((Mutex::new(Waiting::default()), Condvar::new()));
         let (tx, done) = channel();
         let mb = mailbox.clone();
         let worker = std::thread::Builder::new()
             .name("sparsevol rebrick".into())
-            .spawn(move || work(&volume, &pyramid, &mb, &tx))
+            .spawn(move || match what {
+                Bricked::InMemory { volume, pyramid } => work(&volume, &pyramid, &mb, &tx),
+                Bricked::Chunked(input) => work_lazily(&input, &mb, &tx),
+            })
             .ok();
         Rebricker {
             mailbox,
@@ -87,6 +122,17 @@ impl Rebricker {
         last
     }
 
+    /// Waits for the preparation of request `id` (or a newer one); `None` when the
+    /// worker has ended.
+    pub fn wait_for(&self, id: u64) -> Option<Done> {
+        loop {
+            let d = self.done.recv().ok()?;
+            if d.id >= id {
+                return Some(d);
+            }
+        }
+    }
+
     /// True when the worker thread could not be started.
     pub fn is_dead(&self) -> bool {
         self.worker.as_ref().is_none_or(|w| w.is_finished())
@@ -104,29 +150,31 @@ impl Drop for Rebricker {
     }
 }
 
+/// The next request to prepare, or `None` once the worker is told to quit.
+fn next_request(mailbox: &(Mutex<Waiting>, Condvar)) -> Option<Request> {
+    let (lock, cv) = mailbox;
+    let mut w = lock.lock().unwrap_or_else(|e| e.into_inner());
+    loop {
+        if w.quit {
+            return None;
+        }
+        if let Some(r) = w.next.take() {
+            return Some(r);
+        }
+        w = cv.wait(w).unwrap_or_else(|e| e.into_inner());
+    }
+}
+
 fn work(
     volume: &Volume,
     pyramid: &Pyramid,
     mailbox: &(Mutex<Waiting>, Condvar),
     tx: &Sender<Done>,
 ) {
-    let (lock, cv) = mailbox;
     // The previous colormap's AMR hierarchy: a change re-clusters only the boxes it can
     // reach (the result equals a from-scratch `prepare` exactly).
     let mut cache = AmrCache::new();
-    loop {
-        let req = {
-            let mut w = lock.lock().unwrap_or_else(|e| e.into_inner());
-            loop {
-                if w.quit {
-                    return;
-                }
-                if let Some(r) = w.next.take() {
-                    break r;
-                }
-                w = cv.wait(w).unwrap_or_else(|e| e.into_inner());
-            }
-        };
+    while let Some(req) = next_request(mailbox) {
         let t = Instant::now();
         // MIP/minIP keep cells by their value range against the visible values, not by
         // opacity: the same derived table `render --blend` bricks with. The cache
@@ -140,6 +188,44 @@ fn work(
             options: req.options,
             blend: req.blend,
             prepared,
+            volume: None,
+            chunks_read: 0,
+            wall_ms: t.elapsed().as_secs_f64() * 1e3,
+        };
+        if tx.send(done).is_err() {
+            return;
+        }
+    }
+}
+
+/// [`work`] for a chunked source: each request reads the chunks it needs (chunks stay
+/// cached under the budget between requests) and rebuilds the pyramid on them.
+fn work_lazily(input: &ChunkedInput, mailbox: &(Mutex<Waiting>, Condvar), tx: &Sender<Done>) {
+    let mut lazy = LazyVolume::new(&*input.source, input.index.clone(), input.budget);
+    while let Some(req) = next_request(mailbox) {
+        let t = Instant::now();
+        let relevance = relevance_colormap(&req.tf, req.blend, req.options.alpha_thres);
+        let (got, chunks_read) = match &mut lazy {
+            Ok(l) => (
+                l.prepare(&relevance, &req.options, input.pyramid),
+                l.counters().chunks_read,
+            ),
+            // The index was built from this source, so this does not happen; if it
+            // did, every edit would say why.
+            Err(e) => (Err(Error::invalid("chunked source", e.to_string())), 0),
+        };
+        let (prepared, volume) = match got {
+            Ok(g) => (Ok(g.prepared), Some(Arc::new(g.volume))),
+            Err(e) => (Err(e), None),
+        };
+        let done = Done {
+            id: req.id,
+            tf: req.tf,
+            options: req.options,
+            blend: req.blend,
+            prepared,
+            volume,
+            chunks_read,
             wall_ms: t.elapsed().as_secs_f64() * 1e3,
         };
         if tx.send(done).is_err() {
@@ -162,7 +248,10 @@ mod tests {
         let mut options = BrickingOptions::default();
         options.pack.texel_bytes = volume.voxel_type().texel_size() as u32;
         let want = bricking::prepare(&volume, &pyramid, &tf, &options).unwrap();
-        let rb = Rebricker::start(Arc::new(volume), Arc::new(pyramid));
+        let rb = Rebricker::start(Bricked::InMemory {
+            volume: Arc::new(volume),
+            pyramid: Arc::new(pyramid),
+        });
         let mut replaced = Vec::new();
         for id in 1..=20 {
             let r = rb.submit(Request {

@@ -94,6 +94,8 @@ pub struct Report {
     pub screenshots: Vec<Shot>,
     /// Validation messages recorded (with `--validation`).
     pub validation_messages: Vec<String>,
+    /// Chunks read from a chunked source over the session (`None` in memory).
+    pub chunks_read: Option<u64>,
 }
 
 #[cfg(test)]

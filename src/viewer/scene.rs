@@ -186,6 +186,12 @@ impl Scene {
         })
     }
 
+    /// The volume the next [`Scene::apply`] uploads from (a chunked source's snapshot
+    /// holding the chunks its bricks read; the same samples wherever both hold them).
+    pub fn set_volume(&mut self, volume: Arc<Volume>) {
+        self.volume = volume;
+    }
+
     /// Headlight shading on or off (default coefficients). The viewer packs with a
     /// ghost margin always, so this only changes a push constant. Shading lights the
     /// composite only: under MIP / minIP the checkbox is kept but has no effect.
