@@ -124,6 +124,8 @@ impl Chunked {
         pb.finish_and_clear();
         let res = got.volume.resident().map_or(0, |r| r.resident_count());
         let c = lazy.counters();
+        // The loader keeps its pyramid for the next colormap; there is none here.
+        drop(lazy);
         let total = self.index.len();
         let report = json!({
             "chunk_shape": self.index.chunk,
@@ -144,7 +146,7 @@ impl Chunked {
             "budget_bytes": self.budget,
         });
         let scene = Scene {
-            pyramid: got.pyramid,
+            pyramid: Arc::unwrap_or_clone(got.pyramid),
             pyramid_ms: got.pyramid_ms,
             tf,
             options,

@@ -13,13 +13,16 @@
 //!
 //! Chunks stay cached between colormaps (a change reads only the chunks newly needed);
 //! when the cache passes its byte budget the least recently needed chunks that the
-//! current colormap does not need are dropped.
+//! current colormap does not need are dropped. A change that reads and drops nothing
+//! keeps the pyramid (it is a function of the held chunks) and re-clusters through the
+//! AMR cache, as in memory.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use rayon::prelude::*;
 
+use super::amr::AmrCache;
 use super::bricking::{self, BrickingOptions, Prepared};
 use super::chunked::ChunkSource;
 use super::chunkindex::ChunkIndex;
@@ -50,13 +53,28 @@ pub struct LazyVolume<'a> {
     tick: u64,
     budget: u64,
     counters: LoadCounters,
+    /// Bumped whenever the held chunks change (a read, an eviction): snapshots of one
+    /// generation hold the same samples, so they have the same pyramid.
+    generation: u64,
+    /// The last pyramid built, and the AMR hierarchy clustered on it.
+    built: Option<Built>,
+}
+
+/// A pyramid of the snapshot of one generation.
+struct Built {
+    generation: u64,
+    opts: PyramidOptions,
+    pyramid: Arc<Pyramid>,
+    amr: AmrCache,
 }
 
 /// The result of [`LazyVolume::prepare`].
 pub struct LazyPrepared {
     /// The chunk-backed volume holding every chunk the bricks read.
     pub volume: Volume,
-    pub pyramid: Pyramid,
+    pub pyramid: Arc<Pyramid>,
+    /// The previous colormap's pyramid was kept (no chunk was read or dropped since).
+    pub pyramid_reused: bool,
     pub prepared: Prepared,
     /// Chunks whose cell range is relevant under the colormap.
     pub relevant_chunks: usize,
@@ -93,6 +111,8 @@ impl<'a> LazyVolume<'a> {
             tick: 0,
             budget: budget_bytes,
             counters: LoadCounters::default(),
+            generation: 0,
+            built: None,
         })
     }
 
@@ -232,6 +252,9 @@ impl<'a> LazyVolume<'a> {
                 Ok((c, held, b))
             })
             .collect::<Result<_>>()?;
+        if !read.is_empty() {
+            self.generation += 1;
+        }
         for (c, held, b) in read {
             self.counters.chunks_read += 1;
             self.counters.bytes_read += b;
@@ -270,6 +293,7 @@ impl<'a> LazyVolume<'a> {
             if let Some((h, _)) = self.cache[c].take() {
                 self.cached_bytes -= h.bytes();
                 self.counters.evicted += 1;
+                self.generation += 1;
             }
         }
     }
@@ -291,9 +315,25 @@ impl<'a> LazyVolume<'a> {
         let first = self.load(&relevant, &reach)?;
         let mut load_ms = ms(t);
         let t = Instant::now();
-        let pyramid = Pyramid::build(&first, pyramid_opts, &|_, _| {})?;
+        let g = self.generation;
+        let kept = self.built.as_ref();
+        let pyramid_reused = kept.is_some_and(|b| b.generation == g && b.opts == pyramid_opts);
+        if !pyramid_reused {
+            // The old pyramid goes first: two of them need not fit at once.
+            self.built = None;
+            self.built = Some(Built {
+                generation: g,
+                opts: pyramid_opts,
+                pyramid: Arc::new(Pyramid::build(&first, pyramid_opts, &|_, _| {})?),
+                amr: AmrCache::new(),
+            });
+        }
         let pyramid_ms = ms(t);
-        let prepared = bricking::prepare(&first, &pyramid, tf, opts)?;
+        let built = self.built.as_mut().expect("kept or built above");
+        let pyramid = built.pyramid.clone();
+        // The cache has seen this pyramid only (it is reset with every new one).
+        let prepared = bricking::prepare_cached(&first, &pyramid, tf, opts, &mut built.amr);
+        let prepared = prepared.inspect_err(|_| self.built = None)?;
         drop(first);
         // The bricks' samples with a one-sample halo: whole chunks, or only faces
         // where a brick's box meets a chunk in one of its boundary planes.
@@ -338,6 +378,7 @@ impl<'a> LazyVolume<'a> {
         Ok(LazyPrepared {
             volume,
             pyramid,
+            pyramid_reused,
             prepared,
             relevant_chunks: relevant.len(),
             needed_chunks: needed,
@@ -523,19 +564,28 @@ mod tests {
             };
             let pyr = Pyramid::build(v, popts, &|_, _| {}).unwrap();
             let mut read_before = 0;
+            let mut reused = Vec::new();
+            // The repeats and the narrower window read nothing new: the loader keeps
+            // its pyramid and clusters through its AMR cache.
             for (lo, hi) in [
                 (2500.0, 3500.0),
                 (600.0, 1500.0),
                 (3000.0, 3900.0),
                 (250.0, 400.0),
+                (250.0, 400.0),
+                (250.0, 400.0),
+                (300.0, 380.0),
+                (2500.0, 3500.0),
             ] {
                 let t = tf(lo, hi);
                 let want = bricking::prepare(v, &pyr, &t, &opts).unwrap();
                 let got = lazy.prepare(&t, &opts, popts).unwrap();
                 assert_eq!(
                     got.prepared.tree.bricks, want.tree.bricks,
-                    "{chunk:?} {lo}..{hi}"
+                    "{chunk:?} {lo}..{hi}, pyramid kept: {}",
+                    got.pyramid_reused
                 );
+                reused.push(got.pyramid_reused);
                 assert!(!want.tree.bricks.is_empty());
                 assert_eq!(texels(&got.volume, &got.prepared), texels(v, &want));
                 let res = got.volume.resident().unwrap();
@@ -560,6 +610,10 @@ mod tests {
                 );
             }
             assert!(partial, "{chunk:?}: every colormap read the whole volume");
+            // Kept exactly when nothing was read or dropped since it was built, and so
+            // at the third of the same colormap (the second's bricks read nothing new).
+            assert!(reused[5], "{chunk:?}: {reused:?}");
+            assert!(!reused[0] && !reused[1], "{chunk:?}: {reused:?}");
             // With no budget nothing is dropped: a chunk is read at most twice (for
             // its faces, then whole).
             assert!(lazy.counters().chunks_read <= 2 * ix.len() as u64);

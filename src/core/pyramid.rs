@@ -83,7 +83,7 @@ impl Level {
 }
 
 /// How the pyramid is built.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PyramidOptions {
     /// Cells merged per axis from one level to the next coarser (each ≥ 2).
     pub factor: [u32; 3],
