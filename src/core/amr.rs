@@ -793,7 +793,9 @@ struct CacheState {
 /// Cached subtrees by (level, level box). The box's code range is computed when an
 /// entry is looked up (same pyramid, same range), so that building from scratch never
 /// pays for it.
-type Entries = HashMap<(u32, CellBox), Arc<Sub>>;
+/// Hashed with foldhash: SipHash's lookups and inserts were a fifth of what an edit that
+/// reuses nothing spends beyond clustering from scratch.
+type Entries = HashMap<(u32, CellBox), Arc<Sub>, foldhash::fast::FixedState>;
 
 impl AmrCache {
     /// An empty cache (the first build clusters everything).
@@ -923,7 +925,7 @@ pub fn build_cached(
         levels: pyramid.levels.len() as u32,
         ..Default::default()
     };
-    let mut entries = HashMap::new();
+    let mut entries = Entries::default();
     if let Some(s) = sub.as_ref().filter(|_| !cache.one_shot) {
         collect_entries(s, &mut entries);
     }
@@ -1161,7 +1163,10 @@ fn descend(
                 return (Some(Arc::new(Sub::Leaf(region))), AmrCounters::default());
             }
             let key = map_to_finer(level, &pyramid.levels[l + 1], b);
-            let range = || pyramid.range(ctx.volume, l, b);
+            // Tested by a range containing the box's, from stored entries: the exact
+            // one of a level read from the samples reads them all, which on threshold
+            // edits (every box affected) cost more than the reuse saved.
+            let range = || pyramid.covering_range(ctx.volume, l, b);
             let (child, counters) = match ctx.lookup(l as u32 + 1, &key, range) {
                 Some(sub) => (
                     Some(sub),

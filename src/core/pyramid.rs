@@ -275,6 +275,24 @@ impl Pyramid {
         out
     }
 
+    /// A range containing [`Pyramid::range`]'s, from stored entries only: a level read
+    /// from the samples takes the cells of the finest stored level that cover `region`
+    /// (a coarse cell's range holds its finer cells'), so nothing is read.
+    pub fn covering_range(&self, volume: &Volume, l: usize, region: &CellBox) -> [u16; 2] {
+        let level = &self.levels[l];
+        let stored = (0..l).rev().find(|&s| !self.levels[s].minmax.is_empty());
+        let Some(s) = stored.filter(|_| !level.is_stored()) else {
+            return self.range(volume, l, region);
+        };
+        let coarse = &self.levels[s];
+        let f = [0, 1, 2].map(|a| coarse.scale[a] / level.scale[a]);
+        let b = CellBox::new(
+            [0, 1, 2].map(|a| region.lo[a] / f[a]),
+            [0, 1, 2].map(|a| region.hi[a].div_ceil(f[a])),
+        );
+        self.range(volume, s, &b)
+    }
+
     /// `[min of mins, max of maxes]` over `region` at level `l`.
     pub fn range(&self, volume: &Volume, l: usize, region: &CellBox) -> [u16; 2] {
         let level = &self.levels[l];
@@ -580,6 +598,36 @@ mod tests {
                             "cell {i},{j},{k} scale {s:?}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn covering_ranges_contain_the_exact_ones_and_are_exact_where_stored() {
+        let v = random_volume([41, 23, 30], 9);
+        let p = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
+        assert!(
+            !p.finest().is_stored(),
+            "the test needs levels read from samples"
+        );
+        let mut s = 5u64;
+        let mut next = |n: u32| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) % n as u64) as u32
+        };
+        for l in 0..p.levels.len() {
+            let d = p.levels[l].dims;
+            for _ in 0..200 {
+                let lo = d.map(|n| next(n));
+                let hi = [0, 1, 2].map(|a| lo[a] + 1 + next(d[a] - lo[a]));
+                let b = CellBox::new(lo, hi);
+                let (exact, cover) = (p.range(&v, l, &b), p.covering_range(&v, l, &b));
+                assert!(cover[0] <= exact[0] && exact[1] <= cover[1], "{l} {b:?}");
+                if p.levels[l].is_stored() {
+                    assert_eq!(cover, exact);
                 }
             }
         }
