@@ -621,7 +621,7 @@ mod tests {
         for l in 0..p.levels.len() {
             let d = p.levels[l].dims;
             for _ in 0..200 {
-                let lo = d.map(|n| next(n));
+                let lo = d.map(&mut next);
                 let hi = [0, 1, 2].map(|a| lo[a] + 1 + next(d[a] - lo[a]));
                 let b = CellBox::new(lo, hi);
                 let (exact, cover) = (p.range(&v, l, &b), p.covering_range(&v, l, &b));
