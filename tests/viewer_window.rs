@@ -192,8 +192,39 @@ fn script_screenshots_equal_render_across_edits_and_resize() {
 /// 512 chunks of 64³, about 340 of them needed).
 #[test]
 fn a_chunked_source_is_viewed_lazily_and_equals_render() {
-    let source = ["--dataset", "sparse-tubes", "--scale", "1"];
     let d = dir("chunked");
+    view_lazily_equals_render(&["--dataset", "sparse-tubes", "--scale", "1"], &d, 512);
+}
+
+/// The same through an OME-Zarr file (`convert` writes 64³ chunks and skips the empty
+/// ones), read with zarrs.
+#[test]
+fn an_ome_zarr_file_is_viewed_lazily_and_equals_render() {
+    let d = dir("zarr");
+    let zarr = d.join("st.ome.zarr");
+    let o = Command::new(bin())
+        .args([
+            "convert",
+            "--dataset",
+            "sparse-tubes",
+            "--scale",
+            "1",
+            "--out",
+        ])
+        .arg(&zarr)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "convert failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    view_lazily_equals_render(&["--input", zarr.to_str().unwrap()], &d, 512);
+}
+
+/// Views `source` (`total` chunks) under a script with two colormaps and checks the
+/// screenshots against `render`, and that some but not all chunks were read.
+fn view_lazily_equals_render(source: &[&str], d: &Path, total: u64) {
     let p = |n: &str| d.join(n).to_str().unwrap().to_string();
     let script = format!(
         "size 320 240\n\
@@ -229,7 +260,7 @@ fn a_chunked_source_is_viewed_lazily_and_equals_render() {
     for (name, extra) in &cases {
         let shot = image::open(d.join(name)).unwrap().to_rgba8();
         let want = render_of(
-            &source,
+            source,
             &d.join(format!("ref-{name}")),
             "320x240",
             "30,20,1.6",
@@ -252,7 +283,10 @@ fn a_chunked_source_is_viewed_lazily_and_equals_render() {
     let read = rep["chunks_read"]
         .as_u64()
         .expect("a chunked session counts its reads");
-    assert!((1..512).contains(&read), "{read} of 512 chunks read: {rep}");
+    assert!(
+        (1..total).contains(&read),
+        "{read} of {total} chunks read: {rep}"
+    );
     for e in rep["edits"].as_array().unwrap() {
         assert!(e["error"].is_null(), "{e}");
         assert!(e["bricks"].as_u64().unwrap() > 0, "{e}");
