@@ -38,6 +38,32 @@ fn view_under_xvfb(args: &[&str]) -> std::process::Output {
         .expect("xvfb-run runs")
 }
 
+/// Runs `view SOURCE --validation` under `script` (written into `d`) and asserts it
+/// succeeded: the report's path and the standard error.
+fn view_script(d: &Path, source: &[&str], script: &str) -> (PathBuf, String) {
+    std::fs::write(d.join("s.txt"), script).unwrap();
+    let report = d.join("r.json");
+    let (s, r) = (d.join("s.txt"), report.clone());
+    let mut args: Vec<&str> = source.to_vec();
+    args.extend(["--validation", "--script", s.to_str().unwrap()]);
+    args.extend(["--report", r.to_str().unwrap()]);
+    let o = view_under_xvfb(&args);
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "view failed:\n{stderr}");
+    (report, stderr)
+}
+
+/// `shot` is `render`'s picture `want` (≥ 40 dB) and not blank, so that the test can
+/// fail on a wrong colormap.
+fn assert_like_render(name: &str, shot: &image::RgbaImage, want: &image::RgbaImage) {
+    let db = psnr(shot, want).unwrap();
+    assert!(db >= 40.0, "{name}: {db:.1} dB against render");
+    assert!(
+        shot.pixels().any(|px| px.0[..3].iter().any(|&c| c > 40)),
+        "{name} is black"
+    );
+}
+
 fn render(out: &Path, size: &str, camera: &str, extra: &[&str]) -> image::RgbaImage {
     render_of(&SOURCE, out, size, camera, extra)
 }
@@ -99,14 +125,7 @@ fn script_screenshots_equal_render_across_edits_and_resize() {
         b = p("b.png"),
         c = p("c.png")
     );
-    std::fs::write(d.join("s.txt"), script).unwrap();
-    let report = d.join("r.json");
-    let mut args: Vec<&str> = SOURCE.to_vec();
-    let (s, r) = (p("s.txt"), report.to_str().unwrap().to_string());
-    args.extend(["--validation", "--script", &s, "--report", &r]);
-    let o = view_under_xvfb(&args);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "view failed:\n{stderr}");
+    let (report, stderr) = view_script(&d, &SOURCE, &script);
     assert!(
         !stderr.contains("vulkan: ["),
         "validation output:\n{stderr}"
@@ -144,13 +163,7 @@ fn script_screenshots_equal_render_across_edits_and_resize() {
             "{name}: the screenshot has the window's size"
         );
         let want = render(&d.join(format!("ref-{name}")), size, cam, extra);
-        let db = psnr(&shot, &want).unwrap();
-        assert!(db >= 40.0, "{name}: {db:.1} dB against render");
-        // Not a blank picture: the test must be able to fail on a wrong colormap.
-        assert!(
-            shot.pixels().any(|px| px.0[..3].iter().any(|&c| c > 40)),
-            "{name} is black"
-        );
+        assert_like_render(name, &shot, &want);
         shots.push(shot);
     }
     // The edits changed the picture (so equality above is not trivial).
@@ -240,14 +253,7 @@ fn view_lazily_equals_render(source: &[&str], d: &Path, total: u64) {
         a = p("a.png"),
         b = p("b.png"),
     );
-    std::fs::write(d.join("s.txt"), script).unwrap();
-    let report = d.join("r.json");
-    let mut args: Vec<&str> = source.to_vec();
-    let (s, r) = (p("s.txt"), report.to_str().unwrap().to_string());
-    args.extend(["--validation", "--script", &s, "--report", &r]);
-    let o = view_under_xvfb(&args);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "view failed:\n{stderr}");
+    let (report, _) = view_script(d, source, &script);
 
     let cases: [(&str, Vec<&str>); 2] = [
         ("a.png", vec![]),
@@ -266,12 +272,7 @@ fn view_lazily_equals_render(source: &[&str], d: &Path, total: u64) {
             "30,20,1.6",
             extra,
         );
-        let db = psnr(&shot, &want).unwrap();
-        assert!(db >= 40.0, "{name}: {db:.1} dB against render {extra:?}");
-        assert!(
-            shot.pixels().any(|px| px.0[..3].iter().any(|&c| c > 40)),
-            "{name} is black"
-        );
+        assert_like_render(name, &shot, &want);
         shots.push(shot);
     }
     assert!(

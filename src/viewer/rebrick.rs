@@ -182,17 +182,7 @@ fn work(
         let relevance = relevance_colormap(&req.tf, req.blend, req.options.alpha_thres);
         let prepared =
             bricking::prepare_cached(volume, pyramid, &relevance, &req.options, &mut cache);
-        let done = Done {
-            id: req.id,
-            tf: req.tf,
-            options: req.options,
-            blend: req.blend,
-            prepared,
-            volume: None,
-            chunks_read: 0,
-            wall_ms: t.elapsed().as_secs_f64() * 1e3,
-        };
-        if tx.send(done).is_err() {
+        if tx.send(Done::of(req, prepared, None, 0, t)).is_err() {
             return;
         }
     }
@@ -218,7 +208,25 @@ fn work_lazily(input: &ChunkedInput, mailbox: &(Mutex<Waiting>, Condvar), tx: &S
             Ok(g) => (Ok(g.prepared), Some(Arc::new(g.volume))),
             Err(e) => (Err(e), None),
         };
-        let done = Done {
+        if tx
+            .send(Done::of(req, prepared, volume, chunks_read, t))
+            .is_err()
+        {
+            return;
+        }
+    }
+}
+
+impl Done {
+    /// The answer to `req`, whose preparation began at `started`.
+    fn of(
+        req: Request,
+        prepared: crate::core::Result<Prepared>,
+        volume: Option<Arc<Volume>>,
+        chunks_read: u64,
+        started: Instant,
+    ) -> Done {
+        Done {
             id: req.id,
             tf: req.tf,
             options: req.options,
@@ -226,10 +234,7 @@ fn work_lazily(input: &ChunkedInput, mailbox: &(Mutex<Waiting>, Condvar), tx: &S
             prepared,
             volume,
             chunks_read,
-            wall_ms: t.elapsed().as_secs_f64() * 1e3,
-        };
-        if tx.send(done).is_err() {
-            return;
+            wall_ms: started.elapsed().as_secs_f64() * 1e3,
         }
     }
 }
