@@ -63,15 +63,14 @@ fn turntable_writes_frames_sidecar_and_gif_and_frame_0_is_the_still() {
         .map(|i| png(&dir.join(format!("frame_{i:04}.png"))))
         .collect();
     assert!(!dir.join("frame_0004.png").exists());
-    assert_eq!(
-        frames[0],
-        png(&still),
+    // Compared as booleans: a failing image comparison would print every pixel.
+    assert!(
+        frames[0] == png(&still),
         "frame 0 differs from `render` at --camera"
     );
     for i in 1..4 {
-        assert_ne!(
-            frames[i],
-            frames[i - 1],
+        assert!(
+            frames[i] != frames[i - 1],
             "frames {} and {i} are equal",
             i - 1
         );
@@ -101,6 +100,48 @@ fn turntable_writes_frames_sidecar_and_gif_and_frame_0_is_the_still() {
         .into_frames()
         .count();
     assert_eq!(n, 4);
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::remove_file(&still).ok();
+}
+
+/// A chunked source (sparse-tubes at 512³, 512 chunks) turns as `render` draws it: only
+/// the chunks the colormap needs are read, and frame 0 is the still.
+#[test]
+fn a_chunked_source_turns_lazily_and_frame_0_is_the_still() {
+    let dir = tmp("turntable-chunked");
+    let still = tmp("still-chunked.png");
+    let scene = [
+        "--dataset",
+        "sparse-tubes",
+        "--size",
+        "96x80",
+        "--camera",
+        "40,15,1.5",
+        "--slices",
+        "64",
+    ];
+    let mut a: Vec<&str> = vec!["render", "--validation", "--json", "--turntable", "2"];
+    a.extend(scene);
+    a.extend(["--out", dir.to_str().unwrap()]);
+    let o = sparsevol(&a);
+    ok(&o, "render --turntable of a chunked source");
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+    let mut b: Vec<&str> = vec!["render", "--validation"];
+    b.extend(scene);
+    b.extend(["--out", still.to_str().unwrap()]);
+    ok(&sparsevol(&b), "render");
+    let first = png(&dir.join("frame_0000.png"));
+    // Compared as booleans: a failing image comparison would print every pixel.
+    assert!(first == png(&still), "frame 0 differs from `render`");
+    assert!(first.pixels().any(|p| p.0[..3].iter().any(|&c| c > 40)));
+    assert!(
+        first != png(&dir.join("frame_0001.png")),
+        "frame 1 is frame 0"
+    );
+    let c = &j["chunks"];
+    let (read, total) = (c["chunks_read"].as_u64(), c["chunks_total"].as_u64());
+    assert_eq!(total, Some(512), "{j}");
+    assert!(read.is_some_and(|r| r > 0 && r < 512), "{j}");
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_file(&still).ok();
 }

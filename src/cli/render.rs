@@ -236,7 +236,7 @@ fn render_with(
 /// atlas extent within the device's 3D image limit, and the cost model bricking for
 /// the frames drawn (as `stats` and `bench` do; with a slice spacing it assumes one
 /// slice per cell of the diagonal).
-fn view_and_bricking(
+pub(super) fn view_and_bricking(
     ctx: &Context,
     args: &RenderArgs,
     loaded: &super::source::Loaded,

@@ -156,22 +156,30 @@ pub fn render(
     use sparsevol::core::blend::relevance_colormap;
     let frames = args.turntable.unwrap_or(1);
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
-    let loaded = args.source.load_for_upload(&args.bricking)?;
-    let view = super::args::view_frame(
-        args.view.as_deref(),
-        args.view_up.as_deref(),
-        &loaded.volume,
-        &loaded.name,
-    )?;
+    // A chunked source reads only the chunks the colormap needs, as `render` does.
+    let chunked = args.source.chunked()?;
+    let loaded = match &chunked {
+        Some(c) => c.empty_loaded()?,
+        None => args.source.load_for_upload(&args.bricking)?,
+    };
+    // The same view and bricking flags as `render` (the cost model bricks for the
+    // slices drawn), so that frame 0 is `render`'s still.
+    let (view, mut bricking) = super::render::view_and_bricking(ctx, args, &loaded)?;
     let tf = args.tf.resolve(&loaded)?;
     let blend: sparsevol::core::Blend = args.blend.into();
-    let mut bricking = args.bricking.clone();
-    bricking.max_extent = bricking
-        .max_extent
-        .min(ctx.properties().limits.max_image_dimension3_d);
     let shading = super::render::shading_for(args, &mut bricking)?;
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
-    let scene = super::prepare::prepare(&loaded, relevance_tf, &bricking, 1)?;
+    let (scene, loaded, chunks) = match &chunked {
+        Some(c) => {
+            let (scene, loaded, report) = c.prepare(relevance_tf, &bricking)?;
+            (scene, loaded, Some(report.0))
+        }
+        None => (
+            super::prepare::prepare(&loaded, relevance_tf, &bricking, 1)?,
+            loaded,
+            None,
+        ),
+    };
     let volume = std::sync::Arc::new(loaded.volume);
     let p = &scene.prepared;
     super::prepare::check_slices(&volume, p, args.slices, args.slice_spacing)?;
@@ -221,6 +229,10 @@ pub fn render(
         "upload_bytes": upload.bytes,
         "turntable": sidecar,
     });
+    let mut out = out;
+    if let Some(c) = chunks {
+        out["chunks"] = c;
+    }
     if !args.json {
         println!(
             "{} {blend}: {} bricks, uploaded {} bytes once; wrote {frames} frames{} and frames.json to {}",
