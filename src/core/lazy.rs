@@ -724,6 +724,47 @@ mod tests {
         );
     }
 
+    /// Under a budget that makes colormaps evict each other's chunks, every edit's
+    /// bricks still equal the in-memory ones: a dropped chunk changes the snapshot, so
+    /// the pyramid is rebuilt and the AMR cache (which knows a pyramid only by its
+    /// shape) starts empty.
+    #[test]
+    fn evicting_edits_rebuild_the_pyramid_and_keep_the_bricks_exact() {
+        let v = sparse_volume([37, 29, 23], 11);
+        let src = VolumeChunks::new(&v, [6, 6, 6], "evict");
+        let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+        let opts = BrickingOptions::default();
+        let popts = PyramidOptions {
+            min_extent: 2,
+            ..Default::default()
+        };
+        let pyr = Pyramid::build(&v, popts, &|_, _| {}).unwrap();
+        let windows = [
+            (600.0, 1500.0),
+            (3000.0, 3900.0),
+            (600.0, 1500.0),
+            (2600.0, 3400.0),
+            (900.0, 1800.0),
+            (3000.0, 3900.0),
+        ];
+        // The budget of the hungriest colormap alone: switching between them evicts.
+        let need = |w: &(f32, f32)| {
+            let mut l = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+            l.prepare(&tf(w.0, w.1), &opts, popts).unwrap();
+            l.cached_bytes()
+        };
+        let budget = windows.iter().map(need).max().unwrap();
+        let mut lazy = LazyVolume::new(&src, ix.clone(), budget).unwrap();
+        for (lo, hi) in windows {
+            let t = tf(lo, hi);
+            let want = bricking::prepare(&v, &pyr, &t, &opts).unwrap();
+            let got = lazy.prepare(&t, &opts, popts).unwrap();
+            assert_eq!(got.prepared.tree.bricks, want.tree.bricks, "{lo}..{hi}");
+            assert!(!want.tree.bricks.is_empty());
+        }
+        assert!(lazy.counters().evicted > 0, "the budget dropped nothing");
+    }
+
     #[test]
     fn a_tight_budget_drops_old_chunks_and_refuses_what_cannot_fit() {
         let v = sparse_volume([40, 40, 40], 2);
