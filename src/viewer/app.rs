@@ -622,6 +622,7 @@ impl App {
             self.hud.device_mib = s.device_memory_bytes() as f64 / (1 << 20) as f64;
         }
         self.hud.rebricking = self.inflight.is_some();
+        self.hud.chunks_read = self.chunks_read;
         let bounds = self.volume.world_bounds();
         let aspect = extent.width as f32 / extent.height.max(1) as f32;
         let cam = self.camera.camera(bounds, aspect);

@@ -104,6 +104,8 @@ pub struct Hud {
     pub last_change: Option<[f64; 4]>,
     pub rebricking: bool,
     pub message: Option<String>,
+    /// Chunks read so far from a chunked source (`None` in memory).
+    pub chunks_read: Option<u64>,
 }
 
 impl Hud {
@@ -122,6 +124,9 @@ impl Hud {
             s += &format!(
                 "  last change: relevance {r:.1} + clustering {c:.1} + packing {p:.1} + upload {u:.1} ms"
             );
+        }
+        if let Some(n) = self.chunks_read {
+            s += &format!("  {n} chunks read");
         }
         if self.rebricking {
             s += "  (re-bricking...)";
@@ -307,6 +312,14 @@ fn opacity_editor(
 mod tests {
     use super::*;
     use crate::core::volume::VoxelData;
+
+    #[test]
+    fn the_hud_counts_chunks_for_chunked_sources_only() {
+        let mut hud = Hud::default();
+        assert!(!hud.line().contains("chunks"), "{}", hud.line());
+        hud.chunks_read = Some(343);
+        assert!(hud.line().contains("343 chunks read"), "{}", hud.line());
+    }
 
     #[test]
     fn histogram_counts_every_sample_in_log() {
