@@ -316,24 +316,25 @@ impl<'a> LazyVolume<'a> {
         let mut load_ms = ms(t);
         let t = Instant::now();
         let g = self.generation;
-        let kept = self.built.as_ref();
-        let pyramid_reused = kept.is_some_and(|b| b.generation == g && b.opts == pyramid_opts);
-        if !pyramid_reused {
-            // The old pyramid goes first: two of them need not fit at once.
-            self.built = None;
-            self.built = Some(Built {
+        // A pyramid that does not fit is dropped here, before its successor is built:
+        // two of them need not fit at once.
+        let kept = (self.built.take()).filter(|b| b.generation == g && b.opts == pyramid_opts);
+        let pyramid_reused = kept.is_some();
+        let mut built = match kept {
+            Some(b) => b,
+            None => Built {
                 generation: g,
                 opts: pyramid_opts,
                 pyramid: Arc::new(Pyramid::build(&first, pyramid_opts, &|_, _| {})?),
                 amr: AmrCache::new(),
-            });
-        }
+            },
+        };
         let pyramid_ms = ms(t);
-        let built = self.built.as_mut().expect("kept or built above");
         let pyramid = built.pyramid.clone();
-        // The cache has seen this pyramid only (it is reset with every new one).
-        let prepared = bricking::prepare_cached(&first, &pyramid, tf, opts, &mut built.amr);
-        let prepared = prepared.inspect_err(|_| self.built = None)?;
+        // The cache has seen this pyramid only (a new pyramid gets a new cache); after a
+        // failed preparation neither is kept.
+        let prepared = bricking::prepare_cached(&first, &pyramid, tf, opts, &mut built.amr)?;
+        self.built = Some(built);
         drop(first);
         // The bricks' samples with a one-sample halo: whole chunks, or only faces
         // where a brick's box meets a chunk in one of its boundary planes.
