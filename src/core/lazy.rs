@@ -318,7 +318,10 @@ impl<'a> LazyVolume<'a> {
         let g = self.generation;
         // A pyramid that does not fit is dropped here, before its successor is built:
         // two of them need not fit at once.
-        let kept = (self.built.take()).filter(|b| b.generation == g && b.opts == pyramid_opts);
+        let kept = self
+            .built
+            .take()
+            .filter(|b| b.generation == g && b.opts == pyramid_opts);
         let pyramid_reused = kept.is_some();
         let mut built = match kept {
             Some(b) => b,
