@@ -161,6 +161,38 @@ impl Chunked {
     }
 }
 
+/// The chunked source the flags name with its empty stand-in (see
+/// [`Chunked::empty_loaded`]), or the volume they name loaded whole for an upload: what
+/// the commands that draw start from.
+pub fn open_for_upload(
+    source: &super::source::SourceArgs,
+    bricking: &BrickingArgs,
+) -> Result<(Option<Chunked>, Loaded)> {
+    let chunked = source.chunked()?;
+    let loaded = match &chunked {
+        Some(c) => c.empty_loaded()?,
+        None => source.load_for_upload(bricking)?,
+    };
+    Ok((chunked, loaded))
+}
+
+/// Bricks for `tf`: through the lazy path for a chunked source (which then returns
+/// the chunk-backed volume and its report), else on `loaded` in memory.
+pub fn prepare_either(
+    chunked: Option<&Chunked>,
+    loaded: Loaded,
+    tf: TransferFunction,
+    args: &BrickingArgs,
+) -> Result<(Scene, Loaded, Option<Report>)> {
+    match chunked {
+        Some(c) => {
+            let (scene, loaded, report) = c.prepare(tf, args)?;
+            Ok((scene, loaded, Some(report)))
+        }
+        None => Ok((super::prepare::prepare(&loaded, tf, args, 1)?, loaded, None)),
+    }
+}
+
 impl Chunked {
     /// The memory gate: the pyramid's stored levels plus the chunk budget's worth of
     /// samples at most (the loader refuses a colormap needing more).
@@ -173,9 +205,9 @@ impl Chunked {
         Ok(())
     }
 
-    #[cfg(feature = "viewer")]
     /// The source for the viewer's re-bricking worker, which reads chunks as
     /// colormaps need them (after the same memory gate as [`Chunked::prepare`]).
+    #[cfg(feature = "viewer")]
     pub fn into_viewer_input(self, args: &BrickingArgs) -> Result<ChunkedInput> {
         let pyramid = args.pyramid_options();
         self.check_pyramid(&pyramid)?;

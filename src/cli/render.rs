@@ -16,7 +16,7 @@ use sparsevol::gpu::{Context, ContextDesc, Offscreen, Validation, memory};
 use sparsevol::headless::save_png;
 
 use super::args::{BlendArg, ShadeArgs};
-use super::prepare::{BrickingArgs, median, prepare, spinner};
+use super::prepare::{BrickingArgs, median, spinner};
 use super::source::{SourceArgs, TfArgs};
 
 #[derive(Args, Debug)]
@@ -354,14 +354,9 @@ fn render_loaded(
     let t = Instant::now();
     // Bricks from the mode's relevance (SPEC §12); the picture uses `tf` itself.
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
-    let (scene, loaded, chunks) = match chunked {
-        // Chunked inputs read only the chunks the colormap needs (super::lazy).
-        Some(c) => {
-            let (scene, loaded, report) = c.prepare(relevance_tf, &bricking)?;
-            (scene, loaded, Some(report))
-        }
-        None => (prepare(&loaded, relevance_tf, &bricking, 1)?, loaded, None),
-    };
+    // Chunked inputs read only the chunks the colormap needs (super::lazy).
+    let (scene, loaded, chunks) =
+        super::lazy::prepare_either(chunked, loaded, relevance_tf, &bricking)?;
     let prepare_ms = t.elapsed().as_secs_f64() * 1e3;
     let volume = Arc::new(loaded.volume);
     let p = &scene.prepared;

@@ -157,11 +157,7 @@ pub fn render(
     let frames = args.turntable.unwrap_or(1);
     sparsevol::gpu::offscreen::check_size(ctx, w, h)?;
     // A chunked source reads only the chunks the colormap needs, as `render` does.
-    let chunked = args.source.chunked()?;
-    let loaded = match &chunked {
-        Some(c) => c.empty_loaded()?,
-        None => args.source.load_for_upload(&args.bricking)?,
-    };
+    let (chunked, loaded) = super::lazy::open_for_upload(&args.source, &args.bricking)?;
     // The same view and bricking flags as `render` (the cost model bricks for the
     // slices drawn), so that frame 0 is `render`'s still.
     let (view, mut bricking) = super::render::view_and_bricking(ctx, args, &loaded)?;
@@ -169,17 +165,8 @@ pub fn render(
     let blend: sparsevol::core::Blend = args.blend.into();
     let shading = super::render::shading_for(args, &mut bricking)?;
     let relevance_tf = relevance_colormap(&tf, blend, bricking.alpha_thres);
-    let (scene, loaded, chunks) = match &chunked {
-        Some(c) => {
-            let (scene, loaded, report) = c.prepare(relevance_tf, &bricking)?;
-            (scene, loaded, Some(report.0))
-        }
-        None => (
-            super::prepare::prepare(&loaded, relevance_tf, &bricking, 1)?,
-            loaded,
-            None,
-        ),
-    };
+    let (scene, loaded, chunks) =
+        super::lazy::prepare_either(chunked.as_ref(), loaded, relevance_tf, &bricking)?;
     let volume = std::sync::Arc::new(loaded.volume);
     let p = &scene.prepared;
     super::prepare::check_slices(&volume, p, args.slices, args.slice_spacing)?;
@@ -217,7 +204,7 @@ pub fn render(
     })();
     off.destroy(ctx);
     let (upload, sidecar) = result?;
-    let out = json!({
+    let mut out = json!({
         "dir": args.out,
         "dataset": loaded.name,
         "dims": volume.dims(),
@@ -229,9 +216,8 @@ pub fn render(
         "upload_bytes": upload.bytes,
         "turntable": sidecar,
     });
-    let mut out = out;
     if let Some(c) = chunks {
-        out["chunks"] = c;
+        out["chunks"] = c.0;
     }
     if !args.json {
         println!(

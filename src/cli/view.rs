@@ -94,11 +94,7 @@ pub fn run(args: ViewArgs) -> Result<()> {
     viewer::check_display()?;
     // A chunked source (OME-Zarr, sparse-tubes) is read as colormaps need it, so data
     // beyond memory can be viewed; anything else is loaded whole.
-    let chunked = args.source.chunked()?;
-    let loaded = match &chunked {
-        Some(c) => c.empty_loaded()?,
-        None => args.source.load_for_upload(&args.bricking)?,
-    };
+    let (chunked, loaded) = super::lazy::open_for_upload(&args.source, &args.bricking)?;
     let frame = super::args::view_frame(
         args.view.as_deref(),
         args.view_up.as_deref(),
