@@ -728,10 +728,10 @@ mod tests {
         );
     }
 
-    /// Under a budget that makes colormaps evict each other's chunks, every edit's
-    /// bricks still equal the in-memory ones: a dropped chunk changes the snapshot, so
-    /// the pyramid is rebuilt and the AMR cache (which knows a pyramid only by its
-    /// shape) starts empty.
+    /// Under a budget that other reads push a colormap's chunks out of, preparing it
+    /// again reads them again, rebuilds the pyramid (the snapshot changed; the AMR
+    /// cache, which knows a pyramid only by its shape, starts empty with it) and gives
+    /// the in-memory bricks; with nothing dropped in between, the pyramid is kept.
     #[test]
     fn evicting_edits_rebuild_the_pyramid_and_keep_the_bricks_exact() {
         let v = sparse_volume([37, 29, 23], 11);
@@ -743,30 +743,42 @@ mod tests {
             ..Default::default()
         };
         let pyr = Pyramid::build(&v, popts, &|_, _| {}).unwrap();
-        let windows = [
-            (600.0, 1500.0),
-            (3000.0, 3900.0),
-            (600.0, 1500.0),
-            (2600.0, 3400.0),
-            (900.0, 1800.0),
-            (3000.0, 3900.0),
-        ];
-        // The budget of the hungriest colormap alone: switching between them evicts.
-        let need = |w: &(f32, f32)| {
-            let mut l = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
-            l.prepare(&tf(w.0, w.1), &opts, popts).unwrap();
-            l.cached_bytes()
-        };
-        let budget = windows.iter().map(need).max().unwrap();
+        let t = tf(2500.0, 3500.0);
+        let want = bricking::prepare(&v, &pyr, &t, &opts).unwrap();
+        assert!(!want.tree.bricks.is_empty());
+        let mut alone = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+        alone.prepare(&t, &opts, popts).unwrap();
+        let budget = alone.cached_bytes();
         let mut lazy = LazyVolume::new(&src, ix.clone(), budget).unwrap();
-        for (lo, hi) in windows {
-            let t = tf(lo, hi);
-            let want = bricking::prepare(&v, &pyr, &t, &opts).unwrap();
+        let mut check = |lazy: &mut LazyVolume, what: &str| {
             let got = lazy.prepare(&t, &opts, popts).unwrap();
-            assert_eq!(got.prepared.tree.bricks, want.tree.bricks, "{lo}..{hi}");
-            assert!(!want.tree.bricks.is_empty());
-        }
-        assert!(lazy.counters().evicted > 0, "the budget dropped nothing");
+            assert_eq!(got.prepared.tree.bricks, want.tree.bricks, "{what}");
+            got.pyramid_reused
+        };
+        assert!(!check(&mut lazy, "first"));
+        check(&mut lazy, "second");
+        assert!(check(&mut lazy, "third, nothing read or dropped since"));
+        // Chunks this colormap does not need, as many as fit: its own are dropped.
+        let held: Vec<usize> = alone
+            .cache
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.is_some())
+            .map(|(c, _)| c)
+            .collect();
+        let others: Vec<usize> = (0..ix.len()).filter(|c| !held.contains(c)).collect();
+        let room = (budget / lazy.chunk_bytes(others[0], true)) as usize;
+        lazy.load(&others[..room.min(others.len())], &[]).unwrap();
+        assert!(lazy.counters().evicted > 0, "nothing was dropped");
+        let read = lazy.counters().chunks_read;
+        assert!(
+            !check(&mut lazy, "after the drop"),
+            "kept a pyramid across a drop"
+        );
+        assert!(
+            lazy.counters().chunks_read > read,
+            "the dropped chunks were not read again"
+        );
     }
 
     #[test]
