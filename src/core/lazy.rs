@@ -750,7 +750,7 @@ mod tests {
         alone.prepare(&t, &opts, popts).unwrap();
         let budget = alone.cached_bytes();
         let mut lazy = LazyVolume::new(&src, ix.clone(), budget).unwrap();
-        let mut check = |lazy: &mut LazyVolume, what: &str| {
+        let check = |lazy: &mut LazyVolume, what: &str| {
             let got = lazy.prepare(&t, &opts, popts).unwrap();
             assert_eq!(got.prepared.tree.bricks, want.tree.bricks, "{what}");
             got.pyramid_reused
