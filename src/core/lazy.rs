@@ -15,7 +15,9 @@
 //! when the cache passes its byte budget the least recently needed chunks that the
 //! current colormap does not need are dropped. A change that reads and drops nothing
 //! keeps the pyramid (it is a function of the held chunks) and re-clusters through the
-//! AMR cache, as in memory.
+//! AMR cache, as in memory. Otherwise the pyramid changes only in the cells of the chunks
+//! whose completeness changed, and is refreshed there ([`Pyramid::refresh`]) while they
+//! are few: reading a chunk or two costs those chunks, not a whole build.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -23,6 +25,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use super::amr::AmrCache;
+use super::brick::CellBox;
 use super::bricking::{self, BrickingOptions, Prepared};
 use super::chunked::ChunkSource;
 use super::chunkindex::ChunkIndex;
@@ -63,9 +66,35 @@ pub struct LazyVolume<'a> {
 /// A pyramid of the snapshot of one generation.
 struct Built {
     generation: u64,
+    /// The snapshot's complete chunks ([`Resident::complete`]): the cells of the others
+    /// took their chunk's range, so a later snapshot's pyramid differs from this one in
+    /// the cells of the chunks whose flag changed, and nowhere else.
+    complete: Vec<bool>,
     opts: PyramidOptions,
     pyramid: Arc<Pyramid>,
     amr: AmrCache,
+}
+
+/// Refreshing a pyramid in place ([`Pyramid::refresh`]) instead of building it anew
+/// while the chunks to refresh hold at most this fraction of the cells: past it, a
+/// whole build (parallel, in address order) is as quick.
+const REFRESH_MAX_FRACTION: f64 = 0.25;
+
+/// The cells (finest cell coordinates) of each chunk whose flag differs between
+/// `before` and `after`.
+fn changed_chunks(ix: &ChunkIndex, before: &[bool], after: &[bool]) -> Vec<CellBox> {
+    let cells = ix.dims.map(|n| n.saturating_sub(1) as u32);
+    (0..ix.len())
+        .filter(|&c| before[c] != after[c])
+        .map(|c| {
+            let d = ix.coords(c);
+            let lo: [u32; 3] = std::array::from_fn(|a| ((d[a] * ix.chunk[a]) as u32).min(cells[a]));
+            let hi: [u32; 3] =
+                std::array::from_fn(|a| (((d[a] + 1) * ix.chunk[a]) as u32).min(cells[a]));
+            CellBox::new(lo, hi)
+        })
+        .filter(|b| b.volume() > 0)
+        .collect()
 }
 
 /// The result of [`LazyVolume::prepare`].
@@ -75,6 +104,9 @@ pub struct LazyPrepared {
     pub pyramid: Arc<Pyramid>,
     /// The previous colormap's pyramid was kept (no chunk was read or dropped since).
     pub pyramid_reused: bool,
+    /// Chunks whose cells the previous pyramid was refreshed over, when it was
+    /// refreshed rather than built anew or kept (0 otherwise).
+    pub pyramid_refreshed: usize,
     pub prepared: Prepared,
     /// Chunks whose cell range is relevant under the colormap.
     pub relevant_chunks: usize,
@@ -316,21 +348,55 @@ impl<'a> LazyVolume<'a> {
         let mut load_ms = ms(t);
         let t = Instant::now();
         let g = self.generation;
-        // A pyramid that does not fit is dropped here, before its successor is built:
-        // two of them need not fit at once.
-        let kept = self
-            .built
-            .take()
-            .filter(|b| b.generation == g && b.opts == pyramid_opts);
-        let pyramid_reused = kept.is_some();
-        let mut built = match kept {
-            Some(b) => b,
-            None => Built {
-                generation: g,
-                opts: pyramid_opts,
-                pyramid: Arc::new(Pyramid::build(&first, pyramid_opts, &|_, _| {})?),
-                amr: AmrCache::new(),
-            },
+        let complete = first
+            .resident()
+            .map_or(&[][..], Resident::complete)
+            .to_vec();
+        let kept = self.built.take().filter(|b| b.opts == pyramid_opts);
+        let pyramid_reused = kept.as_ref().is_some_and(|b| b.generation == g);
+        // The previous pyramid differs from this snapshot's in the cells of the chunks
+        // whose completeness changed: refreshed there while they are few.
+        let changed = kept
+            .as_ref()
+            .filter(|_| !pyramid_reused)
+            .map(|b| changed_chunks(&self.index, &b.complete, &complete));
+        let cells = self
+            .index
+            .dims
+            .iter()
+            .map(|&n| n.saturating_sub(1) as f64)
+            .product::<f64>();
+        let refresh = changed.filter(|c| {
+            c.iter().map(|b| b.volume() as f64).sum::<f64>() <= REFRESH_MAX_FRACTION * cells
+        });
+        let pyramid_refreshed = refresh.as_ref().map_or(0, Vec::len);
+        let mut built = match (kept, refresh) {
+            (Some(b), _) if pyramid_reused => b,
+            (Some(mut b), Some(changed)) => {
+                // Without other holders (the caller dropped the last result's), in place.
+                let pyramid = Arc::make_mut(&mut b.pyramid);
+                for cells in &changed {
+                    pyramid.refresh(&first, cells);
+                }
+                // The hierarchy was clustered on the old entries.
+                Built {
+                    generation: g,
+                    complete,
+                    amr: AmrCache::new(),
+                    ..b
+                }
+            }
+            (old, _) => {
+                // Dropped before its successor is built: two need not fit at once.
+                drop(old);
+                Built {
+                    generation: g,
+                    complete,
+                    opts: pyramid_opts,
+                    pyramid: Arc::new(Pyramid::build(&first, pyramid_opts, &|_, _| {})?),
+                    amr: AmrCache::new(),
+                }
+            }
         };
         let pyramid_ms = ms(t);
         let pyramid = built.pyramid.clone();
@@ -383,6 +449,7 @@ impl<'a> LazyVolume<'a> {
             volume,
             pyramid,
             pyramid_reused,
+            pyramid_refreshed,
             prepared,
             relevant_chunks: relevant.len(),
             needed_chunks: needed,
@@ -551,6 +618,7 @@ mod tests {
             VoxelData::F32(d.iter().map(|&x| x as f32 * 1.03 - 7.0).collect()),
         )
         .unwrap();
+        let mut refreshed = 0;
         for (v, chunk) in [
             (&u, [8, 8, 8]),
             (&u, [7, 5, 6]),
@@ -590,6 +658,7 @@ mod tests {
                     got.pyramid_reused
                 );
                 reused.push(got.pyramid_reused);
+                refreshed += got.pyramid_refreshed;
                 assert!(!want.tree.bricks.is_empty());
                 assert_eq!(texels(&got.volume, &got.prepared), texels(v, &want));
                 let res = got.volume.resident().unwrap();
@@ -623,6 +692,9 @@ mod tests {
             assert!(lazy.counters().chunks_read <= 2 * ix.len() as u64);
             assert_eq!(lazy.counters().evicted, 0);
         }
+        // Edits that read chunks refreshed the pyramid where their completeness changed
+        // (on the small chunk grids, too many changed: built anew).
+        assert!(refreshed > 0, "the pyramid was never refreshed");
     }
 
     #[test]
@@ -729,11 +801,12 @@ mod tests {
     }
 
     /// Under a budget that other reads push a colormap's chunks out of, preparing it
-    /// again reads them again, rebuilds the pyramid (the snapshot changed; the AMR
-    /// cache, which knows a pyramid only by its shape, starts empty with it) and gives
-    /// the in-memory bricks; with nothing dropped in between, the pyramid is kept.
+    /// again reads them again, renews the pyramid (the snapshot changed: built or
+    /// refreshed; the AMR cache, which knows a pyramid only by its shape, starts empty
+    /// with it) and gives the in-memory bricks; with nothing dropped in between, the
+    /// pyramid is kept.
     #[test]
-    fn evicting_edits_rebuild_the_pyramid_and_keep_the_bricks_exact() {
+    fn evicting_edits_renew_the_pyramid_and_keep_the_bricks_exact() {
         let v = sparse_volume([37, 29, 23], 11);
         let src = VolumeChunks::new(&v, [6, 6, 6], "evict");
         let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
@@ -779,6 +852,106 @@ mod tests {
             lazy.counters().chunks_read > read,
             "the dropped chunks were not read again"
         );
+    }
+
+    /// Snapshots of random chunk sets, each after the one before: the previous
+    /// snapshot's pyramid refreshed over the chunks whose completeness changed equals
+    /// the pyramid built on the new snapshot.
+    #[test]
+    fn a_pyramid_refreshed_over_changed_chunks_equals_a_fresh_build() {
+        let v = sparse_volume([37, 29, 23], 8);
+        let mut s = 9u64;
+        let mut next = move |n: usize| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as usize % n
+        };
+        for chunk in [[8, 8, 8], [7, 5, 6]] {
+            let src = VolumeChunks::new(&v, chunk, format!("refresh{chunk:?}"));
+            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+            let popts = PyramidOptions {
+                min_extent: 2,
+                ..Default::default()
+            };
+            let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+            let first = lazy.load(&[], &[]).unwrap();
+            let mut pyramid = Pyramid::build(&first, popts, &|_, _| {}).unwrap();
+            let mut before = first.resident().unwrap().complete().to_vec();
+            let mut refreshed = 0;
+            for round in 0..10 {
+                // A fresh loader each round, so that chunks are dropped as well as read.
+                let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+                let full: Vec<usize> = (0..ix.len()).filter(|_| next(3) == 0).collect();
+                let faces: Vec<usize> = (0..ix.len()).filter(|_| next(4) == 0).collect();
+                let snap = lazy.load(&full, &faces).unwrap();
+                let after = snap.resident().unwrap().complete().to_vec();
+                let changed = changed_chunks(&ix, &before, &after);
+                refreshed += changed.len();
+                for cells in &changed {
+                    pyramid.refresh(&snap, cells);
+                }
+                let fresh = Pyramid::build(&snap, popts, &|_, _| {}).unwrap();
+                for (l, (a, b)) in pyramid.levels.iter().zip(&fresh.levels).enumerate() {
+                    assert!(a.minmax == b.minmax, "{chunk:?} round {round} level {l}");
+                }
+                before = after;
+            }
+            assert!(refreshed > 0, "{chunk:?}: no chunk changed");
+        }
+    }
+
+    /// Across colormap edits the pyramid `prepare` clusters on (kept, refreshed or
+    /// built) equals the one built on its snapshot: the chunks held before the edit,
+    /// its relevant ones whole and their neighbours' faces. (Bricks alone do not show a
+    /// stale pyramid here: on these small grids they came out equal without a refresh.)
+    #[test]
+    fn prepare_clusters_on_the_pyramid_of_its_snapshot() {
+        let v = sparse_volume([37, 29, 23], 5);
+        let opts = BrickingOptions::default();
+        let popts = PyramidOptions {
+            min_extent: 2,
+            ..Default::default()
+        };
+        let mut refreshed = 0;
+        for chunk in [[8, 8, 8], [7, 5, 6]] {
+            let src = VolumeChunks::new(&v, chunk, format!("snapshot{chunk:?}"));
+            let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
+            let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+            for (lo, hi) in [
+                (2500.0, 3500.0),
+                (600.0, 1500.0),
+                (3000.0, 3900.0),
+                (250.0, 400.0),
+                (250.0, 400.0),
+                (2500.0, 3500.0),
+            ] {
+                let t = tf(lo, hi);
+                // The snapshot, loaded from scratch: nothing is dropped (no budget).
+                let relevant = lazy.relevant_chunks(&t, opts.alpha_thres);
+                let reach = lazy.with_neighbours(&relevant);
+                let held = |whole: bool| -> Vec<usize> {
+                    let cache = &lazy.cache;
+                    (0..ix.len())
+                        .filter(|&c| cache[c].as_ref().is_some_and(|(h, _)| h.is_full() == whole))
+                        .collect()
+                };
+                let full = [held(true), relevant.clone()].concat();
+                let faces = [held(false), reach.clone()].concat();
+                let mut fresh = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
+                let snapshot = fresh.load(&full, &faces).unwrap();
+                let want = Pyramid::build(&snapshot, popts, &|_, _| {}).unwrap();
+                let got = lazy.prepare(&t, &opts, popts).unwrap();
+                refreshed += got.pyramid_refreshed;
+                for (l, (a, b)) in got.pyramid.levels.iter().zip(&want.levels).enumerate() {
+                    assert!(
+                        a.minmax == b.minmax,
+                        "{chunk:?} {lo}..{hi}: level {l} differs"
+                    );
+                }
+            }
+        }
+        assert!(refreshed > 0, "the pyramid was never refreshed");
     }
 
     #[test]

@@ -247,6 +247,46 @@ impl Pyramid {
         })
     }
 
+    /// Recomputes the stored entries over `cells` (finest cells) from `volume`, as
+    /// [`Pyramid::build`] would compute them: the finest stored level's cells that
+    /// contain one of `cells` from the samples, each coarser level's from the level
+    /// below. What a chunk-backed volume needs when some chunks' cells changed rule
+    /// ([`super::lazy`]), at the cost of those cells instead of the whole volume.
+    pub fn refresh(&mut self, volume: &Volume, cells: &CellBox) {
+        let codec = self.codec;
+        let mut finer: Option<usize> = None;
+        for l in (0..self.levels.len()).rev() {
+            if self.levels[l].minmax.is_empty() {
+                continue;
+            }
+            let (upto, finer_levels) = self.levels.split_at_mut(l + 1);
+            let level = &mut upto[l];
+            let s = level.scale;
+            let region = CellBox::new(
+                [0, 1, 2].map(|a| (cells.lo[a] / s[a]).min(level.dims[a])),
+                [0, 1, 2].map(|a| cells.hi[a].div_ceil(s[a]).min(level.dims[a])),
+            );
+            if region.volume() == 0 {
+                return;
+            }
+            let fresh = match finer {
+                None => from_samples(volume, codec, s, &region, true),
+                Some(f) => coarse_cells(&finer_levels[f - l - 1], s, &region),
+            };
+            let sx = region.size()[0] as usize;
+            let sy = region.size()[1] as usize;
+            for (n, row) in fresh.chunks(sx).enumerate() {
+                let (j, k) = (
+                    region.lo[1] + (n % sy) as u32,
+                    region.lo[2] + (n / sy) as u32,
+                );
+                let at = level.index(region.lo[0], j, k);
+                level.minmax[at..at + sx].copy_from_slice(row);
+            }
+            finer = Some(l);
+        }
+    }
+
     /// The finest level.
     pub fn finest(&self) -> &Level {
         &self.levels[self.levels.len() - 1]
@@ -496,6 +536,32 @@ fn huge_vec(n: usize) -> Vec<[u16; 2]> {
     v
 }
 
+/// The entries over `region` of the level of `scale` above `fine`, folded from `fine`'s
+/// (as [`coarsen`] does for a whole level), x fastest.
+fn coarse_cells(fine: &Level, scale: [u32; 3], region: &CellBox) -> Vec<[u16; 2]> {
+    let f = [0, 1, 2].map(|a| scale[a] / fine.scale[a]);
+    let mut out = Vec::with_capacity(region.volume() as usize);
+    for k in region.lo[2]..region.hi[2] {
+        for j in region.lo[1]..region.hi[1] {
+            for i in region.lo[0]..region.hi[0] {
+                let lo = [i * f[0], j * f[1], k * f[2]];
+                let hi: [u32; 3] = std::array::from_fn(|a| (lo[a] + f[a]).min(fine.dims[a]));
+                let mut r = [u16::MAX, 0];
+                for fk in lo[2]..hi[2] {
+                    for fj in lo[1]..hi[1] {
+                        let at = fine.index(lo[0], fj, fk);
+                        for m in &fine.minmax[at..at + (hi[0] - lo[0]) as usize] {
+                            r = [r[0].min(m[0]), r[1].max(m[1])];
+                        }
+                    }
+                }
+                out.push(r);
+            }
+        }
+    }
+    out
+}
+
 fn coarsen(fine: &Level, f: [u32; 3]) -> Level {
     let dims: [u32; 3] = [0, 1, 2].map(|a| fine.dims[a].div_ceil(f[a]));
     let layer = (dims[0] * dims[1]) as usize;
@@ -628,6 +694,55 @@ mod tests {
                 assert!(cover[0] <= exact[0] && exact[1] <= cover[1], "{l} {b:?}");
                 if p.levels[l].is_stored() {
                     assert_eq!(cover, exact);
+                }
+            }
+        }
+    }
+
+    /// Samples changed in a box: the pyramid refreshed over the cells that read them
+    /// equals the pyramid built anew, at every stored level.
+    #[test]
+    fn refreshing_over_changed_cells_equals_a_fresh_build() {
+        let mut s = 3u64;
+        let mut next = |n: usize| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as usize % n
+        };
+        for (dims, factor) in [([41, 23, 30], [2, 2, 2]), ([37, 50, 19], [2, 3, 2])] {
+            let opts = PyramidOptions {
+                factor,
+                min_extent: 2,
+                max_levels: 8,
+            };
+            let v = random_volume(dims, 4);
+            let mut p = Pyramid::build(&v, opts, &|_, _| {}).unwrap();
+            assert!(p.levels.iter().filter(|l| !l.minmax.is_empty()).count() >= 2);
+            let VoxelData::U8(mut data) = v.data().clone() else {
+                unreachable!()
+            };
+            for round in 0..12 {
+                // A box of samples set to one value (low, high or mid-range).
+                let lo: [usize; 3] = std::array::from_fn(|a| next(dims[a]));
+                let hi: [usize; 3] = std::array::from_fn(|a| lo[a] + 1 + next(dims[a] - lo[a]));
+                let value = [0u8, 255, 128][round % 3];
+                for z in lo[2]..hi[2] {
+                    for y in lo[1]..hi[1] {
+                        let at = lo[0] + dims[0] * (y + dims[1] * z);
+                        data[at..at + hi[0] - lo[0]].fill(value);
+                    }
+                }
+                let changed = Volume::new(dims, [1.0; 3], VoxelData::U8(data.clone())).unwrap();
+                // Cells whose windows hold a changed sample: one lower per axis.
+                let cells = CellBox::new(
+                    lo.map(|x| x.saturating_sub(1) as u32),
+                    std::array::from_fn(|a| hi[a].min(dims[a] - 1) as u32),
+                );
+                p.refresh(&changed, &cells);
+                let fresh = Pyramid::build(&changed, opts, &|_, _| {}).unwrap();
+                for (l, (a, b)) in p.levels.iter().zip(&fresh.levels).enumerate() {
+                    assert!(a.minmax == b.minmax, "{dims:?} round {round} level {l}");
                 }
             }
         }

@@ -241,6 +241,11 @@ impl Resident {
         })
     }
 
+    /// Per chunk, whether it is complete (its cells get their samples' ranges).
+    pub fn complete(&self) -> &[bool] {
+        &self.complete
+    }
+
     /// The chunk index this snapshot belongs to.
     pub fn index(&self) -> &ChunkIndex {
         &self.index

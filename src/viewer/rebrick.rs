@@ -189,7 +189,8 @@ fn work(
 }
 
 /// [`work`] for a chunked source: each request reads the chunks it needs (chunks stay
-/// cached under the budget between requests) and rebuilds the pyramid on them.
+/// cached under the budget between requests) and brings the pyramid up to date with
+/// them ([`LazyVolume::prepare`]).
 fn work_lazily(input: &ChunkedInput, mailbox: &(Mutex<Waiting>, Condvar), tx: &Sender<Done>) {
     let mut lazy = LazyVolume::new(&*input.source, input.index.clone(), input.budget);
     while let Some(req) = next_request(mailbox) {
