@@ -91,3 +91,63 @@ fn bad_flags_are_explained() {
         assert!(err.contains(needle), "{flag}: {err}");
     }
 }
+
+/// With --skip a chunked source (sparse-tubes at 256³, 64 chunks) is read lazily:
+/// fewer chunks held whole than it has, and the picture is the one of the volume read whole
+/// (without --skip; --alpha-thres 0 makes skipping exact up to sample placement).
+#[test]
+fn skipping_reads_a_chunked_source_lazily_and_draws_the_whole_one() {
+    let dir = common::scratch("raycast-chunked");
+    let (lazy, whole) = (dir.join("lazy.png"), dir.join("whole.png"));
+    let scene = [
+        "raycast",
+        "--dataset",
+        "sparse-tubes",
+        "--scale",
+        "0.5",
+        "--size",
+        "64x48",
+        "--mode",
+        "standard",
+        "--early-termination",
+        "0",
+        "--alpha-thres",
+        "0",
+        "--json",
+        "--out",
+    ];
+    let run = |out: &std::path::Path, extra: &[&str]| -> serde_json::Value {
+        let mut a = scene.to_vec();
+        a.push(out.to_str().unwrap());
+        a.extend(extra);
+        let o = sparsevol(&a);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).expect("JSON on stdout")
+    };
+    let j = run(&lazy, &["--skip"]);
+    let c = &j["chunks"];
+    let (held, total) = (c["chunks_resident"].as_u64(), c["chunks_total"].as_u64());
+    assert_eq!(total, Some(64), "{j}");
+    // Whole chunks held; the others are absent or held by their faces only.
+    assert!(held.is_some_and(|r| r > 0 && r < 64), "{j}");
+    assert!(
+        c["resident_bytes"].as_u64() < c["volume_bytes"].as_u64(),
+        "{j}"
+    );
+    let w = run(&whole, &[]);
+    assert!(
+        w["chunks"].is_null(),
+        "without --skip the source is read whole: {w}"
+    );
+    let (a, b) = (
+        image::open(&lazy).unwrap().to_rgba8(),
+        image::open(&whole).unwrap().to_rgba8(),
+    );
+    assert!(
+        a.pixels().any(|p| p.0[..3].iter().any(|&v| v > 40)),
+        "blank"
+    );
+    let db = sparsevol::core::metrics::psnr(&a, &b).unwrap();
+    assert!(db >= 55.0, "{db:.1} dB against the volume read whole");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -233,15 +233,28 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     sparsevol::core::budget::image(width, height, if args.compare { 12 } else { 6 })
         .check(&format!("a {width}x{height} image"))?;
     let t = Instant::now();
-    let (loaded, more) = if args.source.input.is_some() {
-        channels::load(&args.source, args.skip.then_some(&args.bricking))?
-    } else if args.skip {
-        (args.source.load_for_bricking(&args.bricking)?, Vec::new())
-    } else {
-        (args.source.load()?, Vec::new())
+    // With --skip a chunked source reads only the chunks the bricks need (rays sample
+    // inside the bricks alone); without it every sample may be read: loaded whole.
+    let chunked = match args.skip {
+        true => args.source.chunked()?,
+        false => None,
     };
-    let load_ms = t.elapsed().as_secs_f64() * 1e3;
-    let stack = args.channels.resolve(&loaded, more, &args.tf)?;
+    if chunked.is_some() && !args.channels.channel.is_empty() {
+        anyhow::bail!("--channel needs a multi-channel --input file");
+    }
+    let (loaded, more) = match &chunked {
+        Some(c) => (c.empty_loaded()?, Vec::new()),
+        None if args.source.input.is_some() => {
+            channels::load(&args.source, args.skip.then_some(&args.bricking))?
+        }
+        None if args.skip => (args.source.load_for_bricking(&args.bricking)?, Vec::new()),
+        None => (args.source.load()?, Vec::new()),
+    };
+    let mut load_ms = t.elapsed().as_secs_f64() * 1e3;
+    let stack = match chunked {
+        Some(_) => None,
+        None => args.channels.resolve(&loaded, more, &args.tf)?,
+    };
     if let Some(s) = stack.as_ref().filter(|s| s.len() > 1)
         && args.blend != args::BlendArg::Composite
     {
@@ -255,6 +268,50 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         Some(s) => s.tfs[0].clone(),
         None => args.tf.resolve(&loaded)?,
     };
+    let mut skip_info = serde_json::Value::Null;
+    let mut chunks = None;
+    let (occupancy, loaded) = if args.skip {
+        let t = Instant::now();
+        let relevance_tf = sparsevol::core::blend::relevance_colormap(
+            &tf,
+            args.blend.into(),
+            args.bricking.alpha_thres,
+        );
+        let (prepared, loaded) = match stack.as_ref().filter(|s| s.len() > 1) {
+            Some(s) => (
+                prepare::prepare_channels(&loaded, s, &args.bricking)?,
+                loaded,
+            ),
+            None => {
+                // A chunked source comes back chunk-backed, holding what the bricks read.
+                let (scene, loaded, report) = super::lazy::prepare_either(
+                    chunked.as_ref(),
+                    loaded,
+                    relevance_tf,
+                    &args.bricking,
+                )?;
+                chunks = report;
+                (scene.prepared, loaded)
+            }
+        };
+        let bricks = &prepared.tree.bricks;
+        let cells = loaded.volume.cell_dims();
+        let occ = Occupancy::from_bricks(bricks, cells, args.skip_block);
+        skip_info = json!({
+            "method": args.bricking.method,
+            "alpha_thres": args.bricking.alpha_thres,
+            "bricks": occ.brick_count(),
+            "block": occ.block(),
+            "occupied_fraction": occ.occupied_fraction(),
+            "prepare_ms": t.elapsed().as_secs_f64() * 1e3,
+        });
+        (Some(occ), loaded)
+    } else {
+        (None, loaded)
+    };
+    if let Some(c) = &chunks {
+        load_ms += c.0["load_ms"].as_f64().unwrap_or(0.0);
+    }
     let volume = &loaded.volume;
     let view = args::view_frame(
         args.view.as_deref(),
@@ -268,33 +325,6 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         view,
         width as f32 / height as f32,
     );
-
-    let mut skip_info = serde_json::Value::Null;
-    let occupancy = if args.skip {
-        let t = Instant::now();
-        let relevance_tf = sparsevol::core::blend::relevance_colormap(
-            &tf,
-            args.blend.into(),
-            args.bricking.alpha_thres,
-        );
-        let prepared = match stack.as_ref().filter(|s| s.len() > 1) {
-            Some(s) => prepare::prepare_channels(&loaded, s, &args.bricking)?,
-            None => prepare::prepare(&loaded, relevance_tf, &args.bricking, 1)?.prepared,
-        };
-        let bricks = &prepared.tree.bricks;
-        let occ = Occupancy::from_bricks(bricks, volume.cell_dims(), args.skip_block);
-        skip_info = json!({
-            "method": args.bricking.method,
-            "alpha_thres": args.bricking.alpha_thres,
-            "bricks": occ.brick_count(),
-            "block": occ.block(),
-            "occupied_fraction": occ.occupied_fraction(),
-            "prepare_ms": t.elapsed().as_secs_f64() * 1e3,
-        });
-        Some(occ)
-    } else {
-        None
-    };
     let layers = stack.as_ref().map(|s| s.layers()).unwrap_or_default();
     let mut scene = Scene::new(volume, &tf, camera, width, height).with_channels(&layers);
     if let Some(occ) = &occupancy {
@@ -332,6 +362,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             v["channels"] = json!(stack.as_ref().map_or(1, |s| s.len()));
             v["load_ms"] = json!(load_ms);
             v["skip"] = skip_info;
+            v["chunks"] = chunks.map_or(serde_json::Value::Null, |c| c.0);
             println!("{v}");
         } else {
             let s = &r.stats;
@@ -348,6 +379,9 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             );
             if !vs.is_null() {
                 println!("against {vs}");
+            }
+            if let Some(c) = &chunks {
+                println!("{}", c.line());
             }
         }
         return Ok(());
@@ -422,6 +456,7 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
             "reference": vs_reference,
             "against": vs,
             "skip": skip_info,
+            "chunks": chunks.as_ref().map_or(serde_json::Value::Null, |c| c.0.clone()),
         });
         println!("{v}");
     } else {
@@ -462,6 +497,9 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
         }
         if !skip_info.is_null() {
             println!("skip: {skip_info}");
+        }
+        if let Some(c) = &chunks {
+            println!("{}", c.line());
         }
         if !vs.is_null() {
             println!("adaptive against {vs}");
