@@ -925,18 +925,32 @@ pub fn build_cached(
         levels: pyramid.levels.len() as u32,
         ..Default::default()
     };
-    let mut entries = Entries::default();
-    if let Some(s) = sub.as_ref().filter(|_| !cache.one_shot) {
-        collect_entries(s, &mut entries);
-    }
-    tree.root = sub.as_ref().map(|s| match &opts.cost {
-        Some(w) => {
-            let (merged, _, _) = merge(s, w, &mut counters.merges);
-            let merged = pairs::merge_pairs(&merged, w, &mut counters.merges);
-            flatten(&merged, &mut tree)
-        }
-        None => flatten(s, &mut tree),
-    });
+    drop(ctx);
+    // The index for the next colormap is built, and the previous hierarchy freed, beside
+    // the serial merge pass: on threshold edits, which reuse nothing, both were most of
+    // what an edit spent beyond clustering from scratch.
+    let keep = !cache.one_shot;
+    let (entries, root) = rayon::join(
+        || {
+            drop(prev);
+            let mut entries = Entries::default();
+            if let Some(s) = sub.as_ref().filter(|_| keep) {
+                collect_entries(s, &mut entries);
+            }
+            entries
+        },
+        || {
+            sub.as_ref().map(|s| match &opts.cost {
+                Some(w) => {
+                    let (merged, _, _) = merge(s, w, &mut counters.merges);
+                    let merged = pairs::merge_pairs(&merged, w, &mut counters.merges);
+                    flatten(&merged, &mut tree)
+                }
+                None => flatten(s, &mut tree),
+            })
+        },
+    );
+    tree.root = root;
     if cache.one_shot {
         return AmrResult { tree, counters };
     }
