@@ -64,12 +64,18 @@ impl Relevance {
         // Per code: its value, and the unit interval above it, from each code's table
         // position computed once (values grow with codes, so positions do). The 65 536
         // codes of u16 and f32 data took 5 ms of every colormap change on one thread.
-        let at: Vec<f32> = (0..top + 1)
+        // And its opacity, also once: each is an end of two intervals.
+        let (at, alpha): (Vec<f32>, Vec<f32>) = (0..top + 1)
             .into_par_iter()
             .with_min_len(4096)
-            .map(|c| tf.position(codec.value(c as u16)))
-            .collect();
-        let relevant = |a: usize, b: usize| tf.max_alpha_between(at[a], at[b]) > thres;
+            .map(|c| {
+                let x = tf.position(codec.value(c as u16));
+                (x, tf.alpha_at_position(x))
+            })
+            .unzip();
+        let relevant = |a: usize, b: usize| {
+            tf.max_alpha_between_ends(at[a], at[b], [alpha[a], alpha[b]]) > thres
+        };
         let (relevant_point, unit): (Vec<bool>, Vec<bool>) = (0..top + 1)
             .into_par_iter()
             .with_min_len(4096)

@@ -222,11 +222,30 @@ impl TransferFunction {
     /// [`TransferFunction::max_alpha`] between table positions `a <= b`
     /// ([`TransferFunction::position`]), for callers that reuse positions.
     pub fn max_alpha_between(&self, a: f32, b: f32) -> f32 {
+        self.max_alpha_between_ends(a, b, [self.alpha_at(a), self.alpha_at(b)])
+    }
+
+    /// The opacity the colormap takes at table position `x` (interpolated, or the
+    /// nearest entry's): what [`TransferFunction::max_alpha_between_ends`] takes.
+    pub fn alpha_at_position(&self, x: f32) -> f32 {
+        self.alpha_at(x)
+    }
+
+    /// [`TransferFunction::max_alpha_between`] given the opacities at `a` and `b`
+    /// ([`TransferFunction::alpha_at_position`]): callers testing many adjacent
+    /// intervals evaluate each end once (the 65 536 codes of u16 data, every colormap
+    /// change).
+    #[inline]
+    pub fn max_alpha_between_ends(&self, a: f32, b: f32, [alpha_a, alpha_b]: [f32; 2]) -> f32 {
         match self.interpolation {
             Interpolation::Nearest => self.alpha_max.max(a.round() as usize, b.round() as usize),
             Interpolation::Linear => {
-                let ends = self.alpha_at(a).max(self.alpha_at(b));
-                let (i, j) = (a.ceil() as usize, b.floor() as usize);
+                let ends = alpha_a.max(alpha_b);
+                // Positions lie in [0, last]: truncation is the floor, and the ceiling
+                // one more unless integral. (`ceil`/`floor` are libm calls on the x86-64
+                // baseline, half of a u16 colormap's relevance table.)
+                let (fa, j) = (a as usize, b as usize);
+                let i = fa + ((fa as f32) < a) as usize;
                 if i <= j {
                     ends.max(self.alpha_max.max(i, j))
                 } else {
@@ -342,6 +361,47 @@ mod tests {
         let e = TransferFunction::parse_csv("0,0,0,0,2\n", "t.csv").unwrap_err();
         assert!(e.to_string().contains("0..1"), "{e}");
         assert!(TransferFunction::parse_csv("# nothing\n", "t.csv").is_err());
+    }
+
+    /// The O(1) interval max equals the brute-force one: the interpolated ends and every
+    /// entry between (linear), or every entry nearest a position between (nearest), with
+    /// ends on entries, between them and at the table's ends.
+    #[test]
+    fn interval_max_equals_brute_force() {
+        let mut s = 11u64;
+        let mut rnd = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as f32 / (1u64 << 31) as f32
+        };
+        for interp in [Interpolation::Linear, Interpolation::Nearest] {
+            let table: Vec<[f32; 4]> = (0..37).map(|_| [0.0, 0.0, 0.0, rnd()]).collect();
+            let last = (table.len() - 1) as f32;
+            let tf = TransferFunction::from_table((0.0, 1.0), table.clone(), interp);
+            let pos = |r: f32, p: f32| match (p * 4.0) as u32 {
+                0 => (r * last).floor(),
+                1 => last,
+                _ => r * last,
+            };
+            for _ in 0..4000 {
+                let (x, y) = (pos(rnd(), rnd()), pos(rnd(), rnd()));
+                let (a, b) = (x.min(y), x.max(y));
+                let want = match interp {
+                    Interpolation::Linear => (0..table.len())
+                        .filter(|&k| a <= k as f32 && k as f32 <= b)
+                        .map(|k| table[k][3])
+                        .fold(
+                            tf.alpha_at_position(a).max(tf.alpha_at_position(b)),
+                            f32::max,
+                        ),
+                    Interpolation::Nearest => (a.round() as usize..=b.round() as usize)
+                        .map(|k| table[k][3])
+                        .fold(0.0, f32::max),
+                };
+                assert_eq!(tf.max_alpha_between(a, b), want, "{interp:?} [{a}, {b}]");
+            }
+        }
     }
 
     #[test]
