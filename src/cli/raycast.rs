@@ -99,7 +99,8 @@ pub struct RaycastArgs {
     pub against: Option<PathBuf>,
     /// Skip empty space through the bricks of the colormap (AMR by default; see
     /// --method, --alpha-thres: cells below the relevance threshold are skipped too, as
-    /// the GPU path drops them; --alpha-thres 0 makes skipping exact).
+    /// the GPU path drops them; --alpha-thres 0 makes skipping exact). A chunked source
+    /// (OME-Zarr, sparse-tubes) is then read lazily: only the chunks the bricks need.
     #[arg(long)]
     pub skip: bool,
     /// How samples along a ray become a pixel (MIP / minIP sample every --step voxels
