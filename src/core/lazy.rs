@@ -76,8 +76,9 @@ struct Built {
 }
 
 /// Refreshing a pyramid in place ([`Pyramid::refresh`]) instead of building it anew
-/// while the chunks to refresh hold at most this fraction of the cells: past it, a
-/// whole build (parallel, in address order) is as quick.
+/// while the chunks to refresh hold at most this fraction of the cells. On sparse-tubes
+/// at 512³ (512 chunks, all held, two threads) a build took 71 ms and refreshing 1, 32,
+/// 128 and 256 chunks 0.2, 7.2, 29 and 60 ms: even at a quarter, well under a build.
 const REFRESH_MAX_FRACTION: f64 = 0.25;
 
 /// The cells (finest cell coordinates) of each chunk whose flag differs between
