@@ -563,6 +563,19 @@ mod tests {
         Volume::new(dims, [1.0, 1.0, 1.5], VoxelData::U16(data)).unwrap()
     }
 
+    /// Visible windows of a colormap edit sequence: new chunks, repeats (the third of
+    /// the same reads nothing new), a narrower window inside one before.
+    const WINDOWS: [(f32, f32); 8] = [
+        (2500.0, 3500.0),
+        (600.0, 1500.0),
+        (3000.0, 3900.0),
+        (250.0, 400.0),
+        (250.0, 400.0),
+        (250.0, 400.0),
+        (300.0, 380.0),
+        (2500.0, 3500.0),
+    ];
+
     fn tf(lo: f32, hi: f32) -> TransferFunction {
         TransferFunction::from_points(
             &[
@@ -640,16 +653,7 @@ mod tests {
             let mut reused = Vec::new();
             // The repeats and the narrower window read nothing new: the loader keeps
             // its pyramid and clusters through its AMR cache.
-            for (lo, hi) in [
-                (2500.0, 3500.0),
-                (600.0, 1500.0),
-                (3000.0, 3900.0),
-                (250.0, 400.0),
-                (250.0, 400.0),
-                (250.0, 400.0),
-                (300.0, 380.0),
-                (2500.0, 3500.0),
-            ] {
+            for (lo, hi) in WINDOWS {
                 let t = tf(lo, hi);
                 let want = bricking::prepare(v, &pyr, &t, &opts).unwrap();
                 let got = lazy.prepare(&t, &opts, popts).unwrap();
@@ -919,14 +923,7 @@ mod tests {
             let src = VolumeChunks::new(&v, chunk, format!("snapshot{chunk:?}"));
             let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
             let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
-            for (lo, hi) in [
-                (2500.0, 3500.0),
-                (600.0, 1500.0),
-                (3000.0, 3900.0),
-                (250.0, 400.0),
-                (250.0, 400.0),
-                (2500.0, 3500.0),
-            ] {
+            for (lo, hi) in WINDOWS {
                 let t = tf(lo, hi);
                 // The snapshot, loaded from scratch: nothing is dropped (no budget).
                 let relevant = lazy.relevant_chunks(&t, opts.alpha_thres);
