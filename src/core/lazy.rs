@@ -379,7 +379,11 @@ impl<'a> LazyVolume<'a> {
                 for cells in &changed {
                     pyramid.refresh(&first, cells);
                 }
-                // The hierarchy was clustered on the old entries.
+                // The hierarchy was clustered on the old entries: dropped, to be safe.
+                // (Keeping it looks exact too: a changed chunk was irrelevant under the
+                // colormap of the snapshot where it was incomplete, so a subtree whose
+                // codes kept their relevance keeps its tags. On sparse-tubes the edits
+                // that kept it were no faster, ~10 ms either way.)
                 Built {
                     generation: g,
                     complete,
