@@ -31,7 +31,16 @@ fn calibrate_writes_coefficients_that_stats_uses() {
         &dir,
     ));
     let samples = v["samples"].as_array().unwrap();
-    assert_eq!(samples.len(), 14);
+    // Seven brick sets, each at two slice counts and a half-size image.
+    assert_eq!(samples.len(), 21);
+    // The half-size frame (third of each set) keeps its full-size twin's polygons and
+    // halves the outline pixels: what separates the two terms.
+    for set in samples.chunks(3) {
+        let (full, half) = (&set[1]["sample"], &set[2]["sample"]);
+        assert_eq!(full["polygons"], half["polygons"], "{set:?}");
+        let ratio = half["edges"].as_f64().unwrap() / full["edges"].as_f64().unwrap();
+        assert!((ratio - 0.5).abs() < 0.01, "outline ratio {ratio}: {set:?}");
+    }
     let bricks: std::collections::BTreeSet<u64> = samples
         .iter()
         .map(|s| s["sample"]["bricks"].as_u64().unwrap())

@@ -18,7 +18,7 @@ use sparsevol::core::relevance::Relevance;
 use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{Camera, Orbit, PackOptions, TransferFunction, Volume, datasets};
 
-use super::calibrate::{gpu_frame_ms, open_device};
+use super::calibrate::{FrameView, gpu_frame_ms, open_device};
 use super::prepare::{
     COST_MIN_EXTENT, FRAME_SIZE, median, median_prepare, peak_rss_mib, spinner, timed_pyramid,
     timed_slicing,
@@ -306,7 +306,14 @@ fn bench_rows(
             let bricks = p.tree.bricks.len();
             let pb = spinner(&format!("{name}: {label}, frames"));
             let frame_ms = match ctx {
-                Some(c) => Some(gpu_frame_ms(c, &volume, &tf, p, &cam, delta, args.frames)?.0),
+                Some(c) => {
+                    let view = FrameView {
+                        cam: &cam,
+                        delta,
+                        size: (w, h),
+                    };
+                    Some(gpu_frame_ms(c, &volume, &tf, p, view, args.frames)?.0)
+                }
                 None => None,
             };
             let rss = peak_rss_mib();

@@ -2,11 +2,12 @@
 //! and stores them where the bricking finds them.
 //!
 //! A synthetic volume is bricked into grids of different brick sizes, drawn with a few
-//! slice counts and with all or half of its bricks, so that bricks, polygons and
-//! fragments vary independently (and outlines with them: brick edges 5–33 make
-//! polygons, outline and fragments grow as the first, second and third power of the
-//! edge); a non-negative least-squares fit gives `c_brick, c_poly, c_frag, c_edge`. Every GPU frame goes through [`gpu_frame_ms`], the one
-//! place that renders for the cost model.
+//! slice counts, at two image sizes and with some of its bricks, so that bricks,
+//! polygons, fragments and outlines vary independently (brick edges 5–33 make polygons,
+//! outline and fragments grow as the first, second and third power of the edge; the
+//! image size moves outlines and fragments, not polygons, see [`FRAMES`]); a
+//! non-negative least-squares fit gives `c_brick, c_poly, c_frag, c_edge`. Every GPU
+//! frame goes through [`gpu_frame_ms`], the one place that renders for the cost model.
 
 use std::sync::Arc;
 
@@ -33,7 +34,7 @@ pub struct CalibrateArgs {
     #[arg(long)]
     pub device: Option<String>,
     /// Frames per configuration (the median is fitted).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 5)]
     pub frames: u32,
     /// Edge of the synthetic cube in samples.
     #[arg(long, default_value_t = 129)]
@@ -57,9 +58,17 @@ pub struct FrameSample {
     pub ms: f64,
 }
 
-/// Median wall milliseconds of `frames` frames of `prepared` seen by `cam` with slice
-/// spacing `delta` (slicing on the CPU, vertex upload and draw on the device, waited
-/// for), and the polygons drawn. The volume and bricks are uploaded once first.
+/// How a timed frame is seen: camera, slice spacing, image size.
+#[derive(Clone, Copy)]
+pub struct FrameView<'a> {
+    pub cam: &'a Camera,
+    pub delta: f32,
+    pub size: (u32, u32),
+}
+
+/// Median wall milliseconds of `frames` frames of `prepared` seen as `view` says
+/// (slicing on the CPU, vertex upload and draw on the device, waited for), and the
+/// polygons drawn. The volume and bricks are uploaded once first.
 ///
 /// This is the only function that renders for calibration and `bench`: it uses the
 /// public headless path (`gpu::Offscreen`), so it is the one call to adapt when that
@@ -69,11 +78,14 @@ pub fn gpu_frame_ms(
     volume: &Arc<Volume>,
     tf: &TransferFunction,
     prepared: &Prepared,
-    cam: &Camera,
-    delta: f32,
+    view: FrameView,
     frames: u32,
 ) -> Result<(f64, u64)> {
-    let (w, h) = FRAME_SIZE;
+    let FrameView {
+        cam,
+        delta,
+        size: (w, h),
+    } = view;
     let mut off = Offscreen::new(ctx, w, h)?;
     let result = (|| -> Result<(f64, u64)> {
         let p = prepared;
@@ -162,9 +174,31 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     Ok(())
 }
 
-/// Frames of a synthetic cube over brick grids, slice counts and coverage.
-fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
-    let n = args.size as usize;
+/// Slice counts and image sizes each brick set is drawn with. The slice count moves
+/// every term but the per-brick one; the half-size image keeps the polygons, halves the
+/// outline pixels and quarters the fragments. Without it polygons and outlines grew
+/// together with the brick edge and the fit traded one for the other from run to run:
+/// five `calibrate --frames 5` on lavapipe bricked vessels into 7617–8573 bricks with
+/// it, four into 4357–9646 without.
+const FRAMES: [(u32, (u32, u32)); 3] = [
+    (100, FRAME_SIZE),
+    (300, FRAME_SIZE),
+    (300, (FRAME_SIZE.0 / 2, FRAME_SIZE.1 / 2)),
+];
+
+/// The calibration scene: a synthetic cube, a faint colormap, the camera, and the brick
+/// sets drawn.
+struct Design {
+    volume: Arc<Volume>,
+    tf: TransferFunction,
+    cam: Camera,
+    sets: Vec<Prepared>,
+}
+
+/// The design over a cube of `size` samples a side: grids of bricks of edge 5–33, some
+/// of them dropped.
+fn design(size: u32) -> Result<Design> {
+    let n = size as usize;
     let data: Vec<u8> = (0..n * n * n)
         .map(|i| {
             let (x, y, z) = (i % n, (i / n) % n, i / (n * n));
@@ -175,14 +209,12 @@ fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
     // Faint and everywhere visible: every fragment is shaded and blended.
     let table = vec![[0.8, 0.7, 0.6, 0.02]; 256];
     let tf = TransferFunction::from_table((0.0, 255.0), table, Interpolation::Linear);
-    let cells = [args.size - 1; 3];
     let cam = Camera::orbit(
         volume.world_bounds(),
         Orbit::default(),
         FRAME_SIZE.0 as f32 / FRAME_SIZE.1 as f32,
     );
-    let pb = spinner("calibrating");
-    let mut out = Vec::new();
+    let mut sets = Vec::new();
     // Small bricks, most of them dropped: the regime bricking decides in, where the
     // per-brick and per-polygon terms are not drowned by fragments.
     for (extent, keep_every) in [
@@ -199,31 +231,72 @@ fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
             budget_bytes: None,
             texel_bytes: 1,
         };
-        let all = full::build(cells, limit);
-        let tree = every_nth(&all, keep_every);
+        let tree = every_nth(&full::build([size - 1; 3], limit), keep_every);
         let layout = pack::pack(&tree.bricks, PackOptions::default())?;
-        let covered = tree.covered_cells();
-        let area = cost::surface(tree.bricks.iter().map(|b| &b.cells));
-        let prepared = Prepared {
+        sets.push(Prepared {
             tree,
             layout,
             timings: Default::default(),
             amr_counters: None,
+        });
+    }
+    Ok(Design {
+        volume,
+        tf,
+        cam,
+        sets,
+    })
+}
+
+impl Design {
+    /// How brick set `set` is seen with `slices` slices at `size`, and what the model
+    /// counts of that frame (`ms` left 0): polygons from the CPU slicing every frame
+    /// runs.
+    fn frame(&self, set: usize, slices: u32, size: (u32, u32)) -> (FrameView<'_>, FrameSample) {
+        let bounds = self.volume.world_bounds();
+        let delta = spacing_for_slices(bounds, self.cam.view_dir(), slices);
+        let p = &self.sets[set];
+        let scene = FrameScene::new(&self.volume, &p.tree, &p.layout);
+        let polygons = slice_frame(&scene, &self.cam, Slicing::Spacing(delta)).polygons as u64;
+        let cells = self.volume.cell_dims().map(|n| n as u32);
+        let shape = FrameShape::new(cells, [1.0; 3], slices, size.0, size.1)
+            .along(bounds, self.cam.view_dir());
+        let area = cost::surface(p.tree.bricks.iter().map(|b| &b.cells));
+        let view = FrameView {
+            cam: &self.cam,
+            delta,
+            size,
         };
-        for slices in [100u32, 300] {
-            let delta = spacing_for_slices(volume.world_bounds(), cam.view_dir(), slices);
-            let (ms, polygons) =
-                gpu_frame_ms(ctx, &volume, &tf, &prepared, &cam, delta, args.frames)?;
-            let shape = FrameShape::new(cells, [1.0; 3], slices, FRAME_SIZE.0, FRAME_SIZE.1)
-                .along(volume.world_bounds(), cam.view_dir());
-            out.push(FrameSample {
-                bricks: prepared.tree.bricks.len() as u64,
-                polygons,
-                fragments: shape.fragments(covered),
-                edges: shape.edges(area),
-                ms,
-            });
-        }
+        let sample = FrameSample {
+            bricks: p.tree.bricks.len() as u64,
+            polygons,
+            fragments: shape.fragments(p.tree.covered_cells()),
+            edges: shape.edges(area),
+            ms: 0.0,
+        };
+        (view, sample)
+    }
+
+    /// Every frame of the design: each brick set at each of [`FRAMES`].
+    fn frames(&self) -> impl Iterator<Item = (FrameView<'_>, FrameSample, usize)> + '_ {
+        (0..self.sets.len()).flat_map(move |set| {
+            FRAMES.into_iter().map(move |(slices, size)| {
+                let (view, sample) = self.frame(set, slices, size);
+                (view, sample, set)
+            })
+        })
+    }
+}
+
+/// The design's frames timed on the device.
+fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
+    let d = design(args.size)?;
+    let pb = spinner("calibrating");
+    let mut out = Vec::new();
+    for (view, mut sample, set) in d.frames() {
+        let (ms, _) = gpu_frame_ms(ctx, &d.volume, &d.tf, &d.sets[set], view, args.frames)?;
+        sample.ms = ms;
+        out.push(sample);
     }
     pb.finish_and_clear();
     Ok(out)
@@ -258,4 +331,50 @@ fn every_nth(t: &BrickTree, n: usize) -> BrickTree {
     }
     out.root = prev;
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The design determines every coefficient: frames made from known ones, each with
+    /// up to ±5 % noise, fit back within 50 % in 100 trials (worst seen: c_brick 27 %,
+    /// c_poly 23 %, c_frag 8 %, c_edge 37 %). Without the half-size frames c_poly and
+    /// c_edge came back up to 98 % and 68 % off: polygons and outlines grew together.
+    #[test]
+    fn the_design_separates_the_four_terms_under_noise() {
+        let d = design(129).unwrap();
+        let x: Vec<[f64; 4]> = d
+            .frames()
+            .map(|(_, s, _)| [s.bricks as f64, s.polygons as f64, s.fragments, s.edges])
+            .collect();
+        assert_eq!(x.len(), 21);
+        let truth = [4e-3, 1e-3, 1.4e-5, 3e-5];
+        let mut s = 17u64;
+        let mut noise = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.1
+        };
+        let mut worst = [0f64; 4];
+        for _ in 0..100 {
+            let samples: Vec<([f64; 4], f64)> = x
+                .iter()
+                .map(|x| {
+                    let ms: f64 = (0..4).map(|i| truth[i] * x[i]).sum();
+                    (*x, ms * (1.0 + noise()))
+                })
+                .collect();
+            let c = cost::fit(&samples).unwrap();
+            for i in 0..4 {
+                worst[i] = worst[i].max((c[i] / truth[i] - 1.0).abs());
+            }
+        }
+        assert!(
+            worst.iter().all(|&e| e < 0.5),
+            "worst relative errors {worst:?}"
+        );
+        assert!(worst[2] < 0.15, "c_frag: {worst:?}");
+    }
 }

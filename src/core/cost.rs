@@ -449,7 +449,8 @@ mod tests {
 
     #[test]
     fn one_noisy_long_frame_does_not_decide_the_small_terms() {
-        // Frames shaped as `calibrate`'s on lavapipe (7–550 ms), the longest 6 % slow.
+        // Frames shaped as `calibrate`'s full-size ones on lavapipe (7–550 ms), the
+        // longest 6 % slow.
         let truth = [4e-3, 1e-3, 1.4e-5, 3e-5];
         let x: [[f64; 4]; 14] = [
             [512.0, 1595.0, 194104.0, 65133.0],
