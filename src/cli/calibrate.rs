@@ -178,7 +178,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
 /// every term but the per-brick one; the half-size image keeps the polygons, halves the
 /// outline pixels and quarters the fragments. Without it polygons and outlines grew
 /// together with the brick edge and the fit traded one for the other from run to run:
-/// five `calibrate --frames 5` on lavapipe bricked vessels into 7617–8573 bricks with
+/// ten `calibrate --frames 5` on lavapipe bricked vessels into 7034–9108 bricks with
 /// it, four into 4357–9646 without.
 const FRAMES: [(u32, (u32, u32)); 3] = [
     (100, FRAME_SIZE),
