@@ -64,19 +64,22 @@ pub struct CostModel {
 }
 
 impl CostModel {
-    /// Built-in defaults for Mesa lavapipe (llvmpipe, LLVM 15, 2 cores of an EPYC):
-    /// `sparsevol calibrate` there, rounded. With them `bench`'s predicted frames came
-    /// within 10 % of the measured ones on 17 of its 24 rows (median error 4 %, extremes
-    /// 0.87× and 1.36×; `docs/bench.md`). Brain's AMR frame is
-    /// flat around the optimum (526–552 ms for c_brick ×0.25–×2, c_poly ×0.5–×2 and
-    /// c_edge 0–1e-4), so a device 2× faster or slower bricks about as well with these.
+    /// Built-in defaults for Mesa lavapipe (llvmpipe, LLVM 15, 2 cores of an EPYC): the
+    /// medians of ten `sparsevol calibrate` runs there (with its half-size frames),
+    /// rounded. With them `bench`'s predicted frames were 0.97× the measured ones
+    /// (median over its 24 rows; 19 within 10 % once scaled), against 1.46× with the
+    /// previous defaults (1.5e-3, 1.5e-3, 2.2e-5, 3e-5), whose AMR frames were the same
+    /// within noise relative to the full volume's. Brain's AMR frame is flat around the
+    /// optimum (251–322 bricks from the ten calibrations, 338–417 ms for c_brick
+    /// 5e-5–1.5e-3 and c_edge 5e-6), so a device 2× faster or slower bricks about as
+    /// well with these.
     pub fn lavapipe() -> Self {
         CostModel {
             device: "llvmpipe".into(),
-            c_brick: 1.5e-3,
-            c_poly: 1.5e-3,
-            c_frag: 2.2e-5,
-            c_edge: 3e-5,
+            c_brick: 3e-3,
+            c_poly: 4e-4,
+            c_frag: 1.45e-5,
+            c_edge: 4.2e-5,
             source: "built-in".into(),
         }
     }
