@@ -90,7 +90,7 @@ impl CostModel {
     /// measured at 0.1–0.5 µs a polygon here, and its ~7 vertices go through the vertex
     /// ring); per fragment 0.1 ns (~10 Gfragments/s: a 3D-texture fetch, a colormap
     /// fetch and blending into a float target). Relative to fragments a brick costs
-    /// 20 000 fragments here against 68 on lavapipe, so the bricking makes far fewer,
+    /// 20 000 fragments here against ~200 on lavapipe, so the bricking makes far fewer,
     /// larger bricks.
     pub fn discrete() -> Self {
         CostModel {
