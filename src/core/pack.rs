@@ -136,11 +136,12 @@ fn pack_tries(bricks: &[Brick], opts: PackOptions, prune: bool) -> Result<(Atlas
         ));
     }
     // Layers along each axis in turn (the packer layers along its third axis; bricks
-    // are never rotated, only the roles of the atlas axes change), over each one's
-    // candidate bases: all tries in parallel, one flat list (nested parallel loops
-    // cost milliseconds in wake-ups on small inputs); the smallest wins, the first of
-    // equals in (axis order, base) order.
-    let perms = [[0usize, 1, 2], [0, 2, 1], [1, 2, 0]];
+    // are never rotated, only the roles of the atlas axes change), and z-layers once
+    // more with rows along y (neurons' 817 bricks 85.2 → 87.6 % full; vessels' packing
+    // 5.8 → 7.3 ms for no gain), over each one's candidate bases: all tries in parallel,
+    // one flat list (nested parallel loops cost milliseconds in wake-ups on small
+    // inputs); the smallest wins, the first of equals in (axis order, base) order.
+    let perms = [[0usize, 1, 2], [0, 2, 1], [1, 2, 0], [1, 0, 2]];
     let shapes: Vec<Shape> = perms.iter().map(|perm| Shape::new(&sizes, *perm)).collect();
     let tries: Vec<(usize, [u32; 2], u32)> = shapes
         .iter()
