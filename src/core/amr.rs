@@ -22,8 +22,9 @@ use std::collections::HashMap;
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
-use super::brick::{BrickTree, CellBox, Node};
+use super::brick::{Brick, BrickTree, CellBox, Node};
 use super::cost::BoxCost;
+use super::pack::{AtlasLayout, PackOptions};
 use super::pyramid::{Level, Pyramid};
 use super::relevance::{Changes, Relevance};
 use super::volume::Volume;
@@ -778,6 +779,10 @@ pub struct AmrCache {
     state: Option<CacheState>,
     /// Keep nothing (a one-off build: the hierarchy's index is not built).
     one_shot: bool,
+    /// The last bricks with their pack options and atlas layout: packing is a function
+    /// of those two, so [`super::bricking::prepare_with`] reuses the layout when an edit
+    /// leaves the bricks as they were (most opacity edits).
+    pub(crate) packed: Option<(Vec<Brick>, PackOptions, AtlasLayout)>,
 }
 
 struct CacheState {
@@ -809,12 +814,19 @@ impl AmrCache {
         AmrCache {
             state: None,
             one_shot: true,
+            packed: None,
         }
     }
 
     /// Forgets the previous hierarchy.
     pub fn clear(&mut self) {
         self.state = None;
+        self.packed = None;
+    }
+
+    /// True for a cache that keeps nothing ([`AmrCache::one_shot`]).
+    pub(crate) fn is_one_shot(&self) -> bool {
+        self.one_shot
     }
 
     /// The minimum cut extent the held hierarchy was clustered with (what a next build

@@ -165,7 +165,13 @@ pub fn prepare_with(
     full::split_oversized(&mut tree, limit);
     timings.cluster = t.elapsed().as_secs_f64() * 1e3 - timings.relevance;
     let t = Instant::now();
-    let layout = pack::pack(&tree.bricks, opts.pack)?;
+    let layout = match cache.packed.take() {
+        Some((bricks, o, layout)) if o == opts.pack && bricks == tree.bricks => layout,
+        _ => pack::pack(&tree.bricks, opts.pack)?,
+    };
+    if !cache.is_one_shot() {
+        cache.packed = Some((tree.bricks.clone(), opts.pack, layout.clone()));
+    }
     timings.pack = t.elapsed().as_secs_f64() * 1e3;
     Ok(Prepared {
         tree,

@@ -10,7 +10,7 @@ use super::brick::Brick;
 use super::error::{Error, Result};
 
 /// Inputs to packing.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PackOptions {
     /// Largest atlas extent per axis (the device's `maxImageDimension3D`).
     pub max_extent: u32,
