@@ -103,7 +103,8 @@ pub struct LazyPrepared {
     /// The chunk-backed volume holding every chunk the bricks read.
     pub volume: Volume,
     pub pyramid: Arc<Pyramid>,
-    /// The previous colormap's pyramid was kept (no chunk was read or dropped since).
+    /// The previous colormap's pyramid was kept (no chunk's completeness changed since:
+    /// nothing was read or dropped, or nothing that completed or uncompleted a chunk).
     pub pyramid_reused: bool,
     /// Chunks whose cells the previous pyramid was refreshed over, when it was
     /// refreshed rather than built anew or kept (0 otherwise).
@@ -354,13 +355,15 @@ impl<'a> LazyVolume<'a> {
             .map_or(&[][..], Resident::complete)
             .to_vec();
         let kept = self.built.take().filter(|b| b.opts == pyramid_opts);
-        let pyramid_reused = kept.as_ref().is_some_and(|b| b.generation == g);
         // The previous pyramid differs from this snapshot's in the cells of the chunks
-        // whose completeness changed: refreshed there while they are few.
+        // whose completeness changed: refreshed there while they are few. With none
+        // (the same chunks held, or reads and drops that completed nothing) it is kept,
+        // with its AMR cache.
         let changed = kept
             .as_ref()
-            .filter(|_| !pyramid_reused)
+            .filter(|b| b.generation != g)
             .map(|b| changed_chunks(&self.index, &b.complete, &complete));
+        let pyramid_reused = kept.is_some() && changed.as_ref().is_none_or(Vec::is_empty);
         let cells = self
             .index
             .dims
@@ -372,7 +375,11 @@ impl<'a> LazyVolume<'a> {
         });
         let pyramid_refreshed = refresh.as_ref().map_or(0, Vec::len);
         let mut built = match (kept, refresh) {
-            (Some(b), _) if pyramid_reused => b,
+            (Some(b), _) if pyramid_reused => Built {
+                generation: g,
+                complete,
+                ..b
+            },
             (Some(mut b), Some(changed)) => {
                 // Without other holders (the caller dropped the last result's), in place.
                 let pyramid = Arc::make_mut(&mut b.pyramid);
@@ -579,6 +586,38 @@ mod tests {
         (300.0, 380.0),
         (2500.0, 3500.0),
     ];
+
+    /// The pyramid of the snapshot `lazy.prepare(tf, ..)` starts from: its first load
+    /// (the relevant chunks whole, their reach by faces) run on a twin holding the same
+    /// chunks under the same budget, so that it reads and drops alike.
+    fn first_snapshot_pyramid(
+        lazy: &LazyVolume,
+        tf: &TransferFunction,
+        alpha_thres: f32,
+        popts: PyramidOptions,
+    ) -> Pyramid {
+        let mut twin = LazyVolume {
+            source: lazy.source,
+            index: lazy.index.clone(),
+            cache: lazy.cache.clone(),
+            cached_bytes: lazy.cached_bytes,
+            tick: lazy.tick,
+            budget: lazy.budget,
+            counters: lazy.counters,
+            generation: lazy.generation,
+            built: None,
+        };
+        let relevant = twin.relevant_chunks(tf, alpha_thres);
+        let reach = twin.with_neighbours(&relevant);
+        let snapshot = twin.load(&relevant, &reach).unwrap();
+        Pyramid::build(&snapshot, popts, &|_, _| {}).unwrap()
+    }
+
+    fn assert_same_levels(a: &Pyramid, b: &Pyramid, what: &str) {
+        for (l, (a, b)) in a.levels.iter().zip(&b.levels).enumerate() {
+            assert!(a.minmax == b.minmax, "{what}: level {l} differs");
+        }
+    }
 
     fn tf(lo: f32, hi: f32) -> TransferFunction {
         TransferFunction::from_points(
@@ -810,12 +849,11 @@ mod tests {
     }
 
     /// Under a budget that other reads push a colormap's chunks out of, preparing it
-    /// again reads them again, renews the pyramid (the snapshot changed: built or
-    /// refreshed; the AMR cache, which knows a pyramid only by its shape, starts empty
-    /// with it) and gives the in-memory bricks; with nothing dropped in between, the
-    /// pyramid is kept.
+    /// again reads them again and clusters on its snapshot's pyramid (kept, refreshed or
+    /// built: compared with one built on a twin's snapshot) with the in-memory bricks;
+    /// with nothing dropped in between, the pyramid is kept.
     #[test]
-    fn evicting_edits_renew_the_pyramid_and_keep_the_bricks_exact() {
+    fn evicting_edits_cluster_on_their_snapshot_and_keep_the_bricks_exact() {
         let v = sparse_volume([37, 29, 23], 11);
         let src = VolumeChunks::new(&v, [6, 6, 6], "evict");
         let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());
@@ -833,8 +871,10 @@ mod tests {
         let budget = alone.cached_bytes();
         let mut lazy = LazyVolume::new(&src, ix.clone(), budget).unwrap();
         let check = |lazy: &mut LazyVolume, what: &str| {
+            let snapshot = first_snapshot_pyramid(lazy, &t, opts.alpha_thres, popts);
             let got = lazy.prepare(&t, &opts, popts).unwrap();
             assert_eq!(got.prepared.tree.bricks, want.tree.bricks, "{what}");
+            assert_same_levels(&got.pyramid, &snapshot, what);
             got.pyramid_reused
         };
         assert!(!check(&mut lazy, "first"));
@@ -853,10 +893,7 @@ mod tests {
         lazy.load(&others[..room.min(others.len())], &[]).unwrap();
         assert!(lazy.counters().evicted > 0, "nothing was dropped");
         let read = lazy.counters().chunks_read;
-        assert!(
-            !check(&mut lazy, "after the drop"),
-            "kept a pyramid across a drop"
-        );
+        check(&mut lazy, "after the drop");
         assert!(
             lazy.counters().chunks_read > read,
             "the dropped chunks were not read again"
@@ -929,28 +966,10 @@ mod tests {
             let mut lazy = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
             for (lo, hi) in WINDOWS {
                 let t = tf(lo, hi);
-                // The snapshot, loaded from scratch: nothing is dropped (no budget).
-                let relevant = lazy.relevant_chunks(&t, opts.alpha_thres);
-                let reach = lazy.with_neighbours(&relevant);
-                let held = |whole: bool| -> Vec<usize> {
-                    let cache = &lazy.cache;
-                    (0..ix.len())
-                        .filter(|&c| cache[c].as_ref().is_some_and(|(h, _)| h.is_full() == whole))
-                        .collect()
-                };
-                let full = [held(true), relevant.clone()].concat();
-                let faces = [held(false), reach.clone()].concat();
-                let mut fresh = LazyVolume::new(&src, ix.clone(), u64::MAX).unwrap();
-                let snapshot = fresh.load(&full, &faces).unwrap();
-                let want = Pyramid::build(&snapshot, popts, &|_, _| {}).unwrap();
+                let want = first_snapshot_pyramid(&lazy, &t, opts.alpha_thres, popts);
                 let got = lazy.prepare(&t, &opts, popts).unwrap();
                 refreshed += got.pyramid_refreshed;
-                for (l, (a, b)) in got.pyramid.levels.iter().zip(&want.levels).enumerate() {
-                    assert!(
-                        a.minmax == b.minmax,
-                        "{chunk:?} {lo}..{hi}: level {l} differs"
-                    );
-                }
+                assert_same_levels(&got.pyramid, &want, &format!("{chunk:?} {lo}..{hi}"));
             }
         }
         assert!(refreshed > 0, "the pyramid was never refreshed");
