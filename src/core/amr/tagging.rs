@@ -1240,10 +1240,12 @@ mod tests {
             let l = p.levels.len() - 1;
             let region = random_region(p.levels[l].dims, &mut rnd);
             let gaps = rule.gaps.as_deref().expect("checked");
-            // Whatever the density (`amr::slabs::MIN_DENSITY` gates them in builds).
+            // Whatever the density (`amr::slabs::MIN_DENSITY` gates them in builds). A
+            // volume too thin for a second level has its finest level stored: no slabs
+            // then (and the tagger reads the stored entries).
             let slabs = SlabTags::new(&p, &v, &rel, gaps);
-            proptest::prop_assert!(slabs.is_some(), "the finest level is not stored");
-            for by_slabs in [None, slabs.as_ref()] {
+            proptest::prop_assert_eq!(slabs.is_some(), !p.finest().is_stored());
+            for by_slabs in std::iter::once(None).chain(slabs.as_ref().map(Some)) {
                 let mut t = Tagger::new(&p, &v, &rel, &rule, by_slabs, l, region);
                 let bad = first_mismatch(&mut t, &p, &v, &rel, l, region);
                 proptest::prop_assert_eq!(bad, None, "slabs {}", by_slabs.is_some());
