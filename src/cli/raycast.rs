@@ -236,9 +236,10 @@ pub fn run(args: &RaycastArgs) -> Result<()> {
     let t = Instant::now();
     // With --skip a chunked source reads only the chunks the bricks need (rays sample
     // inside the bricks alone); without it every sample may be read: loaded whole.
-    let chunked = match args.skip {
-        true => args.source.chunked()?,
-        false => None,
+    let chunked = if args.skip {
+        args.source.chunked()?
+    } else {
+        None
     };
     if chunked.is_some() && !args.channels.channel.is_empty() {
         anyhow::bail!("--channel needs a multi-channel --input file");

@@ -13,11 +13,11 @@
 //!
 //! Chunks stay cached between colormaps (a change reads only the chunks newly needed);
 //! when the cache passes its byte budget the least recently needed chunks that the
-//! current colormap does not need are dropped. A change that reads and drops nothing
-//! keeps the pyramid (it is a function of the held chunks) and re-clusters through the
-//! AMR cache, as in memory. Otherwise the pyramid changes only in the cells of the chunks
-//! whose completeness changed, and is refreshed there ([`Pyramid::refresh`]) while they
-//! are few: reading a chunk or two costs those chunks, not a whole build.
+//! current colormap does not need are dropped. The pyramid changes only in the cells of
+//! the chunks whose completeness changed: with none it is kept and the change
+//! re-clusters through the AMR cache, as in memory; otherwise it is refreshed there
+//! ([`Pyramid::refresh`]) while they are few, so reading a chunk or two costs those
+//! chunks, not a whole build.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -731,8 +731,9 @@ mod tests {
                 );
             }
             assert!(partial, "{chunk:?}: every colormap read the whole volume");
-            // Kept exactly when nothing was read or dropped since it was built, and so
-            // at the third of the same colormap (the second's bricks read nothing new).
+            // Kept when no chunk's completeness changed since it was built, and so at the
+            // third of the same colormap (the second's bricks read nothing new); never
+            // after the first two, which read chunks.
             assert!(reused[5], "{chunk:?}: {reused:?}");
             assert!(!reused[0] && !reused[1], "{chunk:?}: {reused:?}");
             // With no budget nothing is dropped: a chunk is read at most twice (for

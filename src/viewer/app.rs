@@ -80,8 +80,8 @@ pub(super) struct App {
     /// The volume the bricks are uploaded from: a chunked source's chunk-backed
     /// snapshot changes with every brick set (dims, range and affine do not).
     volume: Arc<Volume>,
-    /// The in-memory volume's pyramid (a chunked source's is rebuilt per colormap on
-    /// the worker).
+    /// The in-memory volume's pyramid (a chunked source's lives on the worker, kept up
+    /// to date with the chunks each colormap reads).
     pyramid: Option<Arc<Pyramid>>,
     rebricker: Rebricker,
     /// Chunks read from a chunked source so far.

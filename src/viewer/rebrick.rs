@@ -6,8 +6,8 @@
 //! next, the ones it replaced are reported as superseded by it.
 //!
 //! A chunked source ([`Bricked::Chunked`]) is read lazily, as `render` reads it: each
-//! change reads the chunks its colormap needs (`core::lazy`), builds the pyramid on
-//! them and hands back the chunk-backed volume its bricks are uploaded from.
+//! change reads the chunks its colormap needs (`core::lazy`), brings the pyramid up to
+//! date with them and hands back the chunk-backed volume its bricks are uploaded from.
 
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Condvar, Mutex};
