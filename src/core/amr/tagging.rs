@@ -122,6 +122,8 @@ pub struct Tagger<'a> {
     /// rectangle), for the bit path, and buffers of those left behind.
     bit_cache: Vec<(usize, Vec<u64>)>,
     bit_spare: Vec<Vec<u64>>,
+    /// The bits of two sample layers ORed (along z), for the bit path.
+    across_bits: Vec<u64>,
     /// The held chunks of a chunk-backed volume, whose finest level's sample rows are
     /// copied into `row` ([`Resident::cells_row`]) before the bit or label path reads
     /// them.
@@ -159,6 +161,7 @@ impl<'a> Tagger<'a> {
             bytes: Vec::new(),
             bit_cache: Vec::new(),
             bit_spare: Vec::new(),
+            across_bits: Vec::new(),
             resident,
             row: match volume.voxel_type() {
                 VoxelType::U8 => VoxelData::U8(Vec::new()),
@@ -338,6 +341,7 @@ impl Tagger<'_> {
         // Sample layers: the first is usually the previous cell layer's last.
         keep_layers(&mut self.bit_cache, &mut self.bit_spare, z0..=z1);
         self.bytes.resize(width.max(sx), 0);
+        let plane = dims[0] * dims[1];
         for z in z0..=z1 {
             if self.bit_cache.iter().any(|(c, _)| *c == z) {
                 continue;
@@ -345,47 +349,73 @@ impl Tagger<'_> {
             let mut bits = self.bit_spare.pop().unwrap_or_default();
             bits.resize(ws * height * planes, 0);
             let bytes = &mut self.bytes[..width];
-            let plane = dims[0] * dims[1];
             let ahead = z + 1 < dims[2] && z < r.hi[2] as usize;
-            for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
-                let at = [x0, x1, y0 + yy, z];
-                let (data, start) = sample_row(self.volume, &r, at, &mut self.row);
-                // Rows a plane apart escape the hardware prefetchers (as for labels).
-                if ahead && self.resident.is_none() {
-                    prefetch(data, start + plane, width);
+            if self.resident.is_none() {
+                let data = self.volume.data();
+                let start = self.volume.index(x0, y0, z);
+                // Rows a plane apart escape the hardware prefetchers (as for labels):
+                // the next layer's rows are asked for now, a layer's work ahead.
+                if ahead {
+                    for yy in 0..height {
+                        prefetch(data, start + plane + yy * dims[0], width);
+                    }
                 }
-                for (row, &gap) in rows.chunks_mut(ws).zip(gaps) {
-                    outside_bits(data, self.pyramid.codec, start, gap, bytes, row);
+                // The rows are a row of samples apart: one call per gap.
+                for (g, &gap) in gaps.iter().enumerate() {
+                    let rows = Rows {
+                        start,
+                        stride: dims[0],
+                        count: height,
+                    };
+                    outside_rows(
+                        data,
+                        self.pyramid.codec,
+                        rows,
+                        gap,
+                        bytes,
+                        &mut bits,
+                        [g, planes],
+                    );
+                }
+            } else {
+                for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
+                    let at = [x0, x1, y0 + yy, z];
+                    let (data, start) = sample_row(self.volume, &r, at, &mut self.row);
+                    for (row, &gap) in rows.chunks_mut(ws).zip(gaps) {
+                        outside_bits(data, self.pyramid.codec, start, gap, bytes, row);
+                    }
                 }
             }
             self.bit_cache.push((z, bits));
         }
-        // Along z, then y, then x: ORs of whole words.
-        let layer = |z: usize| {
-            &self
-                .bit_cache
+        // Along z (the two sample layers ORed once), then y, then x: ORs of whole
+        // words.
+        let at = |z: usize| {
+            self.bit_cache
                 .iter()
-                .find(|(c, _)| *c == z)
+                .position(|(c, _)| *c == z)
                 .expect("cached")
-                .1
         };
-        let (a, b) = (layer(z0), layer(z1));
-        // Plane g of sample row y, word w, ORed over the two sample layers (0 past the
-        // row's end).
-        let across = |y: usize, g: usize, w: usize| {
-            let at = (y * planes + g) * ws + w;
-            if w < ws { a[at] | b[at] } else { 0 }
-        };
+        let (a, b) = (at(z0), at(z1));
+        let (a, b) = (&self.bit_cache[a].1, &self.bit_cache[b].1);
+        let across = &mut self.across_bits;
+        across.clear();
+        across.extend(a.iter().zip(b).map(|(x, y)| x | y));
         for jj in 0..sy {
             let (ya, yb) = (jj, (jj + 1).min(height - 1));
             let row = &mut out[jj * wx..(jj + 1) * wx];
-            row.fill(!0);
+            if planes == 0 {
+                row.fill(!0);
+            }
             for g in 0..planes {
+                let ra = &across[(ya * planes + g) * ws..][..ws];
+                let rb = &across[(yb * planes + g) * ws..][..ws];
                 for (w, o) in row.iter_mut().enumerate() {
-                    let v = across(ya, g, w) | across(yb, g, w);
-                    let next = across(ya, g, w + 1) | across(yb, g, w + 1);
+                    let v = ra[w] | rb[w];
+                    let next = if w + 1 < ws { ra[w + 1] | rb[w + 1] } else { 0 };
                     // Sample i or i + 1: the word ORed with itself shifted down one bit.
-                    *o &= v | v >> 1 | next << 63;
+                    let t = v | v >> 1 | next << 63;
+                    *o = if g == 0 { t } else { *o & t };
                 }
             }
             if !sx.is_multiple_of(64) {
@@ -433,6 +463,67 @@ fn keep_layers<T>(
             spare.push(cache.swap_remove(i).1);
         }
     }
+}
+
+/// Sample rows `start + i · stride` for `i < count`.
+#[derive(Clone, Copy)]
+struct Rows {
+    start: usize,
+    stride: usize,
+    count: usize,
+}
+
+/// [`outside_bits`] for each of `rows` (of `bytes.len()` samples): row `i`'s words are
+/// `bits[(i · planes + g) · ws ..][.. ws]`, `[g, planes]` given and `ws` the words of a
+/// row. The sample type is matched once for all rows.
+#[inline]
+fn outside_rows(
+    data: &VoxelData,
+    codec: Codec,
+    rows: Rows,
+    gap: [u16; 2],
+    bytes: &mut [u8],
+    bits: &mut [u64],
+    [g, planes]: [usize; 2],
+) {
+    let ws = words(bytes.len());
+    let n = bytes.len();
+    #[inline(always)]
+    fn each(
+        rows: Rows,
+        at: impl Fn(usize) -> usize,
+        bits: &mut [u64],
+        ws: usize,
+        mut f: impl FnMut(usize, &mut [u64]),
+    ) {
+        for i in 0..rows.count {
+            let a = at(i);
+            f(rows.start + i * rows.stride, &mut bits[a..a + ws]);
+        }
+    }
+    let at = |i: usize| (i * planes + g) * ws;
+    #[cfg(target_arch = "x86_64")]
+    match data {
+        VoxelData::U8(d) if gap[0] <= 255 => {
+            return each(rows, at, bits, ws, |start, out| {
+                outside_bits_u8(d, start, n, gap, out)
+            });
+        }
+        VoxelData::U16(d) => {
+            return each(rows, at, bits, ws, |start, out| {
+                outside_bits_u16(d, start, n, gap, out)
+            });
+        }
+        VoxelData::F32(d) => {
+            return each(rows, at, bits, ws, |start, out| {
+                outside_bits_f32(d, codec, start, n, gap, out)
+            });
+        }
+        _ => {}
+    }
+    each(rows, at, bits, ws, |start, out| {
+        outside_bits(data, codec, start, gap, bytes, out)
+    });
 }
 
 /// Bit `x` of `out` set when sample `start + x` lies outside `gap`, for the samples of
