@@ -360,13 +360,26 @@ impl Tagger<'_> {
                         prefetch(data, start + plane + yy * dims[0], width);
                     }
                 }
-                // The rows are a row of samples apart: one call per gap.
+                // The rows are a row of samples apart: one call per gap, or one for
+                // all of them on u8 samples (each load compared with every gap).
+                let rows = Rows {
+                    start,
+                    stride: dims[0],
+                    count: height,
+                };
+                #[cfg(target_arch = "x86_64")]
+                if let VoxelData::U8(d) = data
+                    && planes > 1
+                    && gaps.iter().all(|g| g[0] <= 255)
+                {
+                    for i in 0..rows.count {
+                        let out = &mut bits[i * planes * ws..(i + 1) * planes * ws];
+                        outside_bits_u8_gaps(d, start + i * rows.stride, width, gaps, out);
+                    }
+                    self.bit_cache.push((z, bits));
+                    continue;
+                }
                 for (g, &gap) in gaps.iter().enumerate() {
-                    let rows = Rows {
-                        start,
-                        stride: dims[0],
-                        count: height,
-                    };
                     outside_rows(
                         data,
                         self.pyramid.codec,
@@ -611,6 +624,53 @@ fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &m
             let x = _mm_sub_epi8(v, vlo);
             _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, vspan), x)) as u16 as u64
         });
+    }
+}
+
+/// [`outside_bits_u8`] for several gaps (at most [`MAX_GAPS`], each starting at a
+/// code ≤ 255) at once: each 16-sample load is compared with every gap. `out` holds the
+/// planes one after the other, [`words`]`(n)` words each.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn outside_bits_u8_gaps(d: &[u8], start: usize, n: usize, gaps: &[[u16; 2]], out: &mut [u64]) {
+    use std::arch::x86_64::*;
+    let ws = words(n);
+    let planes = gaps.len().min(MAX_GAPS);
+    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 16 bytes inside `d`
+    // (`at + 16 <= d.len()`) or a local copy.
+    unsafe {
+        let mut vlo = [_mm_setzero_si128(); MAX_GAPS];
+        let mut vspan = [_mm_setzero_si128(); MAX_GAPS];
+        for (g, &[lo, hi]) in gaps.iter().take(planes).enumerate() {
+            vlo[g] = _mm_set1_epi8(lo as u8 as i8);
+            vspan[g] = _mm_set1_epi8((hi.min(255) - lo) as u8 as i8);
+        }
+        for w in 0..ws {
+            let mut word = [0u64; MAX_GAPS];
+            for q in 0..4 {
+                let i = 64 * w + 16 * q;
+                if i >= n {
+                    break;
+                }
+                let at = start + i;
+                let v = if at + 16 <= d.len() {
+                    _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+                } else {
+                    _mm_loadu_si128(tail::<u8, 16>(d, at).as_ptr() as *const __m128i)
+                };
+                for g in 0..planes {
+                    // Inside gap g: min(x - lo, span) == x - lo (as for one gap).
+                    let x = _mm_sub_epi8(v, vlo[g]);
+                    let inside = _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, vspan[g]), x));
+                    word[g] |= (!(inside as u64) & 0xffff) << (16 * q);
+                }
+            }
+            let valid = n.saturating_sub(64 * w).min(64);
+            let keep = if valid == 64 { !0 } else { (1u64 << valid) - 1 };
+            for g in 0..planes {
+                out[g * ws + w] = word[g] & keep;
+            }
+        }
     }
 }
 
