@@ -1051,6 +1051,58 @@ mod tests {
     use crate::core::pyramid::PyramidOptions;
     use crate::core::transfer::{Interpolation, TransferFunction};
 
+    /// A cell whose window holds samples of both runs of a band colormap (0 below the
+    /// band, 250 above) is relevant although none of its samples is. Put on the last
+    /// row (or layer) of a stored cell whose neighbour above is all zeros (so
+    /// irrelevant), it needs the sample row the two share: a bit path that left the
+    /// rows under irrelevant stored cells unread would still have to read that one.
+    #[test]
+    fn a_cell_spanning_both_runs_at_a_stored_border_keeps_its_tag() {
+        let n = 20;
+        let table: Vec<[f32; 4]> = (0..32)
+            .map(|i| [1.0, 1.0, 1.0, if (8..=20).contains(&i) { 0.2 } else { 0.0 }])
+            .collect();
+        // The finest stored level's scale s (the levels follow from the dims alone).
+        let zeros = Volume::new([n; 3], [1.0; 3], VoxelData::U8(vec![0; n * n * n])).unwrap();
+        let shape = Pyramid::build(&zeros, PyramidOptions::default(), &|_, _| {}).unwrap();
+        let stored = shape.levels.iter().rev().find(|l| !l.minmax.is_empty());
+        let s = stored.unwrap().scale[1] as usize;
+        assert!(
+            s > 1 && !shape.finest().is_stored(),
+            "virtual finest levels"
+        );
+        for axis in [1, 2] {
+            let mut values = vec![0u8; n * n * n];
+            // Samples s - 1 along `axis` (the last of stored cell 0's cells; its window
+            // ends at sample s, the first of stored cell 1) are 250.
+            for a in 0..n {
+                for b in 4..12 {
+                    let (y, z) = if axis == 1 { (s - 1, a) } else { (a, s - 1) };
+                    values[b + n * (y + n * z)] = 250;
+                }
+            }
+            values[n * n * n - 1] = 250;
+            let v = Volume::new([n; 3], [1.0; 3], VoxelData::U8(values)).unwrap();
+            let p = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
+            let tf =
+                TransferFunction::from_table((0.0, 250.0), table.clone(), Interpolation::Linear);
+            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let rule = SampleRule::new(&rel);
+            assert_eq!(
+                rule.gaps.as_ref().map(Vec::len),
+                Some(2),
+                "a band: two runs"
+            );
+            let l = p.levels.len() - 1;
+            let d = p.levels[l].dims;
+            for region in [CellBox::new([0; 3], d), CellBox::new([2, 1, 1], [15, 9, 9])] {
+                let mut t = Tagger::new(&p, &v, &rel, &rule, None, l, region);
+                let bad = first_mismatch(&mut t, &p, &v, &rel, l, region);
+                assert_eq!(bad, None, "axis {axis}, region {region:?}");
+            }
+        }
+    }
+
     /// The fused u8 path gives the bits of the byte row and pack, for every row length
     /// up to 200, starts that end at the buffer's last sample, and gaps at both ends of
     /// the range.
@@ -1365,6 +1417,61 @@ mod tests {
                     move |kk: usize, layer: &mut [u64], _: &mut [u64]| t.layer(kk as u32, layer)
                 });
                 proptest::prop_assert_eq!(&runs, &whole);
+            }
+        }
+
+        /// Sparse data (a few small blobs of random values in a volume of zeros, whose
+        /// stored cells are mostly irrelevant): the bit path's tags equal the range
+        /// test's for any region, on u8, u16 and f32, with a threshold, a band or all but
+        /// a band.
+        #[test]
+        fn sparse_bit_path_equals_the_range_test(
+            dims in (9usize..90, 9usize..40, 9usize..24),
+            seed in 0u64..1_000_000,
+            kind in 0u8..3,
+            shape in 0u8..4,
+            blobs in 1usize..6,
+        ) {
+            let mut st = seed;
+            let mut rnd = move || {
+                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (st >> 33) as f32 / (1u64 << 31) as f32
+            };
+            let d = [dims.0, dims.1, dims.2];
+            let mut values = vec![0f32; d.iter().product()];
+            // One sample at the top of the range, so that the colormap's domain is fixed.
+            values[0] = 250.0;
+            for _ in 0..blobs {
+                let lo = d.map(|n| (rnd() * n as f32) as usize % n);
+                let hi: [usize; 3] = std::array::from_fn(|a| (lo[a] + 1 + (rnd() * 3.0) as usize).min(d[a]));
+                for z in lo[2]..hi[2] {
+                    for y in lo[1]..hi[1] {
+                        for x in lo[0]..hi[0] {
+                            values[x + d[0] * (y + d[1] * z)] = (rnd() * 250.0).round();
+                        }
+                    }
+                }
+            }
+            let data = match kind {
+                0 => VoxelData::U8(values.iter().map(|&x| x as u8).collect()),
+                1 => VoxelData::U16(values.iter().map(|&x| (x * 200.0) as u16).collect()),
+                _ => VoxelData::F32(values),
+            };
+            let v = Volume::new(d, [1.0; 3], data).unwrap();
+            let p = Pyramid::build(&v, PyramidOptions::default(), &|_, _| {}).unwrap();
+            proptest::prop_assume!(!p.finest().is_stored());
+            let table = shaped_table(shape, &mut rnd);
+            let (lo, hi) = v.range();
+            let tf = TransferFunction::from_table((lo, hi), table, Interpolation::Linear);
+            let rel = Relevance::new(&tf, &p, v.spacing(), 0.03);
+            let rule = SampleRule::new(&rel);
+            proptest::prop_assert!(rule.gaps.is_some(), "two runs at most");
+            let l = p.levels.len() - 1;
+            for _ in 0..4 {
+                let region = random_region(p.levels[l].dims, &mut rnd);
+                let mut t = Tagger::new(&p, &v, &rel, &rule, None, l, region);
+                let bad = first_mismatch(&mut t, &p, &v, &rel, l, region);
+                proptest::prop_assert_eq!(bad, None, "region {:?}", region);
             }
         }
 
