@@ -360,36 +360,13 @@ impl Tagger<'_> {
                         prefetch(data, start + plane + yy * dims[0], width);
                     }
                 }
-                // The rows are a row of samples apart: one call per gap, or one for
-                // all of them on u8 samples (each load compared with every gap).
+                // The rows are a row of samples apart: the type is matched once.
                 let rows = Rows {
                     start,
                     stride: dims[0],
                     count: height,
                 };
-                #[cfg(target_arch = "x86_64")]
-                if let VoxelData::U8(d) = data
-                    && planes > 1
-                    && gaps.iter().all(|g| g[0] <= 255)
-                {
-                    for i in 0..rows.count {
-                        let out = &mut bits[i * planes * ws..(i + 1) * planes * ws];
-                        outside_bits_u8_gaps(d, start + i * rows.stride, width, gaps, out);
-                    }
-                    self.bit_cache.push((z, bits));
-                    continue;
-                }
-                for (g, &gap) in gaps.iter().enumerate() {
-                    outside_rows(
-                        data,
-                        self.pyramid.codec,
-                        rows,
-                        gap,
-                        bytes,
-                        &mut bits,
-                        [g, planes],
-                    );
-                }
+                outside_rows(data, self.pyramid.codec, rows, gaps, bytes, &mut bits);
             } else {
                 for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
                     let at = [x0, x1, y0 + yy, z];
@@ -486,55 +463,65 @@ struct Rows {
     count: usize,
 }
 
-/// [`outside_bits`] for each of `rows` (of `bytes.len()` samples): row `i`'s words are
-/// `bits[(i · planes + g) · ws ..][.. ws]`, `[g, planes]` given and `ws` the words of a
-/// row. The sample type is matched once for all rows.
+/// [`outside_bits`] for each of `rows` (of `bytes.len()` samples) and each of `gaps`:
+/// plane `g` of row `i` is `bits[(i · planes + g) · ws ..][.. ws]`, `ws` the words of a
+/// row. The sample type is matched once for all rows; on u8 samples with several gaps
+/// each 16-sample load is compared with every gap ([`outside_bits_u8_gaps`]).
 #[inline]
 fn outside_rows(
     data: &VoxelData,
     codec: Codec,
     rows: Rows,
-    gap: [u16; 2],
+    gaps: &[[u16; 2]],
     bytes: &mut [u8],
     bits: &mut [u64],
-    [g, planes]: [usize; 2],
 ) {
-    let ws = words(bytes.len());
-    let n = bytes.len();
+    let (n, planes) = (bytes.len(), gaps.len());
+    let ws = words(n);
+    // Calls `f(first sample, words)` per row and gap.
     #[inline(always)]
     fn each(
         rows: Rows,
-        at: impl Fn(usize) -> usize,
-        bits: &mut [u64],
+        gaps: &[[u16; 2]],
         ws: usize,
-        mut f: impl FnMut(usize, &mut [u64]),
+        bits: &mut [u64],
+        mut f: impl FnMut(usize, [u16; 2], &mut [u64]),
     ) {
         for i in 0..rows.count {
-            let a = at(i);
-            f(rows.start + i * rows.stride, &mut bits[a..a + ws]);
+            let start = rows.start + i * rows.stride;
+            for (g, &gap) in gaps.iter().enumerate() {
+                let at = (i * gaps.len() + g) * ws;
+                f(start, gap, &mut bits[at..at + ws]);
+            }
         }
     }
-    let at = |i: usize| (i * planes + g) * ws;
     #[cfg(target_arch = "x86_64")]
     match data {
-        VoxelData::U8(d) if gap[0] <= 255 => {
-            return each(rows, at, bits, ws, |start, out| {
+        VoxelData::U8(d) if planes > 1 && gaps.iter().all(|g| g[0] <= 255) => {
+            for i in 0..rows.count {
+                let out = &mut bits[i * planes * ws..(i + 1) * planes * ws];
+                outside_bits_u8_gaps(d, rows.start + i * rows.stride, n, gaps, out);
+            }
+            return;
+        }
+        VoxelData::U8(d) if gaps.iter().all(|g| g[0] <= 255) => {
+            return each(rows, gaps, ws, bits, |start, gap, out| {
                 outside_bits_u8(d, start, n, gap, out)
             });
         }
         VoxelData::U16(d) => {
-            return each(rows, at, bits, ws, |start, out| {
+            return each(rows, gaps, ws, bits, |start, gap, out| {
                 outside_bits_u16(d, start, n, gap, out)
             });
         }
         VoxelData::F32(d) => {
-            return each(rows, at, bits, ws, |start, out| {
+            return each(rows, gaps, ws, bits, |start, gap, out| {
                 outside_bits_f32(d, codec, start, n, gap, out)
             });
         }
         _ => {}
     }
-    each(rows, at, bits, ws, |start, out| {
+    each(rows, gaps, ws, bits, |start, gap, out| {
         outside_bits(data, codec, start, gap, bytes, out)
     });
 }
@@ -1432,11 +1419,8 @@ mod tests {
             shape in 0u8..4,
             blobs in 1usize..6,
         ) {
-            let mut st = seed;
-            let mut rnd = move || {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (st >> 33) as f32 / (1u64 << 31) as f32
-            };
+            let mut rng = crate::core::test_rng::Lcg::new(seed);
+            let mut rnd = move || rng.unit();
             let d = [dims.0, dims.1, dims.2];
             let mut values = vec![0f32; d.iter().product()];
             // One sample at the top of the range, so that the colormap's domain is fixed.
