@@ -907,13 +907,8 @@ mod tests {
     #[test]
     fn a_pyramid_refreshed_over_changed_chunks_equals_a_fresh_build() {
         let v = sparse_volume([37, 29, 23], 8);
-        let mut s = 9u64;
-        let mut next = move |n: usize| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as usize % n
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(9);
+        let mut next = move |n: usize| rng.below(n);
         for chunk in [[8, 8, 8], [7, 5, 6]] {
             let src = VolumeChunks::new(&v, chunk, format!("refresh{chunk:?}"));
             let ix = Arc::new(ChunkIndex::build(&src, &|_, _| {}).unwrap());

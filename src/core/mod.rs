@@ -43,3 +43,5 @@ pub mod octree;
 pub mod pyramid;
 pub mod relevance;
 pub mod resident;
+#[cfg(test)]
+pub(crate) mod test_rng;

@@ -703,13 +703,8 @@ mod tests {
     /// equals the pyramid built anew, at every stored level.
     #[test]
     fn refreshing_over_changed_cells_equals_a_fresh_build() {
-        let mut s = 3u64;
-        let mut next = |n: usize| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as usize % n
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(3);
+        let mut next = |n: usize| rng.below(n);
         for (dims, factor) in [([41, 23, 30], [2, 2, 2]), ([37, 50, 19], [2, 3, 2])] {
             let opts = PyramidOptions {
                 factor,

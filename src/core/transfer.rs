@@ -368,13 +368,8 @@ mod tests {
     /// ends on entries, between them and at the table's ends.
     #[test]
     fn interval_max_equals_brute_force() {
-        let mut s = 11u64;
-        let mut rnd = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as f32 / (1u64 << 31) as f32
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(11);
+        let mut rnd = move || rng.unit();
         for interp in [Interpolation::Linear, Interpolation::Nearest] {
             let table: Vec<[f32; 4]> = (0..37).map(|_| [0.0, 0.0, 0.0, rnd()]).collect();
             let last = (table.len() - 1) as f32;

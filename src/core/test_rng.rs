@@ -1,0 +1,30 @@
+//! The unit tests' pseudo-random numbers: a seeded linear congruential generator
+//! (Knuth's MMIX constants), so that every run on every machine draws the same cases.
+
+/// A seeded generator; each draw uses the state's 31 high bits.
+pub(crate) struct Lcg(u64);
+
+impl Lcg {
+    pub(crate) fn new(seed: u64) -> Self {
+        Lcg(seed)
+    }
+
+    /// The next 31 random bits.
+    pub(crate) fn bits(&mut self) -> u64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        self.0 >> 33
+    }
+
+    /// Uniform in `[0, 1)`.
+    pub(crate) fn unit(&mut self) -> f32 {
+        self.bits() as f32 / (1u64 << 31) as f32
+    }
+
+    /// Uniform in `0 .. n` (`n > 0`).
+    pub(crate) fn below(&mut self, n: usize) -> usize {
+        self.bits() as usize % n
+    }
+}
