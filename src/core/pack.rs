@@ -351,10 +351,15 @@ fn skyline_layers(
         atlases.push([used[0], used[1], h]);
         *used = [0; 3];
     };
-    let mut rest: Vec<usize> = order.to_vec();
+    // The bricks still to place are `queue[start..]`, in order. A layer keeps its
+    // misses, in order, in front of the part it never reached: the misses move (no more
+    // than the layer tried), the untried tail stays, so a layer costs what it tries, not
+    // the whole rest (vessels' thin atlases have hundreds of layers).
+    let mut queue: Vec<usize> = order.to_vec();
+    let mut start = 0;
     let mut rest_texels: u64 = sizes.iter().map(volume).sum();
     let mut z = 0u32;
-    while let Some(&first) = rest.first() {
+    while let Some(&first) = queue.get(start) {
         let hl = sizes[first][2];
         if z + hl > hmax {
             close(&mut used, &mut atlases);
@@ -366,16 +371,15 @@ fn skyline_layers(
         // Skyline: segment s covers x in [sky[s].0, sky[s+1].0) (the last up to w) at
         // depth sky[s].1.
         let mut sky: Vec<(u32, u32)> = vec![(0, 0)];
-        let mut left = Vec::new();
-        let mut misses = 0;
-        for (n, &i) in rest.iter().enumerate() {
-            if misses > LAYER_MISSES {
-                left.extend_from_slice(&rest[n..]);
-                break;
-            }
+        let (mut kept, mut misses, mut n) = (0, 0, start);
+        while n < queue.len() && misses <= LAYER_MISSES {
+            let i = queue[n];
+            n += 1;
             let [bw, bd, bh] = sizes[i];
             let Some((x, y)) = skyline_fit(&sky, w, d, bw, bd) else {
-                left.push(i);
+                // Compacted behind the read position: never over an untried brick.
+                queue[start + kept] = i;
+                kept += 1;
                 misses += 1;
                 continue;
             };
@@ -392,8 +396,9 @@ fn skyline_layers(
                 used[2].max(z + bh),
             ];
         }
+        queue.copy_within(start..start + kept, n - kept);
+        start = n - kept;
         z += hl;
-        rest = left;
     }
     close(&mut used, &mut atlases);
     bound.finish(AtlasLayout {
