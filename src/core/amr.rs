@@ -1262,6 +1262,7 @@ pub fn to_finest(level: &Level, finest: &Level, b: &CellBox) -> CellBox {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::test_rng::Lcg;
 
     fn grid(dims: [u32; 3], mut tagged: impl FnMut(u32, u32, u32) -> bool) -> TagGrid {
         let mut tags = Vec::new();
@@ -1398,11 +1399,9 @@ mod tests {
 
     #[test]
     fn transpose8_matches_naive() {
-        let mut s = 11u64;
+        let mut rng = Lcg::new(11);
         for _ in 0..100 {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            let s = rng.next();
             let t = transpose8(s);
             for r in 0..8 {
                 for c in 0..8 {
@@ -1414,7 +1413,7 @@ mod tests {
 
     #[test]
     fn table_signatures_equal_counted_ones() {
-        let mut st = 5u64;
+        let mut rng = Lcg::new(5);
         for round in 0..32 {
             // The last two rounds span several words per row and several 64-row blocks.
             let dims = match round {
@@ -1426,18 +1425,13 @@ mod tests {
             let density = [1, 6, 11][round as usize % 3];
             let mut bits = Vec::new();
             let g = grid(dims, |_, _, _| {
-                st = st
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                let t = (st >> 60) < density;
+                let t = (rng.next() >> 60) < density;
                 bits.push(t);
                 t
             });
             let at = |i: u32, j: u32, k: u32| bits[(i + dims[0] * (j + dims[1] * k)) as usize];
             for _ in 0..20 {
-                st = st
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
+                let st = rng.next();
                 let r = |n: u32, s: u64| (s % n as u64) as u32;
                 let lo = [0, 1, 2].map(|a| r(dims[a], st >> (a * 8)));
                 let hi = [0, 1, 2].map(|a| lo[a] + 1 + r(dims[a] - lo[a], st >> (24 + a * 8)));
@@ -1490,11 +1484,8 @@ mod tests {
             m in 1u32..5,
             weights in (0.0f64..50.0, 0.0f64..5.0, 0.01f64..2.0, 0.0f64..1.0),
         ) {
-            let mut st = seed;
-            let mut rnd = move || {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (st >> 33) as f64 / (1u64 << 31) as f64
-            };
+            let mut rng = Lcg::new(seed);
+            let mut rnd = move || rng.unit_f64();
             // Blobs: tags around a few centres, as structures give; else noise.
             let centres: Vec<[f64; 4]> = (0..3)
                 .map(|_| [rnd() * dims.0 as f64, rnd() * dims.1 as f64, rnd() * dims.2 as f64, 1.0 + rnd() * 6.0])
@@ -1525,11 +1516,8 @@ mod tests {
             m in 1u32..6,
             eff in 0.3f32..1.0,
         ) {
-            let mut st = seed;
-            let g = grid([dims.0, dims.1, dims.2], |_, _, _| {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((st >> 33) as f64 / (1u64 << 31) as f64) < density
-            });
+            let mut rng = Lcg::new(seed);
+            let g = grid([dims.0, dims.1, dims.2], |_, _, _| rng.unit_f64() < density);
             let opts = AmrOptions { efficiency: eff, min_extent: m, cost: None };
             let Some(c) = run(&g, opts) else {
                 proptest::prop_assert_eq!(g.count(&g.region), 0);

@@ -464,14 +464,9 @@ mod tests {
     use crate::core::chunked::VolumeChunks;
 
     fn random_volume(dims: [usize; 3], seed: u64, ty: VoxelType) -> Volume {
-        let mut s = seed;
+        let mut rng = crate::core::test_rng::Lcg::new(seed);
         let n: usize = dims.iter().product();
-        let mut rnd = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as u32
-        };
+        let mut rnd = move || rng.bits() as u32;
         let data = match ty {
             VoxelType::U8 => VoxelData::U8((0..n).map(|_| rnd() as u8).collect()),
             VoxelType::U16 => VoxelData::U16((0..n).map(|_| rnd() as u16).collect()),

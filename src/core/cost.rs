@@ -548,13 +548,8 @@ mod tests {
 
     /// Random unit vectors (an LCG and rejection), independent of the quadrature.
     fn random_directions(n: usize) -> Vec<[f64; 3]> {
-        let mut s = 0x2545_f491_4f6c_dd1du64;
-        let mut u = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(0x2545_f491_4f6c_dd1d);
+        let mut u = move || (rng.next() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
         let mut out = Vec::new();
         while out.len() < n {
             let v = [u(), u(), u()];

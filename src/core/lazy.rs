@@ -547,13 +547,8 @@ mod tests {
 
     /// A mostly dark u16 volume with a few bright blobs and noise.
     fn sparse_volume(dims: [usize; 3], seed: u64) -> Volume {
-        let mut s = seed;
-        let mut rnd = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as u32
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(seed);
+        let mut rnd = move || rng.bits() as u32;
         let centres: Vec<[f32; 3]> = (0..4)
             .map(|_| std::array::from_fn(|a| (rnd() % dims[a] as u32) as f32))
             .collect();

@@ -537,13 +537,8 @@ mod tests {
     use crate::core::brick::CellBox;
 
     fn random_bricks(n: usize, seed: u64, max: u32) -> Vec<Brick> {
-        let mut s = seed;
-        let mut next = |m: u32| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            1 + ((s >> 33) as u32 % m)
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(seed);
+        let mut next = |m: u32| 1 + (rng.bits() as u32 % m);
         (0..n)
             .map(|_| Brick {
                 cells: CellBox::new([0; 3], [next(max), next(max), next(max)]),

@@ -612,16 +612,9 @@ mod tests {
     use crate::core::volume::VoxelData;
 
     fn random_volume(dims: [usize; 3], seed: u64) -> Volume {
-        let mut s = seed;
+        let mut rng = crate::core::test_rng::Lcg::new(seed);
         let n = dims.iter().product();
-        let data = (0..n)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (s >> 56) as u8
-            })
-            .collect();
+        let data = (0..n).map(|_| (rng.next() >> 56) as u8).collect();
         Volume::new(dims, [1.0; 3], VoxelData::U8(data)).unwrap()
     }
 
@@ -677,13 +670,8 @@ mod tests {
             !p.finest().is_stored(),
             "the test needs levels read from samples"
         );
-        let mut s = 5u64;
-        let mut next = |n: u32| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 33) % n as u64) as u32
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(5);
+        let mut next = |n: u32| (rng.bits() % n as u64) as u32;
         for l in 0..p.levels.len() {
             let d = p.levels[l].dims;
             for _ in 0..200 {

@@ -260,13 +260,8 @@ mod tests {
 
     #[test]
     fn prefix_test_equals_direct_range_max() {
-        let mut s = 3u64;
-        let mut rnd = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as f32 / (1u64 << 31) as f32
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(3);
+        let mut rnd = move || rng.unit();
         for ty in 0..2 {
             let n = 9 * 9 * 9;
             let data = if ty == 0 {
@@ -314,13 +309,8 @@ mod tests {
 
     #[test]
     fn gaps_give_the_range_test() {
-        let mut s = 11u64;
-        let mut rnd = move || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 33) as f32 / (1u64 << 31) as f32
-        };
+        let mut rng = crate::core::test_rng::Lcg::new(11);
+        let mut rnd = move || rng.unit();
         let v = Volume::new(
             [4, 4, 4],
             [1.0; 3],

@@ -721,11 +721,8 @@ mod tests {
             seed in 0u64..1_000_000,
             kind in 0u8..3,
         ) {
-            let mut st = seed;
-            let mut rnd = move || {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (st >> 33) as f32 / (1u64 << 31) as f32
-            };
+            let mut rng = crate::core::test_rng::Lcg::new(seed);
+            let mut rnd = move || rng.unit();
             let n = dims.0 * dims.1 * dims.2;
             let data = match kind {
                 0 => VoxelData::U8((0..n).map(|_| (rnd() * 255.0) as u8).collect()),

@@ -9,18 +9,28 @@ impl Lcg {
         Lcg(seed)
     }
 
-    /// The next 31 random bits.
-    pub(crate) fn bits(&mut self) -> u64 {
+    /// The next state, all 64 bits (its high bits are the most random).
+    pub(crate) fn next(&mut self) -> u64 {
         self.0 = self
             .0
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
-        self.0 >> 33
+        self.0
+    }
+
+    /// The next 31 random bits.
+    pub(crate) fn bits(&mut self) -> u64 {
+        self.next() >> 33
     }
 
     /// Uniform in `[0, 1)`.
     pub(crate) fn unit(&mut self) -> f32 {
         self.bits() as f32 / (1u64 << 31) as f32
+    }
+
+    /// Uniform in `[0, 1)`, as an f64 of the same 31 bits.
+    pub(crate) fn unit_f64(&mut self) -> f64 {
+        self.bits() as f64 / (1u64 << 31) as f64
     }
 
     /// Uniform in `0 .. n` (`n > 0`).

@@ -163,6 +163,7 @@ fn bounds(s: &Sub) -> CellBox {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::test_rng::Lcg;
 
     fn leaf(lo: [u32; 3], hi: [u32; 3]) -> Arc<Sub> {
         Arc::new(Sub::Leaf(CellBox::new(lo, hi)))
@@ -280,13 +281,8 @@ mod tests {
     }
 
     /// A random kD tree over `b`: random cuts, some leaves dropped (empty space).
-    fn random_tree(b: CellBox, depth: u32, r: &mut u64) -> Option<Arc<Sub>> {
-        let mut next = || {
-            *r = r
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (*r >> 33) as u32
-        };
+    fn random_tree(b: CellBox, depth: u32, r: &mut Lcg) -> Option<Arc<Sub>> {
+        let mut next = || r.bits() as u32;
         let size = b.size();
         let a = (next() % 3) as usize;
         if depth == 0 || size[a] < 2 || next() % 5 == 0 {
@@ -321,7 +317,7 @@ mod tests {
     fn random_trees_keep_their_cells_and_stay_valid() {
         let mut total = 0;
         for seed in 0..300u64 {
-            let mut r = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+            let mut r = Lcg::new(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
             let Some(t) = random_tree(CellBox::new([0; 3], [8, 8, 4]), 6, &mut r) else {
                 continue;
             };

@@ -1036,6 +1036,7 @@ pub fn ones(words: &[u64], a: usize, b: usize) -> u32 {
 mod tests {
     use super::*;
     use crate::core::pyramid::PyramidOptions;
+    use crate::core::test_rng::Lcg;
     use crate::core::transfer::{Interpolation, TransferFunction};
 
     /// A cell whose window holds samples of both runs of a band colormap (0 below the
@@ -1095,15 +1096,8 @@ mod tests {
     /// the range.
     #[test]
     fn outside_bits_equal_the_byte_row() {
-        let mut st = 9u64;
-        let samples: Vec<u8> = (0..700)
-            .map(|_| {
-                st = st
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (st >> 56) as u8
-            })
-            .collect();
+        let mut rng = Lcg::new(9);
+        let samples: Vec<u8> = (0..700).map(|_| (rng.next() >> 56) as u8).collect();
         let unit = Codec {
             offset: 0.0,
             scale: 1.0,
@@ -1160,16 +1154,9 @@ mod tests {
 
     #[test]
     fn pack_equals_bit_by_bit() {
-        let mut st = 5u64;
+        let mut rng = Lcg::new(5);
         for n in [0usize, 1, 7, 8, 9, 63, 64, 65, 130, 200] {
-            let bits: Vec<u8> = (0..n)
-                .map(|_| {
-                    st = st
-                        .wrapping_mul(6364136223846793005)
-                        .wrapping_add(1442695040888963407);
-                    (st >> 62 & 1) as u8
-                })
-                .collect();
+            let bits: Vec<u8> = (0..n).map(|_| (rng.next() >> 62 & 1) as u8).collect();
             let mut out = vec![!0u64; words(n)];
             pack(&bits, &mut out);
             for i in 0..words(n) * 64 {
@@ -1224,13 +1211,8 @@ mod tests {
         nearest: bool,
         ramps: bool,
     ) -> (Volume, Pyramid, Relevance, impl FnMut() -> f32) {
-        let mut st = seed;
-        let mut rnd = move || {
-            st = st
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (st >> 33) as f32 / (1u64 << 31) as f32
-        };
+        let mut rng = Lcg::new(seed);
+        let mut rnd = move || rng.unit();
         let n = dims.0 * dims.1 * dims.2;
         let data = match kind {
             0 => VoxelData::U8(
@@ -1419,7 +1401,7 @@ mod tests {
             shape in 0u8..4,
             blobs in 1usize..6,
         ) {
-            let mut rng = crate::core::test_rng::Lcg::new(seed);
+            let mut rng = Lcg::new(seed);
             let mut rnd = move || rng.unit();
             let d = [dims.0, dims.1, dims.2];
             let mut values = vec![0f32; d.iter().product()];
@@ -1503,11 +1485,8 @@ mod tests {
             seed in 0u64..1_000_000,
             shape in proptest::sample::select(vec![0u8, 2, 3]),
         ) {
-            let mut st = seed;
-            let mut rnd = move || {
-                st = st.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (st >> 33) as f32 / (1u64 << 31) as f32
-            };
+            let mut rng = Lcg::new(seed);
+            let mut rnd = move || rng.unit();
             // Samples spanning exactly 0..=65535, so that the codes are the values.
             let top = 65535.0f32;
             let table = shaped_table(shape, &mut rnd);
