@@ -309,17 +309,21 @@ impl TagGrid {
             vec![0u32; y1 - y0],
             vec![0u32; z1 - z0],
         ];
+        let (Some(xs), Some(ys)) = (tagging::BitSpan::new(x0, x1), tagging::BitSpan::new(y0, y1))
+        else {
+            return sig;
+        };
         for k in z0..z1 {
             let mut layer = 0;
-            for j in y0..y1 {
-                let n = tagging::ones(self.row(j, k), x0, x1);
-                sig[1][j - y0] += n;
+            for (j, s) in (y0..y1).zip(sig[1].iter_mut()) {
+                let n = xs.ones(self.row(j, k));
+                *s += n;
                 layer += n;
             }
             sig[2][k - z0] = layer;
             if with_x {
-                for i in x0..x1 {
-                    sig[0][i - x0] += tagging::ones(self.col(i, k), y0, y1);
+                for (i, s) in (x0..x1).zip(sig[0].iter_mut()) {
+                    *s += ys.ones(self.col(i, k));
                 }
             }
         }

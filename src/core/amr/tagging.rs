@@ -1016,20 +1016,47 @@ fn label_row(data: &VoxelData, codec: Codec, labels: &[u16], start: usize, row: 
 /// Set bits among bits `a .. b` of `words`.
 #[inline]
 pub fn ones(words: &[u64], a: usize, b: usize) -> u32 {
-    if a >= b {
-        return 0;
+    BitSpan::new(a, b).map_or(0, |s| s.ones(words))
+}
+
+/// The bits `a .. b` of a row with its end words' masks made once: the signature scans
+/// count the same span of every row of a box.
+#[derive(Clone, Copy, Debug)]
+pub struct BitSpan {
+    wa: usize,
+    wb: usize,
+    ma: u64,
+    mb: u64,
+}
+
+impl BitSpan {
+    /// The span `a .. b`; `None` when empty.
+    #[inline]
+    pub fn new(a: usize, b: usize) -> Option<BitSpan> {
+        if a >= b {
+            return None;
+        }
+        let (wa, wb) = (a / 64, (b - 1) / 64);
+        let (mut ma, mb) = (!0u64 << (a % 64), !0u64 >> (63 - (b - 1) % 64));
+        if wa == wb {
+            ma &= mb;
+        }
+        Some(BitSpan { wa, wb, ma, mb })
     }
-    let (wa, wb) = (a / 64, (b - 1) / 64);
-    let ma = !0u64 << (a % 64);
-    let mb = !0u64 >> (63 - (b - 1) % 64);
-    if wa == wb {
-        return (words[wa] & ma & mb).count_ones();
+
+    /// Set bits of the span in `words`.
+    #[inline]
+    pub fn ones(&self, words: &[u64]) -> u32 {
+        if self.wa == self.wb {
+            return (words[self.wa] & self.ma).count_ones();
+        }
+        let mut n =
+            (words[self.wa] & self.ma).count_ones() + (words[self.wb] & self.mb).count_ones();
+        for w in &words[self.wa + 1..self.wb] {
+            n += w.count_ones();
+        }
+        n
     }
-    let mut n = (words[wa] & ma).count_ones() + (words[wb] & mb).count_ones();
-    for w in &words[wa + 1..wb] {
-        n += w.count_ones();
-    }
-    n
 }
 
 #[cfg(test)]
