@@ -1,7 +1,8 @@
 //! The unit tests' pseudo-random numbers: a seeded linear congruential generator
 //! (Knuth's MMIX constants), so that every run on every machine draws the same cases.
 
-/// A seeded generator; each draw uses the state's 31 high bits.
+/// A seeded generator; [`Lcg::next`] is its whole state, the other draws its 31 high
+/// bits.
 pub(crate) struct Lcg(u64);
 
 impl Lcg {
@@ -23,7 +24,8 @@ impl Lcg {
         self.next() >> 33
     }
 
-    /// Uniform in `[0, 1)`.
+    /// Uniform in `[0, 1]`: the f32 rounding of 31 bits gives 1.0 about once in 2²⁵
+    /// draws (the callers index with `% n` or clamp slices, so it stays in bounds).
     pub(crate) fn unit(&mut self) -> f32 {
         self.bits() as f32 / (1u64 << 31) as f32
     }
