@@ -353,19 +353,17 @@ impl Tagger<'_> {
             if self.resident.is_none() {
                 let data = self.volume.data();
                 let start = self.volume.index(x0, y0, z);
-                // Rows a plane apart escape the hardware prefetchers (as for labels):
-                // the next layer's rows are asked for now, a layer's work ahead.
-                if ahead {
-                    for yy in 0..height {
-                        prefetch(data, start + plane + yy * dims[0], width);
-                    }
-                }
                 // The rows are a row of samples apart: the type is matched once.
                 let rows = Rows {
                     start,
                     stride: dims[0],
                     count: height,
                 };
+                // Rows a plane apart escape the hardware prefetchers (as for labels):
+                // the next layer's rows are asked for now, a layer's work ahead.
+                if ahead {
+                    prefetch_rows(data, rows, plane, width);
+                }
                 outside_rows(data, self.pyramid.codec, rows, gaps, bytes, &mut bits);
             } else {
                 for (yy, rows) in bits.chunks_mut(ws * planes.max(1)).enumerate() {
@@ -391,6 +389,16 @@ impl Tagger<'_> {
         let across = &mut self.across_bits;
         across.clear();
         across.extend(a.iter().zip(b).map(|(x, y)| x | y));
+        if planes == 1 && ws == 1 && self.resident.is_none() {
+            // One run, rows of one word (vessels' and neurons' regions): the loop below
+            // without its slices and inner loops.
+            let keep = low_bits(sx);
+            for (jj, o) in out[..sy].iter_mut().enumerate() {
+                let v = across[jj] | across[(jj + 1).min(height - 1)];
+                *o = (v | v >> 1) & keep;
+            }
+            return;
+        }
         for jj in 0..sy {
             let (ya, yb) = (jj, (jj + 1).min(height - 1));
             let row = &mut out[jj * wx..(jj + 1) * wx];
@@ -504,6 +512,14 @@ fn outside_rows(
             }
             return;
         }
+        VoxelData::U8(d) if planes == 1 && ws == 1 && gaps[0][0] <= 255 => {
+            // One run, rows of one word (most regions of sparse data): a word per row.
+            let gap = GapU8::new(gaps[0]);
+            for (i, o) in bits[..rows.count].iter_mut().enumerate() {
+                *o = outside_word_u8(d, rows.start + i * rows.stride, n, gap);
+            }
+            return;
+        }
         VoxelData::U8(d) if gaps.iter().all(|g| g[0] <= 255) => {
             return each(rows, gaps, ws, bits, |start, gap, out| {
                 outside_bits_u8(d, start, n, gap, out)
@@ -593,25 +609,88 @@ fn tail<T: Copy + Default, const N: usize>(d: &[T], at: usize) -> [T; N] {
 /// average 15 samples) cost as much as the compares.
 #[cfg(target_arch = "x86_64")]
 #[inline]
-fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &mut [u64]) {
+fn outside_bits_u8(d: &[u8], start: usize, n: usize, gap: [u16; 2], out: &mut [u64]) {
+    let gap = GapU8::new(gap);
+    outside_words(n, out, |i| gap.inside16(d, start + i));
+}
+
+/// One run of irrelevant u8 codes as SSE2 vectors: what the u8 mask-move paths compare
+/// 16 samples with.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct GapU8 {
+    lo: std::arch::x86_64::__m128i,
+    span: std::arch::x86_64::__m128i,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl GapU8 {
+    #[inline(always)]
+    fn new([lo, hi]: [u16; 2]) -> Self {
+        use std::arch::x86_64::*;
+        let span = (hi.min(255) - lo) as u8;
+        // SAFETY: SSE2 is in the x86-64 baseline.
+        unsafe {
+            GapU8 {
+                lo: _mm_set1_epi8(lo as u8 as i8),
+                span: _mm_set1_epi8(span as i8),
+            }
+        }
+    }
+
+    /// Bit `b` set when sample `at + b` (`b < 16`) lies inside the run.
+    #[inline(always)]
+    fn inside16(self, d: &[u8], at: usize) -> u64 {
+        self.inside(load16_u8(d, at))
+    }
+
+    /// Bit `b` set when lane `b` of `v` lies inside the run.
+    #[inline(always)]
+    fn inside(self, v: std::arch::x86_64::__m128i) -> u64 {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is in the x86-64 baseline.
+        unsafe {
+            // Inside the gap: x - lo <= span (unsigned) iff min(x - lo, span) == x - lo.
+            let x = _mm_sub_epi8(v, self.lo);
+            _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, self.span), x)) as u16 as u64
+        }
+    }
+}
+
+/// Samples `at .. at + 16` of `d` (zeros past its end).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn load16_u8(d: &[u8], at: usize) -> std::arch::x86_64::__m128i {
     use std::arch::x86_64::*;
-    let span = (hi.min(255) - lo) as u8;
-    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 16 bytes inside `d`
+    // SAFETY: SSE2 is in the x86-64 baseline; the load reads 16 bytes inside `d`
     // (`at + 16 <= d.len()`) or a local copy.
     unsafe {
-        let (vlo, vspan) = (_mm_set1_epi8(lo as u8 as i8), _mm_set1_epi8(span as i8));
-        outside_words(n, out, |i| {
-            let at = start + i;
-            let v = if at + 16 <= d.len() {
-                _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
-            } else {
-                _mm_loadu_si128(tail::<u8, 16>(d, at).as_ptr() as *const __m128i)
-            };
-            // Inside the gap: x - lo <= span (unsigned) iff min(x - lo, span) == x - lo.
-            let x = _mm_sub_epi8(v, vlo);
-            _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, vspan), x)) as u16 as u64
-        });
+        if at + 16 <= d.len() {
+            _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+        } else {
+            _mm_loadu_si128(tail::<u8, 16>(d, at).as_ptr() as *const __m128i)
+        }
     }
+}
+
+/// [`outside_bits_u8`] for a row of `n ≤ 64` samples: its one word.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn outside_word_u8(d: &[u8], start: usize, n: usize, gap: GapU8) -> u64 {
+    debug_assert!(n <= 64);
+    let mut word = 0u64;
+    let mut i = 0;
+    while i < n {
+        word |= (!gap.inside16(d, start + i) & 0xffff) << i;
+        i += 16;
+    }
+    word & low_bits(n)
+}
+
+/// The low `n ≤ 64` bits set.
+#[inline]
+fn low_bits(n: usize) -> u64 {
+    if n >= 64 { !0 } else { (1u64 << n) - 1 }
 }
 
 /// [`outside_bits_u8`] for several gaps (at most [`MAX_GAPS`], each starting at a
@@ -620,43 +699,27 @@ fn outside_bits_u8(d: &[u8], start: usize, n: usize, [lo, hi]: [u16; 2], out: &m
 #[cfg(target_arch = "x86_64")]
 #[inline]
 fn outside_bits_u8_gaps(d: &[u8], start: usize, n: usize, gaps: &[[u16; 2]], out: &mut [u64]) {
-    use std::arch::x86_64::*;
     let ws = words(n);
     let planes = gaps.len().min(MAX_GAPS);
-    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 16 bytes inside `d`
-    // (`at + 16 <= d.len()`) or a local copy.
-    unsafe {
-        let mut vlo = [_mm_setzero_si128(); MAX_GAPS];
-        let mut vspan = [_mm_setzero_si128(); MAX_GAPS];
-        for (g, &[lo, hi]) in gaps.iter().take(planes).enumerate() {
-            vlo[g] = _mm_set1_epi8(lo as u8 as i8);
-            vspan[g] = _mm_set1_epi8((hi.min(255) - lo) as u8 as i8);
-        }
-        for w in 0..ws {
-            let mut word = [0u64; MAX_GAPS];
-            for q in 0..4 {
-                let i = 64 * w + 16 * q;
-                if i >= n {
-                    break;
-                }
-                let at = start + i;
-                let v = if at + 16 <= d.len() {
-                    _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
-                } else {
-                    _mm_loadu_si128(tail::<u8, 16>(d, at).as_ptr() as *const __m128i)
-                };
-                for g in 0..planes {
-                    // Inside gap g: min(x - lo, span) == x - lo (as for one gap).
-                    let x = _mm_sub_epi8(v, vlo[g]);
-                    let inside = _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(x, vspan[g]), x));
-                    word[g] |= (!(inside as u64) & 0xffff) << (16 * q);
-                }
+    let mut vgaps = [GapU8::new([0, 0]); MAX_GAPS];
+    for (v, &gap) in vgaps.iter_mut().zip(gaps) {
+        *v = GapU8::new(gap);
+    }
+    for w in 0..ws {
+        let mut word = [0u64; MAX_GAPS];
+        for q in 0..4 {
+            let i = 64 * w + 16 * q;
+            if i >= n {
+                break;
             }
-            let valid = n.saturating_sub(64 * w).min(64);
-            let keep = if valid == 64 { !0 } else { (1u64 << valid) - 1 };
+            let v = load16_u8(d, start + i);
             for g in 0..planes {
-                out[g * ws + w] = word[g] & keep;
+                word[g] |= (!vgaps[g].inside(v) & 0xffff) << (16 * q);
             }
+        }
+        let keep = low_bits(n.saturating_sub(64 * w));
+        for g in 0..planes {
+            out[g * ws + w] = word[g] & keep;
         }
     }
 }
@@ -787,12 +850,17 @@ impl Layers {
         Layers { region, wx, rows }
     }
 
+    /// Where row (j, k) (level coordinates) starts in `rows`.
+    #[inline]
+    fn at(&self, j: u32, k: u32) -> usize {
+        let sy = (self.region.hi[1] - self.region.lo[1]) as usize;
+        ((j - self.region.lo[1]) as usize + sy * (k - self.region.lo[2]) as usize) * self.wx
+    }
+
     /// Row (j, k) in level coordinates.
     #[inline]
     fn row(&self, j: u32, k: u32) -> &[u64] {
-        let sy = (self.region.hi[1] - self.region.lo[1]) as usize;
-        let at =
-            ((j - self.region.lo[1]) as usize + sy * (k - self.region.lo[2]) as usize) * self.wx;
+        let at = self.at(j, k);
         &self.rows[at..at + self.wx]
     }
 
@@ -801,6 +869,14 @@ impl Layers {
         let n = (sub.hi[0] - sub.lo[0]) as usize;
         let w = words(n);
         let a = (sub.lo[0] - self.region.lo[0]) as usize;
+        if self.wx == 1 {
+            // Rows of one word (most regions of sparse data): a shift and a mask.
+            let keep = low_bits(n);
+            for (jj, o) in out.iter_mut().enumerate() {
+                *o = self.rows[self.at(sub.lo[1] + jj as u32, k)] >> a & keep;
+            }
+            return;
+        }
         for (jj, o) in out.chunks_mut(w).enumerate() {
             bits_at(self.row(sub.lo[1] + jj as u32, k), 0, a, n, o);
         }
@@ -813,8 +889,24 @@ impl Layers {
         let r = &self.region;
         let n = (coarse.hi[0] - coarse.lo[0]) as usize;
         let w = words(n);
-        let mut acc = vec![0u64; self.wx];
         let (z0, z1) = (k * f[2], ((k + 1) * f[2]).min(r.hi[2]));
+        if self.wx == 1 && f[0] <= 2 {
+            // Rows of one word (most regions of sparse data): the coarse row's fine rows
+            // ORed into one word, without the loops over words.
+            for (jj, o) in out.iter_mut().enumerate() {
+                let j = coarse.lo[1] + jj as u32;
+                let (y0, y1) = (j * f[1], ((j + 1) * f[1]).min(r.hi[1]));
+                let mut acc = 0;
+                for z in z0..z1 {
+                    for y in y0..y1 {
+                        acc |= self.rows[self.at(y, z)];
+                    }
+                }
+                *o = if f[0] == 2 { compact_pairs(acc) } else { acc };
+            }
+            return;
+        }
+        let mut acc = vec![0u64; self.wx];
         for (jj, o) in out.chunks_mut(w).enumerate() {
             let j = coarse.lo[1] + jj as u32;
             let (y0, y1) = (j * f[1], ((j + 1) * f[1]).min(r.hi[1]));
@@ -946,6 +1038,18 @@ fn compact_pairs(x: u64) -> u64 {
 /// x86-64).
 #[inline]
 pub(super) fn prefetch(data: &VoxelData, start: usize, n: usize) {
+    let row = Rows {
+        start,
+        stride: 0,
+        count: 1,
+    };
+    prefetch_rows(data, row, 0, n);
+}
+
+/// [`prefetch`] of samples `0 .. n` of each of `rows`, `offset` samples on: the type
+/// matched once for all rows.
+#[inline]
+fn prefetch_rows(data: &VoxelData, rows: Rows, offset: usize, n: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         let (ptr, len, size) = match data {
@@ -953,10 +1057,13 @@ pub(super) fn prefetch(data: &VoxelData, start: usize, n: usize) {
             VoxelData::U16(d) => (d.as_ptr() as *const i8, d.len() * 2, 2),
             VoxelData::F32(d) => (d.as_ptr() as *const i8, d.len() * 4, 4),
         };
-        prefetch_bytes(ptr, len, start * size, (start + n) * size);
+        for i in 0..rows.count {
+            let a = (rows.start + offset + i * rows.stride) * size;
+            prefetch_bytes(ptr, len, a, a + n * size);
+        }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (data, start, n);
+    let _ = (data, rows, offset, n);
 }
 
 /// [`prefetch`] of entries `start .. start + n` of `items`.
@@ -1627,7 +1734,7 @@ mod tests {
         /// those, equal the range test at both levels.
         #[test]
         fn finer_layers_reduce_and_extract_to_the_range_test(
-            dims in (3usize..24, 3usize..24, 3usize..12),
+            dims in (3usize..150, 3usize..24, 3usize..12),
             seed in 0u64..1_000_000,
             kind in 0u8..3,
             factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 4]]),
