@@ -512,13 +512,14 @@ fn outside_rows(
             }
             return;
         }
+        // One run, rows of one word (most regions of sparse data): a word per row.
         VoxelData::U8(d) if planes == 1 && ws == 1 && gaps[0][0] <= 255 => {
-            // One run, rows of one word (most regions of sparse data): a word per row.
             let gap = GapU8::new(gaps[0]);
-            for (i, o) in bits[..rows.count].iter_mut().enumerate() {
-                *o = outside_word_u8(d, rows.start + i * rows.stride, n, gap);
-            }
-            return;
+            return outside_word_rows(rows, n, bits, |at| gap.inside16(d, at));
+        }
+        VoxelData::U16(d) if planes == 1 && ws == 1 => {
+            let gap = GapU16::new(gaps[0]);
+            return outside_word_rows(rows, n, bits, |at| gap.inside16(d, at));
         }
         VoxelData::U8(d) if gaps.iter().all(|g| g[0] <= 255) => {
             return each(rows, gaps, ws, bits, |start, gap, out| {
@@ -673,18 +674,22 @@ fn load16_u8(d: &[u8], at: usize) -> std::arch::x86_64::__m128i {
     }
 }
 
-/// [`outside_bits_u8`] for a row of `n ≤ 64` samples: its one word.
+/// The outside-the-run word of each of `rows`, of `n ≤ 64` samples, from
+/// `inside16(at)`, the inside bits of samples `at .. at + 16`.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-fn outside_word_u8(d: &[u8], start: usize, n: usize, gap: GapU8) -> u64 {
+fn outside_word_rows(rows: Rows, n: usize, bits: &mut [u64], inside16: impl Fn(usize) -> u64) {
     debug_assert!(n <= 64);
-    let mut word = 0u64;
-    let mut i = 0;
-    while i < n {
-        word |= (!gap.inside16(d, start + i) & 0xffff) << i;
-        i += 16;
+    for (r, o) in bits[..rows.count].iter_mut().enumerate() {
+        let start = rows.start + r * rows.stride;
+        let mut word = 0u64;
+        let mut i = 0;
+        while i < n {
+            word |= (!inside16(start + i) & 0xffff) << i;
+            i += 16;
+        }
+        *o = word & low_bits(n);
     }
-    word & low_bits(n)
 }
 
 /// The low `n ≤ 64` bits set.
@@ -728,27 +733,55 @@ fn outside_bits_u8_gaps(d: &[u8], start: usize, n: usize, gaps: &[[u16; 2]], out
 /// make 16 bits through two compares, a pack and a mask move.
 #[cfg(target_arch = "x86_64")]
 #[inline]
-fn outside_bits_u16(d: &[u16], start: usize, n: usize, [lo, hi]: [u16; 2], out: &mut [u64]) {
-    use std::arch::x86_64::*;
-    // SAFETY: SSE2 is in the x86-64 baseline; every load reads 8 samples inside `d`
-    // (`at + 8 <= d.len()`) or a local copy.
-    unsafe {
-        let (vlo, vspan) = (_mm_set1_epi16(lo as i16), _mm_set1_epi16((hi - lo) as i16));
-        // Lanes inside the gap: x - lo <= span (unsigned) iff x - lo - span saturates
-        // to 0.
-        let inside = |at: usize| {
-            let v = if at + 8 <= d.len() {
-                _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
-            } else {
-                _mm_loadu_si128(tail::<u16, 8>(d, at).as_ptr() as *const __m128i)
+fn outside_bits_u16(d: &[u16], start: usize, n: usize, gap: [u16; 2], out: &mut [u64]) {
+    let gap = GapU16::new(gap);
+    outside_words(n, out, |i| gap.inside16(d, start + i));
+}
+
+/// One run of irrelevant u16 codes as SSE2 vectors ([`GapU8`] for u16 samples).
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct GapU16 {
+    lo: std::arch::x86_64::__m128i,
+    span: std::arch::x86_64::__m128i,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl GapU16 {
+    #[inline(always)]
+    fn new([lo, hi]: [u16; 2]) -> Self {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is in the x86-64 baseline.
+        unsafe {
+            GapU16 {
+                lo: _mm_set1_epi16(lo as i16),
+                span: _mm_set1_epi16((hi - lo) as i16),
+            }
+        }
+    }
+
+    /// Bit `b` set when sample `at + b` (`b < 16`) lies inside the run: two compares
+    /// of eight, a pack and a mask move.
+    #[inline(always)]
+    fn inside16(self, d: &[u16], at: usize) -> u64 {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is in the x86-64 baseline; every load reads 8 samples inside `d`
+        // (`at + 8 <= d.len()`) or a local copy.
+        unsafe {
+            // Lanes inside the gap: x - lo <= span (unsigned) iff x - lo - span
+            // saturates to 0.
+            let inside = |at: usize| {
+                let v = if at + 8 <= d.len() {
+                    _mm_loadu_si128(d.as_ptr().add(at) as *const __m128i)
+                } else {
+                    _mm_loadu_si128(tail::<u16, 8>(d, at).as_ptr() as *const __m128i)
+                };
+                let x = _mm_subs_epu16(_mm_sub_epi16(v, self.lo), self.span);
+                _mm_cmpeq_epi16(x, _mm_setzero_si128())
             };
-            let x = _mm_subs_epu16(_mm_sub_epi16(v, vlo), vspan);
-            _mm_cmpeq_epi16(x, _mm_setzero_si128())
-        };
-        outside_words(n, out, |i| {
-            let both = _mm_packs_epi16(inside(start + i), inside(start + i + 8));
+            let both = _mm_packs_epi16(inside(at), inside(at + 8));
             _mm_movemask_epi8(both) as u16 as u64
-        });
+        }
     }
 }
 
