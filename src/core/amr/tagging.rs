@@ -21,7 +21,11 @@
 //! table lookup per sample, which was most of the tagging time. A float sample's codes
 //! lie inside a run iff its position does. (Float data took the `[min, max]` path
 //! before, its colormap changes 4–9× those of u8 data.) On dense data the bit path reads
-//! its samples a slab at a time in address order instead ([`SlabTags`]).
+//! its samples a slab at a time in address order instead ([`SlabTags`]). Rows of one
+//! word, most regions on sparse data, skip the loops over words: a u8 or u16 sample row
+//! of one run is one word of compares and mask moves, and its cell rows, and
+//! [`Layers::reduce`] and [`Layers::extract`], are a few word operations a row (loop and
+//! slice overhead had been most of vessels' tagging, ~300 instructions a sample row).
 
 use super::slabs::SlabTags;
 use crate::core::brick::CellBox;
