@@ -305,9 +305,9 @@ impl TagGrid {
         let [x0, y0, z0] = [0, 1, 2].map(|a| (b.lo[a] - o[a]) as usize);
         let [x1, y1, z1] = [0, 1, 2].map(|a| (b.hi[a] - o[a]) as usize);
         let mut sig = [
-            vec![0u32; if with_x { x1 - x0 } else { 0 }],
-            vec![0u32; y1 - y0],
-            vec![0u32; z1 - z0],
+            zeros(if with_x { x1 - x0 } else { 0 }),
+            zeros(y1 - y0),
+            zeros(z1 - z0),
         ];
         let (Some(xs), Some(ys)) = (tagging::BitSpan::new(x0, x1), tagging::BitSpan::new(y0, y1))
         else {
@@ -362,6 +362,16 @@ impl TagGrid {
 
 /// Tags per plane of a box, per axis (x, y, z).
 type Signatures = [Vec<u32>; 3];
+
+/// `n` zeros from `malloc` and a fill rather than `vec![0; n]`'s `calloc`, which glibc
+/// serves without its per-thread cache: the scans make three small vectors each, and
+/// their allocations were a tenth of vessels' threshold edit.
+#[allow(clippy::slow_vector_initialization)] // deliberately not calloc (above)
+fn zeros(n: usize) -> Vec<u32> {
+    let mut v = Vec::with_capacity(n);
+    v.resize(n, 0);
+    v
+}
 
 /// A lower bound on the cost under `w` of any set of disjoint bricks covering the tags
 /// whose signatures are `sig` (0 without tags); `cell`: finest cells per level cell.
