@@ -927,9 +927,9 @@ impl Layers {
         let n = (coarse.hi[0] - coarse.lo[0]) as usize;
         let w = words(n);
         let (z0, z1) = (k * f[2], ((k + 1) * f[2]).min(r.hi[2]));
-        if self.wx == 1 && f[0] <= 2 {
+        if self.wx == 1 && f[0] == 2 {
             // Rows of one word (most regions of sparse data): the coarse row's fine rows
-            // ORed into one word, without the loops over words.
+            // ORed into one word and its bit pairs merged, without the loops over words.
             for (jj, o) in out.iter_mut().enumerate() {
                 let j = coarse.lo[1] + jj as u32;
                 let (y0, y1) = (j * f[1], ((j + 1) * f[1]).min(r.hi[1]));
@@ -939,7 +939,7 @@ impl Layers {
                         acc |= self.rows[self.at(y, z)];
                     }
                 }
-                *o = if f[0] == 2 { compact_pairs(acc) } else { acc };
+                *o = compact_pairs(acc);
             }
             return;
         }
