@@ -154,3 +154,81 @@ fn bench_rows_state_the_inputs_of_their_prediction() {
     assert!(frag(0) > frag(1) && frag(0) > frag(2));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `bench` draws every strategy's frames interleaved, round by round, and states each
+/// round's time: a row's frame is the median of its rounds, and its ratio to the full
+/// volume's frame the median of the rounds' ratios (the full volume's own is 1).
+/// Needs a Vulkan device (lavapipe: `mesa-vulkan-drivers`).
+#[test]
+fn bench_frames_are_interleaved_rounds_compared_with_the_full_volume() {
+    let dir = std::env::temp_dir().join(format!("sv-benchframes-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("bench.json");
+    let run = sparsevol(
+        &[
+            "bench",
+            "--datasets",
+            "molecule",
+            "--scale",
+            "0.25",
+            "--methods",
+            "amr,full,octree:16",
+            "--repeat",
+            "1",
+            "--edits",
+            "1",
+            "--frames",
+            "4",
+            "--json",
+            out.to_str().unwrap(),
+        ],
+        &dir,
+    );
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(
+        !stderr.contains("no frame times"),
+        "this test needs a Vulkan device (lavapipe: mesa-vulkan-drivers): {stderr}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    let rounds = |r: &serde_json::Value| -> Vec<f64> {
+        let t: Vec<f64> = r["frame_rounds_ms"]
+            .as_array()
+            .unwrap_or_else(|| panic!("no rounds: {r}"))
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(t.len(), 4, "{r}");
+        assert!(t.iter().all(|&x| x > 0.0), "{r}");
+        t
+    };
+    // The upper median of an even count, as the CLI's.
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let full = rounds(&rows[1]);
+    assert_eq!(rows[1]["strategy"], "full");
+    let mut line = Vec::new();
+    for r in rows {
+        let t = rounds(r);
+        assert_eq!(r["frame_ms"].as_f64().unwrap(), median(t.clone()), "{r}");
+        let want = median(t.iter().zip(&full).map(|(a, b)| a / b).collect());
+        let got = r["frame_vs_full"].as_f64().unwrap();
+        assert!((got - want).abs() <= 1e-12, "{got} vs {want}");
+        if r["strategy"] == "full" {
+            assert_eq!(got, 1.0);
+        } else {
+            line.push(format!("{} {got:.3}", r["strategy"].as_str().unwrap()));
+        }
+    }
+    let want = format!(
+        "molecule: frame / full volume's frame, median over 4 interleaved rounds: {}",
+        line.join(", ")
+    );
+    assert!(stdout.contains(&want), "{want}\n{stdout}");
+    std::fs::remove_dir_all(&dir).ok();
+}

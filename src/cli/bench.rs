@@ -18,7 +18,7 @@ use sparsevol::core::relevance::Relevance;
 use sparsevol::core::slice::spacing_for_slices;
 use sparsevol::core::{Camera, Orbit, PackOptions, TransferFunction, Volume, datasets};
 
-use super::calibrate::{FrameView, gpu_frame_ms, open_device};
+use super::calibrate::{FrameView, interleaved_frames, open_device};
 use super::prepare::{
     COST_MIN_EXTENT, FRAME_SIZE, median, median_prepare, peak_rss_mib, spinner, timed_pyramid,
     timed_slicing,
@@ -175,6 +175,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
             }
         );
     }
+    for line in ratio_lines(&rows, args.frames) {
+        println!("{line}");
+    }
     if let Some(dir) = &args.plots {
         write_plots(dir, &rows)?;
     }
@@ -298,26 +301,40 @@ fn bench_rows(
                 edges,
             });
         }
-        for m in &measured {
+        // Every strategy's frames interleaved, round by round: on a shared machine the
+        // rounds drift, and a ratio of two strategies' frames is fairer within a round.
+        let frames = match ctx {
+            Some(c) => {
+                let pb = spinner(&format!("{name}: frames"));
+                let view = FrameView {
+                    cam: &cam,
+                    delta,
+                    size: (w, h),
+                };
+                let sets: Vec<&bricking::Prepared> = measured.iter().map(|m| &m.p).collect();
+                let times = interleaved_frames(c, &volume, &tf, &sets, view, args.frames)?;
+                pb.finish_and_clear();
+                Some(times)
+            }
+            None => None,
+        };
+        let full_frames = measured
+            .iter()
+            .position(|m| m.o.method == Method::Full)
+            .and_then(|i| Some(&frames.as_ref()?[i].ms));
+        // After every strategy's frames (their scenes were resident together).
+        let rss = peak_rss_mib();
+        for (k, m) in measured.iter().enumerate() {
             let (label, o, p, geo, cov) = (m.label, &m.o, &m.p, &m.geo, &m.cov);
             let (incremental_ms, threshold_ms) = (m.incremental_ms, m.threshold_ms);
             let (slice_ms, predicted) = (m.slice_ms, m.predicted);
             let (fragments, edges) = (m.fragments, m.edges);
             let bricks = p.tree.bricks.len();
-            let pb = spinner(&format!("{name}: {label}, frames"));
-            let frame_ms = match ctx {
-                Some(c) => {
-                    let view = FrameView {
-                        cam: &cam,
-                        delta,
-                        size: (w, h),
-                    };
-                    Some(gpu_frame_ms(c, &volume, &tf, p, view, args.frames)?.0)
-                }
-                None => None,
-            };
-            let rss = peak_rss_mib();
-            pb.finish_and_clear();
+            let frame_ms = frames.as_ref().map(|f| median(&mut f[k].ms.clone()));
+            let vs_full = frames
+                .as_ref()
+                .zip(full_frames)
+                .map(|(f, full)| round_ratio(&f[k].ms, full));
             let row = json!({
                 "dataset": name, "dims": volume.dims(), "strategy": label, "method": o.method,
                 "levels": p.tree.levels, "bricks": bricks,
@@ -331,7 +348,9 @@ fn bench_rows(
                 "predicted_frame_ms": predicted,
                 // The model's inputs beside bricks and polygons, to refit it on real rows.
                 "predicted_fragments": fragments, "predicted_edge_pixels": edges,
-                "frame_ms": frame_ms, "peak_rss_mib": rss,
+                "frame_ms": frame_ms, "frame_vs_full": vs_full,
+                "frame_rounds_ms": frames.as_ref().map(|f| &f[k].ms),
+                "peak_rss_mib": rss,
                 "amr": p.amr_counters,
                 "repeat": args.repeat,
             });
@@ -352,6 +371,50 @@ fn bench_rows(
         }
     }
     Ok(rows)
+}
+
+/// One line per data set with a full-volume row: every other strategy's frame over the
+/// full volume's.
+fn ratio_lines(rows: &[Value], frames: u32) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    let mut last = None;
+    for r in rows {
+        let (Some(name), Some(q)) = (r["dataset"].as_str(), r["frame_vs_full"].as_f64()) else {
+            continue;
+        };
+        if r["method"] == json!(Method::Full) {
+            continue;
+        }
+        let item = format!("{} {q:.3}", r["strategy"].as_str().unwrap_or("?"));
+        if last == Some(name) {
+            if let Some(l) = out.last_mut() {
+                l.push_str(", ");
+                l.push_str(&item);
+            }
+        } else {
+            out.push(format!(
+                "{name}: frame / full volume's frame, median over {} interleaved rounds: {item}",
+                frames.max(1)
+            ));
+            last = Some(name);
+        }
+    }
+    out
+}
+
+/// Median over rounds of `ms[r] / base[r]`: two sets' frames compared round by round.
+fn round_ratio(ms: &[f64], base: &[f64]) -> f64 {
+    let mut q: Vec<f64> = ms
+        .iter()
+        .zip(base)
+        .filter(|(_, b)| **b > 0.0)
+        .map(|(a, b)| a / b)
+        .collect();
+    if q.is_empty() {
+        f64::NAN
+    } else {
+        median(&mut q)
+    }
 }
 
 /// One strategy's measurements on the CPU, kept until its frames are drawn.

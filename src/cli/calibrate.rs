@@ -69,10 +69,6 @@ pub struct FrameView<'a> {
 /// Median wall milliseconds of `frames` frames of `prepared` seen as `view` says
 /// (slicing on the CPU, vertex upload and draw on the device, waited for), and the
 /// polygons drawn. The volume and bricks are uploaded once first.
-///
-/// This is the only function that renders for calibration and `bench`: it uses the
-/// public headless path (`gpu::Offscreen`), so it is the one call to adapt when that
-/// path moves.
 pub fn gpu_frame_ms(
     ctx: &Context,
     volume: &Arc<Volume>,
@@ -81,28 +77,85 @@ pub fn gpu_frame_ms(
     view: FrameView,
     frames: u32,
 ) -> Result<(f64, u64)> {
+    let mut sets = interleaved_frames(ctx, volume, tf, &[prepared], view, frames)?;
+    let set = sets.pop().context("no frame was drawn")?;
+    let mut ms = set.ms;
+    Ok((median(&mut ms), set.polygons))
+}
+
+/// The frames of one brick set drawn by [`interleaved_frames`].
+pub struct FrameTimes {
+    /// Wall milliseconds of each round's frame, in round order.
+    pub ms: Vec<f64>,
+    /// Polygons a frame draws.
+    pub polygons: u64,
+}
+
+/// `frames` rounds, each drawing one frame of every set in `sets` in turn, seen as
+/// `view` says (slicing on the CPU, vertex upload and draw on the device, waited for).
+/// Every set's volume and bricks are uploaded first and stay resident together, so that
+/// the sets' frames share the machine's state as it drifts: on a shared machine a ratio
+/// of two sets' frames from one round is steadier than their separate medians. With
+/// several sets, each timed frame follows an untimed one of its own set.
+///
+/// This is the only function that renders for calibration and `bench`: it uses the
+/// public headless path (`gpu::Offscreen`), so it is the one call to adapt when that
+/// path moves.
+pub fn interleaved_frames(
+    ctx: &Context,
+    volume: &Arc<Volume>,
+    tf: &TransferFunction,
+    sets: &[&Prepared],
+    view: FrameView,
+    frames: u32,
+) -> Result<Vec<FrameTimes>> {
     let FrameView {
         cam,
         delta,
         size: (w, h),
     } = view;
-    let mut off = Offscreen::new(ctx, w, h)?;
-    let result = (|| -> Result<(f64, u64)> {
-        let p = prepared;
-        off.load(ctx, volume.clone(), tf, &p.tree.bricks, &p.layout)?;
-        let scene = FrameScene::new(volume, &p.tree, &p.layout);
-        let mut times = Vec::new();
-        let mut polygons = 0;
-        for _ in 0..frames.max(1) {
-            let t = std::time::Instant::now();
-            let geo = slice_frame(&scene, cam, Slicing::Spacing(delta));
-            polygons = geo.polygons as u64;
-            off.draw(ctx, &geo, cam.view_projection(), [0.0; 3])?;
-            times.push(t.elapsed().as_secs_f64() * 1e3);
+    let mut hosts: Vec<Offscreen> = Vec::with_capacity(sets.len());
+    let result = (|| -> Result<Vec<FrameTimes>> {
+        for p in sets {
+            hosts.push(Offscreen::new(ctx, w, h)?);
+            let off = hosts.last_mut().expect("just pushed");
+            off.load(ctx, volume.clone(), tf, &p.tree.bricks, &p.layout)?;
         }
-        Ok((median(&mut times), polygons))
+        let scenes: Vec<FrameScene> = sets
+            .iter()
+            .map(|p| FrameScene::new(volume, &p.tree, &p.layout))
+            .collect();
+        let mut out: Vec<FrameTimes> = sets
+            .iter()
+            .map(|_| FrameTimes {
+                ms: Vec::new(),
+                polygons: 0,
+            })
+            .collect();
+        let draw = |off: &mut Offscreen, scene: &FrameScene| -> Result<(f64, u64)> {
+            let t = std::time::Instant::now();
+            let geo = slice_frame(scene, cam, Slicing::Spacing(delta));
+            off.draw(ctx, &geo, cam.view_projection(), [0.0; 3])?;
+            Ok((t.elapsed().as_secs_f64() * 1e3, geo.polygons as u64))
+        };
+        for _ in 0..frames.max(1) {
+            for ((off, scene), times) in hosts.iter_mut().zip(&scenes).zip(&mut out) {
+                // An untimed frame first: it brings this set's atlas back into the
+                // caches, as the frame before does in a frame loop.
+                if sets.len() > 1 {
+                    draw(off, scene)?;
+                }
+                let (ms, polygons) = draw(off, scene)?;
+                times.ms.push(ms);
+                times.polygons = polygons;
+            }
+        }
+        Ok(out)
     })();
-    off.destroy(ctx);
+    // Reverse order of creation, on success and on every error path alike.
+    while let Some(off) = hosts.pop() {
+        off.destroy(ctx);
+    }
     result
 }
 
