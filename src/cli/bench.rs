@@ -311,8 +311,8 @@ fn bench_rows(
                     delta,
                     size: (w, h),
                 };
-                let sets: Vec<&bricking::Prepared> = measured.iter().map(|m| &m.p).collect();
-                let times = interleaved_frames(c, &volume, &tf, &sets, view, args.frames)?;
+                let items: Vec<_> = measured.iter().map(|m| (&m.p, view)).collect();
+                let times = interleaved_frames(c, &volume, &tf, &items, args.frames)?;
                 pb.finish_and_clear();
                 Some(times)
             }

@@ -7,7 +7,7 @@
 //! outline and fragments grow as the first, second and third power of the edge; the
 //! image size moves outlines and fragments, not polygons, see [`FRAMES`]); a
 //! non-negative least-squares fit gives `c_brick, c_poly, c_frag, c_edge`. Every GPU
-//! frame goes through [`gpu_frame_ms`], the one place that renders for the cost model.
+//! frame goes through [`interleaved_frames`], the one place that renders for the cost model.
 
 use std::sync::Arc;
 
@@ -66,24 +66,7 @@ pub struct FrameView<'a> {
     pub size: (u32, u32),
 }
 
-/// Median wall milliseconds of `frames` frames of `prepared` seen as `view` says
-/// (slicing on the CPU, vertex upload and draw on the device, waited for), and the
-/// polygons drawn. The volume and bricks are uploaded once first.
-pub fn gpu_frame_ms(
-    ctx: &Context,
-    volume: &Arc<Volume>,
-    tf: &TransferFunction,
-    prepared: &Prepared,
-    view: FrameView,
-    frames: u32,
-) -> Result<(f64, u64)> {
-    let mut sets = interleaved_frames(ctx, volume, tf, &[prepared], view, frames)?;
-    let set = sets.pop().context("no frame was drawn")?;
-    let mut ms = set.ms;
-    Ok((median(&mut ms), set.polygons))
-}
-
-/// The frames of one brick set drawn by [`interleaved_frames`].
+/// The frames of one item drawn by [`interleaved_frames`].
 pub struct FrameTimes {
     /// Wall milliseconds of each round's frame, in round order.
     pub ms: Vec<f64>,
@@ -91,12 +74,12 @@ pub struct FrameTimes {
     pub polygons: u64,
 }
 
-/// `frames` rounds, each drawing one frame of every set in `sets` in turn, seen as
-/// `view` says (slicing on the CPU, vertex upload and draw on the device, waited for).
-/// Every set's volume and bricks are uploaded first and stay resident together, so that
-/// the sets' frames share the machine's state as it drifts: on a shared machine a ratio
-/// of two sets' frames from one round is steadier than their separate medians. With
-/// several sets, each timed frame follows an untimed one of its own set.
+/// `frames` rounds, each drawing one frame of every item in turn: a brick set seen as
+/// its view says (slicing on the CPU, vertex upload and draw on the device, waited for).
+/// Every item's volume and bricks are uploaded first and stay resident together, so that
+/// the items' frames share the machine's state as it drifts: on a shared machine a ratio
+/// of two items' frames from one round is steadier than their separate medians. With
+/// several items, each timed frame follows an untimed one of its own item.
 ///
 /// This is the only function that renders for calibration and `bench`: it uses the
 /// public headless path (`gpu::Offscreen`), so it is the one call to adapt when that
@@ -105,47 +88,44 @@ pub fn interleaved_frames(
     ctx: &Context,
     volume: &Arc<Volume>,
     tf: &TransferFunction,
-    sets: &[&Prepared],
-    view: FrameView,
+    items: &[(&Prepared, FrameView)],
     frames: u32,
 ) -> Result<Vec<FrameTimes>> {
-    let FrameView {
-        cam,
-        delta,
-        size: (w, h),
-    } = view;
-    let mut hosts: Vec<Offscreen> = Vec::with_capacity(sets.len());
+    let mut hosts: Vec<Offscreen> = Vec::with_capacity(items.len());
     let result = (|| -> Result<Vec<FrameTimes>> {
-        for p in sets {
+        for (p, view) in items {
+            let (w, h) = view.size;
             hosts.push(Offscreen::new(ctx, w, h)?);
             let off = hosts.last_mut().expect("just pushed");
             off.load(ctx, volume.clone(), tf, &p.tree.bricks, &p.layout)?;
         }
-        let scenes: Vec<FrameScene> = sets
+        let scenes: Vec<FrameScene> = items
             .iter()
-            .map(|p| FrameScene::new(volume, &p.tree, &p.layout))
+            .map(|(p, _)| FrameScene::new(volume, &p.tree, &p.layout))
             .collect();
-        let mut out: Vec<FrameTimes> = sets
+        let mut out: Vec<FrameTimes> = items
             .iter()
             .map(|_| FrameTimes {
                 ms: Vec::new(),
                 polygons: 0,
             })
             .collect();
-        let draw = |off: &mut Offscreen, scene: &FrameScene| -> Result<(f64, u64)> {
+        let draw = |off: &mut Offscreen, scene: &FrameScene, view: &FrameView| {
             let t = std::time::Instant::now();
-            let geo = slice_frame(scene, cam, Slicing::Spacing(delta));
-            off.draw(ctx, &geo, cam.view_projection(), [0.0; 3])?;
-            Ok((t.elapsed().as_secs_f64() * 1e3, geo.polygons as u64))
+            let geo = slice_frame(scene, view.cam, Slicing::Spacing(view.delta));
+            off.draw(ctx, &geo, view.cam.view_projection(), [0.0; 3])?;
+            Ok::<_, anyhow::Error>((t.elapsed().as_secs_f64() * 1e3, geo.polygons as u64))
         };
         for _ in 0..frames.max(1) {
-            for ((off, scene), times) in hosts.iter_mut().zip(&scenes).zip(&mut out) {
-                // An untimed frame first: it brings this set's atlas back into the
+            for (((off, scene), (_, view)), times) in
+                hosts.iter_mut().zip(&scenes).zip(items).zip(&mut out)
+            {
+                // An untimed frame first: it brings this item's atlas back into the
                 // caches, as the frame before does in a frame loop.
-                if sets.len() > 1 {
-                    draw(off, scene)?;
+                if items.len() > 1 {
+                    draw(off, scene, view)?;
                 }
-                let (ms, polygons) = draw(off, scene)?;
+                let (ms, polygons) = draw(off, scene, view)?;
                 times.ms.push(ms);
                 times.polygons = polygons;
             }
@@ -345,10 +325,16 @@ impl Design {
 fn measure(ctx: &Context, args: &CalibrateArgs) -> Result<Vec<FrameSample>> {
     let d = design(args.size)?;
     let pb = spinner("calibrating");
+    // One configuration after another, each its frames in a row: interleaving all 21
+    // in rounds (as `bench` does) gave no steadier coefficients in three runs each
+    // (c_brick 0.8e-3..3.5e-3 against 0..4.5e-3 ms; c_frag 1.02e-5..1.36e-5 against
+    // 1.08e-5..1.12e-5) and took twice as long.
     let mut out = Vec::new();
     for (view, mut sample, set) in d.frames() {
-        let (ms, _) = gpu_frame_ms(ctx, &d.volume, &d.tf, &d.sets[set], view, args.frames)?;
-        sample.ms = ms;
+        let item = [(&d.sets[set], view)];
+        let mut t = interleaved_frames(ctx, &d.volume, &d.tf, &item, args.frames)?;
+        let mut t = t.pop().context("no frame was drawn")?;
+        sample.ms = median(&mut t.ms);
         out.push(sample);
     }
     pb.finish_and_clear();
