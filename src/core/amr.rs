@@ -185,7 +185,10 @@ fn visited_levels<S: serde::Serializer>(
 /// Tags of a region at one level, bit-packed twice: rows along x (for the y and z
 /// signatures) and columns along y (for the x signatures), 2 bits per cell in all.
 /// Berger–Rigoutsos recomputes the signatures of every box it visits; with both
-/// packings every signature is a sum of masked popcounts, 64 cells a word.
+/// packings every signature is a sum of masked popcounts, 64 cells a word. Regions at
+/// most 64 cells wide (most of them on sparse data) keep no columns: their x signatures
+/// are summed from the one-word rows in byte counters, which costs less than building
+/// the columns did (vessels' threshold edit 567 → 495 M instructions).
 pub struct TagGrid {
     pub region: CellBox,
     size: [usize; 3],
@@ -195,7 +198,8 @@ pub struct TagGrid {
     /// `rows[(j + sy·k)·wx + w]`: bit `i % 64` of word `i / 64` is the tag of (i, j, k)
     /// (relative coordinates).
     rows: Vec<u64>,
-    /// `cols[(i + sx·k)·wy + w]`: bit `j % 64` of word `j / 64` is the tag of (i, j, k).
+    /// `cols[(i + sx·k)·wy + w]`: bit `j % 64` of word `j / 64` is the tag of (i, j, k);
+    /// empty when rows are one word (`wx == 1`).
     cols: Vec<u64>,
 }
 
@@ -232,12 +236,19 @@ impl TagGrid {
         let [sx, sy, sz] = size;
         let (wx, wy) = (tagging::words(sx), tagging::words(sy));
         let mut rows = vec![0u64; wx * sy * sz];
-        let mut cols = vec![0u64; wy * sx * sz];
+        // Rows of one word count their x signatures from the rows ([`TagGrid::scan`]).
+        let mut cols = if wx == 1 {
+            Vec::new()
+        } else {
+            vec![0u64; wy * sx * sz]
+        };
         tagging::for_layer_runs(&mut rows, wx * sy, &mut cols, wy * sx, sx * sy, || {
             let mut fill = make();
             move |kk: usize, layer: &mut [u64], cols_k: &mut [u64]| {
                 fill(region.lo[2] + kk as u32, layer);
-                columns(layer, cols_k, [sx, sy]);
+                if wx > 1 {
+                    columns(layer, cols_k, [sx, sy]);
+                }
             }
         });
         TagGrid {
@@ -313,6 +324,37 @@ impl TagGrid {
         else {
             return sig;
         };
+        if self.wx == 1 {
+            // One word a row: the x signature is the rows' sum bit by bit, 8 columns a
+            // word of byte counters (flushed before they could overflow), with no
+            // branch on the tags and no column grid.
+            let (mask, sy) = (xs.ones_mask(), self.size[1]);
+            let groups = if with_x { (x1 - x0).div_ceil(8) } else { 0 };
+            let mut bytes = [0u64; 8];
+            let mut pending = 0;
+            let [sig_x, sig_y, sig_z] = &mut sig;
+            for k in z0..z1 {
+                let mut layer = 0;
+                for (j, s) in (y0..y1).zip(sig_y.iter_mut()) {
+                    let w = self.rows[j + sy * k] & mask;
+                    let n = w.count_ones();
+                    *s += n;
+                    layer += n;
+                    let w = w >> x0;
+                    for (g, acc) in bytes[..groups].iter_mut().enumerate() {
+                        *acc += spread8(w >> (8 * g));
+                    }
+                    pending += 1;
+                    if pending == 255 {
+                        flush_bytes(&mut bytes[..groups], sig_x);
+                        pending = 0;
+                    }
+                }
+                sig_z[k - z0] = layer;
+            }
+            flush_bytes(&mut bytes[..groups], sig_x);
+            return sig;
+        }
         for k in z0..z1 {
             let mut layer = 0;
             for (j, s) in (y0..y1).zip(sig[1].iter_mut()) {
@@ -357,6 +399,26 @@ impl TagGrid {
         } else {
             [other, scanned]
         }
+    }
+}
+
+/// The low 8 bits of `b` one to a byte: byte `i` is bit `i` (each byte's own bit,
+/// masked out of a broadcast, carried to its top by adding 0x7F).
+#[inline]
+fn spread8(b: u64) -> u64 {
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    let bit = ((b & 0xff) * ONES) & 0x8040_2010_0804_0201;
+    (bit + 0x7f7f_7f7f_7f7f_7f7f) >> 7 & ONES
+}
+
+/// Adds byte counters (byte `i` of word `g` counts column `8g + i`) to `sig` and clears
+/// them.
+fn flush_bytes(bytes: &mut [u64], sig: &mut [u32]) {
+    for (g, acc) in bytes.iter_mut().enumerate() {
+        for (i, s) in sig.iter_mut().skip(8 * g).take(8).enumerate() {
+            *s += (*acc >> (8 * i) & 0xff) as u32;
+        }
+        *acc = 0;
     }
 }
 
@@ -1412,6 +1474,17 @@ mod tests {
     }
 
     #[test]
+    fn spread8_puts_each_bit_in_its_byte() {
+        for b in 0..256u64 {
+            // Bits above the low 8 are ignored.
+            let got = spread8(b | 0xabcd << 8);
+            for i in 0..8 {
+                assert_eq!(got >> (8 * i) & 0xff, b >> i & 1, "{b:#x} byte {i}");
+            }
+        }
+    }
+
+    #[test]
     fn transpose8_matches_naive() {
         let mut rng = Lcg::new(11);
         for _ in 0..100 {
@@ -1428,15 +1501,24 @@ mod tests {
     #[test]
     fn table_signatures_equal_counted_ones() {
         let mut rng = Lcg::new(5);
-        for round in 0..32 {
-            // The last two rounds span several words per row and several 64-row blocks.
+        for round in 0..35 {
+            // Rounds 30 and 31 span several words per row and several 64-row blocks;
+            // the last three have rows of one word and several byte counters, dense
+            // and with more than 255 rows in the whole grid (the counters' flush).
             let dims = match round {
                 30 => [70, 130, 2],
                 31 => [129, 64, 3],
+                32 => [64, 40, 9],
+                33 => [37, 30, 12],
+                34 => [63, 17, 20],
                 _ => [3 + round % 7, 2 + round % 5, 1 + round % 4],
             };
             // Sparse, medium and dense grids (empty 8 × 8 blocks are skipped).
-            let density = [1, 6, 11][round as usize % 3];
+            let density = if round >= 32 {
+                15
+            } else {
+                [1, 6, 11][round as usize % 3]
+            };
             let mut bits = Vec::new();
             let g = grid(dims, |_, _, _| {
                 let t = (rng.next() >> 60) < density;
@@ -1444,11 +1526,13 @@ mod tests {
                 t
             });
             let at = |i: u32, j: u32, k: u32| bits[(i + dims[0] * (j + dims[1] * k)) as usize];
-            for _ in 0..20 {
+            for n in 0..21 {
                 let st = rng.next();
                 let r = |n: u32, s: u64| (s % n as u64) as u32;
                 let lo = [0, 1, 2].map(|a| r(dims[a], st >> (a * 8)));
                 let hi = [0, 1, 2].map(|a| lo[a] + 1 + r(dims[a] - lo[a], st >> (24 + a * 8)));
+                // Twenty random boxes and the whole grid.
+                let (lo, hi) = if n == 20 { ([0; 3], dims) } else { (lo, hi) };
                 let b = CellBox::new(lo, hi);
                 let sig = g.signatures(&b);
                 let mut want = [0, 1, 2].map(|a| vec![0u32; b.size()[a] as usize]);

@@ -1188,6 +1188,13 @@ impl BitSpan {
         Some(BitSpan { wa, wb, ma, mb })
     }
 
+    /// The span's mask within its one word; only for spans inside word 0.
+    #[inline]
+    pub fn ones_mask(&self) -> u64 {
+        debug_assert!(self.wa == 0 && self.wb == 0);
+        self.ma
+    }
+
     /// Set bits of the span in `words`.
     #[inline]
     pub fn ones(&self, words: &[u64]) -> u32 {
