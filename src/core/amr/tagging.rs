@@ -927,9 +927,26 @@ impl Layers {
         let n = (coarse.hi[0] - coarse.lo[0]) as usize;
         let w = words(n);
         let (z0, z1) = (k * f[2], ((k + 1) * f[2]).min(r.hi[2]));
+        if self.wx == 1 && f[0] == 2 && f[1] == 2 {
+            // Rows of one word (most regions of sparse data) and pairs of fine rows: each
+            // fine layer's rows ORed pairwise into the coarse rows, then bit pairs merged.
+            let sy = (r.hi[1] - r.lo[1]) as usize;
+            let first = (2 * coarse.lo[1] - r.lo[1]) as usize;
+            out.fill(0);
+            for z in z0..z1 {
+                let at = (z - r.lo[2]) as usize * sy;
+                let layer = &self.rows[at + first.min(sy)..at + sy];
+                for (o, pair) in out.iter_mut().zip(layer.chunks(2)) {
+                    *o |= pair.iter().fold(0, |a, &b| a | b);
+                }
+            }
+            for o in out.iter_mut() {
+                *o = compact_pairs(*o);
+            }
+            return;
+        }
         if self.wx == 1 && f[0] == 2 {
-            // Rows of one word (most regions of sparse data): the coarse row's fine rows
-            // ORed into one word and its bit pairs merged, without the loops over words.
+            // Rows of one word, other factors along y: the same row by row.
             for (jj, o) in out.iter_mut().enumerate() {
                 let j = coarse.lo[1] + jj as u32;
                 let (y0, y1) = (j * f[1], ((j + 1) * f[1]).min(r.hi[1]));
@@ -1781,7 +1798,7 @@ mod tests {
             dims in (3usize..150, 3usize..24, 3usize..12),
             seed in 0u64..1_000_000,
             kind in 0u8..3,
-            factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 4]]),
+            factor in proptest::sample::select(vec![[2, 2, 2], [3, 2, 2], [2, 3, 4], [2, 2, 3]]),
             nearest in proptest::bool::ANY,
         ) {
             // u16 and f32, and factors other than 2 (the generic x reduction).
