@@ -908,9 +908,11 @@ impl Layers {
         let a = (sub.lo[0] - self.region.lo[0]) as usize;
         if self.wx == 1 {
             // Rows of one word (most regions of sparse data): a shift and a mask.
+            // The sub-box's rows of layer `k` are consecutive.
             let keep = low_bits(n);
-            for (jj, o) in out.iter_mut().enumerate() {
-                *o = self.rows[self.at(sub.lo[1] + jj as u32, k)] >> a & keep;
+            let (at, rows) = (self.at(sub.lo[1], k), out.len());
+            for (o, &row) in out.iter_mut().zip(&self.rows[at..at + rows]) {
+                *o = row >> a & keep;
             }
             return;
         }
