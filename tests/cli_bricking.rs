@@ -22,6 +22,28 @@ fn json(out: &std::process::Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("JSON on stdout")
 }
 
+/// Runs `bench ARGS --json FILE` in a fresh config directory named after `tag`; the
+/// file's JSON, the run, and the directory (for the caller to remove).
+fn bench_json(
+    tag: &str,
+    args: &[&str],
+) -> (serde_json::Value, std::process::Output, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("sv-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("bench.json");
+    let mut all = vec!["bench"];
+    all.extend_from_slice(args);
+    all.extend(["--json", out.to_str().unwrap()]);
+    let run = sparsevol(&all, &dir);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    (v, run, dir)
+}
+
 #[test]
 fn calibrate_writes_coefficients_that_stats_uses() {
     let dir = std::env::temp_dir().join(format!("sv-calibrate-{}", std::process::id()));
@@ -101,12 +123,9 @@ fn explicit_seed_flags_select_the_seed_rule() {
 /// (`--frames 0`), so no device is needed.
 #[test]
 fn bench_rows_state_the_inputs_of_their_prediction() {
-    let dir = std::env::temp_dir().join(format!("sv-benchterms-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let out = dir.join("bench.json");
-    let run = sparsevol(
+    let (v, _, dir) = bench_json(
+        "benchterms",
         &[
-            "bench",
             "--datasets",
             "molecule",
             "--scale",
@@ -119,18 +138,8 @@ fn bench_rows_state_the_inputs_of_their_prediction() {
             "2",
             "--frames",
             "0",
-            "--json",
-            out.to_str().unwrap(),
         ],
-        &dir,
     );
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     let m = &v["cost_model"];
     let c = |k: &str| m[k].as_f64().unwrap();
     let rows = v["rows"].as_array().unwrap();
@@ -161,12 +170,9 @@ fn bench_rows_state_the_inputs_of_their_prediction() {
 /// Needs a Vulkan device (lavapipe: `mesa-vulkan-drivers`).
 #[test]
 fn bench_frames_are_interleaved_rounds_compared_with_the_full_volume() {
-    let dir = std::env::temp_dir().join(format!("sv-benchframes-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let out = dir.join("bench.json");
-    let run = sparsevol(
+    let (v, run, dir) = bench_json(
+        "benchframes",
         &[
-            "bench",
             "--datasets",
             "molecule",
             "--scale",
@@ -179,20 +185,14 @@ fn bench_frames_are_interleaved_rounds_compared_with_the_full_volume() {
             "1",
             "--frames",
             "4",
-            "--json",
-            out.to_str().unwrap(),
         ],
-        &dir,
     );
     let stdout = String::from_utf8_lossy(&run.stdout);
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "{stderr}");
     assert!(
         !stderr.contains("no frame times"),
         "this test needs a Vulkan device (lavapipe: mesa-vulkan-drivers): {stderr}"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     let rows = v["rows"].as_array().unwrap();
     let rounds = |r: &serde_json::Value| -> Vec<f64> {
         let t: Vec<f64> = r["frame_rounds_ms"]
