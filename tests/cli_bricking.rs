@@ -214,6 +214,9 @@ fn bench_frames_are_interleaved_rounds_compared_with_the_full_volume() {
     assert_eq!(rows[1]["strategy"], "full");
     let mut line = Vec::new();
     for r in rows {
+        // Peaks of the row's own CPU work and of the data set's frames.
+        assert!(r["peak_rss_mib"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["frames_peak_rss_mib"].as_f64().unwrap() > 0.0, "{r}");
         let t = rounds(r);
         assert_eq!(r["frame_ms"].as_f64().unwrap(), median(t.clone()), "{r}");
         let want = median(t.iter().zip(&full).map(|(a, b)| a / b).collect());

@@ -20,8 +20,8 @@ use sparsevol::core::{Camera, Orbit, PackOptions, TransferFunction, Volume, data
 
 use super::calibrate::{FrameView, interleaved_frames, open_device};
 use super::prepare::{
-    COST_MIN_EXTENT, FRAME_SIZE, median, median_prepare, peak_rss_mib, spinner, timed_pyramid,
-    timed_slicing,
+    COST_MIN_EXTENT, FRAME_SIZE, median, median_prepare, peak_rss_mib, reset_peak_rss, spinner,
+    timed_pyramid, timed_slicing,
 };
 
 #[derive(Args, Debug)]
@@ -276,6 +276,8 @@ fn bench_rows(
             if o.amr.cost.is_some() {
                 o.amr.cost = Some(brick_model.weights(&shape));
             }
+            // The row's peak is that of its own CPU work (bricking, edits, slicing).
+            reset_peak_rss();
             let p = median_prepare(&volume, &pyramid, &tf, &o, args.repeat)?;
             let incremental_ms = incremental_change(&volume, &pyramid, &tf, &edits, &o)?;
             let threshold_ms = incremental_change(&volume, &pyramid, &tf, &thresholds, &o)?;
@@ -286,8 +288,10 @@ fn bench_rows(
             let fragments = seen.fragments(cov.covered_cells);
             let edges = seen.edges(cost::surface(p.tree.bricks.iter().map(|b| &b.cells)));
             let predicted = model.predict(bricks as u64, geo.polygons as u64, fragments, edges);
+            let rss = peak_rss_mib();
             pb.finish_and_clear();
             measured.push(CpuColumns {
+                rss,
                 label,
                 o,
                 p,
@@ -306,6 +310,7 @@ fn bench_rows(
         let frames = match ctx {
             Some(c) => {
                 let pb = spinner(&format!("{name}: frames"));
+                reset_peak_rss();
                 let view = FrameView {
                     cam: &cam,
                     delta,
@@ -322,13 +327,13 @@ fn bench_rows(
             .iter()
             .position(|m| m.o.method == Method::Full)
             .and_then(|i| Some(&frames.as_ref()?[i].ms));
-        // After every strategy's frames (their scenes were resident together).
-        let rss = peak_rss_mib();
+        // Every strategy's scenes are resident together while the frames are drawn.
+        let frames_rss = frames.as_ref().map(|_| peak_rss_mib());
         for (k, m) in measured.iter().enumerate() {
             let (label, o, p, geo, cov) = (m.label, &m.o, &m.p, &m.geo, &m.cov);
             let (incremental_ms, threshold_ms) = (m.incremental_ms, m.threshold_ms);
             let (slice_ms, predicted) = (m.slice_ms, m.predicted);
-            let (fragments, edges) = (m.fragments, m.edges);
+            let (fragments, edges, rss) = (m.fragments, m.edges, m.rss);
             let bricks = p.tree.bricks.len();
             let frame_ms = frames.as_ref().map(|f| median(&mut f[k].ms.clone()));
             let vs_full = frames
@@ -350,7 +355,7 @@ fn bench_rows(
                 "predicted_fragments": fragments, "predicted_edge_pixels": edges,
                 "frame_ms": frame_ms, "frame_vs_full": vs_full,
                 "frame_rounds_ms": frames.as_ref().map(|f| &f[k].ms),
-                "peak_rss_mib": rss,
+                "peak_rss_mib": rss, "frames_peak_rss_mib": frames_rss,
                 "amr": p.amr_counters,
                 "repeat": args.repeat,
             });
@@ -419,6 +424,8 @@ fn round_ratio(ms: &[f64], base: &[f64]) -> f64 {
 
 /// One strategy's measurements on the CPU, kept until its frames are drawn.
 struct CpuColumns<'a> {
+    /// Peak resident MiB during them.
+    rss: f64,
     label: &'a str,
     o: BrickingOptions,
     p: bricking::Prepared,

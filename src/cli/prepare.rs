@@ -290,6 +290,13 @@ pub fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() { 0.0 } else { v[v.len() / 2] }
 }
 
+/// Restarts [`peak_rss_mib`]'s peak from the present resident size (Linux:
+/// `/proc/self/clear_refs`), so that the next reading is the peak of what ran in
+/// between. Where the kernel does not allow it, the peak stays the process's.
+pub fn reset_peak_rss() {
+    std::fs::write("/proc/self/clear_refs", "5").ok();
+}
+
 /// Peak resident memory of this process so far, MiB (`VmHWM`; 0 where unknown).
 pub fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
